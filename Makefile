@@ -1,0 +1,33 @@
+# Two commands do everything on a fresh machine with only python3:
+#   make reproduce   set up, then run the main job on the bundled data
+#   make test        set up, then lint and run the test suite
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+OUT ?= out
+
+.PHONY: setup reproduce test stress bench clean
+
+$(BIN)/presence-sim: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+setup: $(BIN)/presence-sim
+
+reproduce: setup
+	$(BIN)/presence-sim reproduce --out $(OUT)
+
+test: setup
+	$(BIN)/ruff check renderer sim machine_models experiments tests
+	$(BIN)/python -m pytest
+
+stress: setup
+	$(BIN)/python -m pytest -m long --run-long
+
+bench: setup
+	$(BIN)/presence-sim bench
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache
