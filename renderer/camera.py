@@ -1,0 +1,119 @@
+"""Views: parallel and perspective cameras, expressed as maps from voxel-index space.
+
+Every stage works in *eye space*: x and y run along the image axes, z is the
+depth along the viewing axis (away from the viewer).  The near/far buffers Zn, Zf
+hold eye-space z.  A ray through pixel (px, py) is ``p(z) = origin + z * dir`` in
+voxel-index space with ``dir``'s eye-space z component equal to 1, so the ray
+parameter *is* the depth; both the accelerated and the brute-force ray casters
+sample it on the same lattice ``z = n * dz``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def rotation(degrees: tuple[float, float, float]) -> np.ndarray:
+    """Rotation about X, then Y, then Z (degrees), as a 3x3 matrix applied to world offsets."""
+    ax, ay, az = np.radians(np.asarray(degrees, dtype=np.float64))
+    cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A view of a volume.  Build one with :func:`make_camera`.
+
+    ``lin`` (3x3) and ``off`` (3,) map voxel-index coordinates q to eye space:
+    ``e = lin @ q + off``.  ``pixel_size`` is the eye-space width of a pixel
+    (parallel) or of a pixel on the plane z = 1 (perspective).
+    """
+
+    kind: str  # "parallel" | "perspective"
+    image: int
+    lin: np.ndarray
+    off: np.ndarray
+    pixel_size: float
+    dims: tuple[int, int, int]
+    z_near: float = 0.0
+
+    @property
+    def inv(self) -> np.ndarray:
+        return np.linalg.inv(self.lin)
+
+    def to_eye(self, q: np.ndarray) -> np.ndarray:
+        """Eye coordinates of index-space points (..., 3)."""
+        return np.asarray(q, np.float64) @ self.lin.T + self.off
+
+    def eye_index(self) -> np.ndarray:
+        """The eye position in voxel-index space (perspective only)."""
+        return self.inv @ (-self.off)
+
+    def pixel_coords(self, e: np.ndarray) -> np.ndarray:
+        """Continuous pixel coordinates (px, py) of eye-space points; pixel centres are integers."""
+        e = np.asarray(e, np.float64)
+        half = self.image / 2.0 - 0.5
+        if self.kind == "parallel":
+            return e[..., :2] / self.pixel_size + half
+        return e[..., :2] / e[..., 2:3] / self.pixel_size + half
+
+    def ray_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(o0, ou, ov, d0, du, dv) packed as arrays so that, for pixel (px, py),
+        origin = o0 + px*ou + py*ov and dir = d0 + px*du + py*dv in index space."""
+        inv = self.inv
+        half = self.image / 2.0 - 0.5
+        s = self.pixel_size
+        ex, ey, ez = inv[:, 0], inv[:, 1], inv[:, 2]
+        if self.kind == "parallel":
+            o0 = inv @ (np.array([-half * s, -half * s, 0.0]) - self.off)
+            return np.stack([o0, ex * s, ey * s, ez, np.zeros(3), np.zeros(3)])
+        eye = self.eye_index()
+        d0 = ex * (-half * s) + ey * (-half * s) + ez
+        return np.stack([eye, np.zeros(3), np.zeros(3), d0, ex * s, ey * s])
+
+
+def make_camera(
+    dims: tuple[int, int, int],
+    spacing: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    view: str = "parallel",
+    rotate: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    image: int = 256,
+    fov_deg: float = 30.0,
+    eye_distance: float = 1.6,
+    eye: tuple[float, float, float] | None = None,
+    z_near: float = 0.05,
+) -> Camera:
+    """A camera looking at the volume centre.
+
+    Parallel: the image just holds the volume's bounding sphere.  Perspective:
+    the eye sits ``eye_distance`` bounding-sphere radii from the centre (or at
+    ``eye``, given in voxel-index coordinates, which may be inside the volume),
+    with a square field of view of ``fov_deg``.
+    """
+    if view not in ("parallel", "perspective"):
+        raise ValueError(f"view must be 'parallel' or 'perspective', got {view!r}")
+    if image < 2:
+        raise ValueError(f"image size must be at least 2 pixels, got {image}")
+    sp = np.asarray(spacing, np.float64)
+    ext = (np.asarray(dims, np.float64) - 1.0) * sp
+    centre = ext / 2.0
+    radius = max(float(np.linalg.norm(ext)) / 2.0, 1e-6)
+    rot = rotation(rotate)
+    lin = rot @ np.diag(sp)
+    if view == "parallel":
+        off = -rot @ centre + np.array([0.0, 0.0, radius + 1.0])
+        return Camera("parallel", image, lin, off, 2.0 * radius / image, tuple(dims), 0.0)
+    if not 1.0 <= fov_deg <= 170.0:
+        raise ValueError(f"field of view must lie in [1, 170] degrees, got {fov_deg}")
+    if eye is None:
+        eye_world_rel = rot.T @ np.array([0.0, 0.0, -eye_distance * radius])
+    else:
+        eye_world_rel = np.asarray(eye, np.float64) * sp - centre
+    off = -rot @ (centre + eye_world_rel)
+    pix = 2.0 * np.tan(np.radians(fov_deg) / 2.0) / image
+    return Camera("perspective", image, lin, off, pix, tuple(dims), float(z_near))

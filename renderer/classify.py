@@ -1,0 +1,98 @@
+"""Classification: the opacity threshold and the opacity/colour transfer function.
+
+The paper defines the *opacity threshold* t as the smallest scalar value with
+non-zero opacity (section 2.4).  Everything that skips empty space relies on
+"opacity > 0  <=>  value >= t", so the transfer function enforces it: below t the
+opacity is exactly 0, from t on it is at least ``ALPHA_FLOOR``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Smallest opacity given to a value at or above the threshold (keeps "value >= t" == "visible").
+ALPHA_FLOOR = 1.0 / 1024.0
+LUT_SIZE = 4096
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """Piecewise-linear opacity and colour over the scalar value, zero below ``threshold``.
+
+    ``points`` holds rows ``(value, r, g, b, alpha)`` with r, g, b, alpha in [0, 1].
+    Example: ``TransferFunction.ramp(40.0, 255.0)``
+    """
+
+    threshold: float
+    points: tuple[tuple[float, float, float, float, float], ...]
+    vmax: float
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.threshold):
+            raise ValueError(f"opacity threshold must be a finite number, got {self.threshold!r}")
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 5 or len(pts) < 1:
+            raise ValueError("transfer function points must be rows (value, r, g, b, alpha)")
+        if np.any(np.diff(pts[:, 0]) < 0):
+            raise ValueError("transfer function points must be sorted by value")
+        if np.any((pts[:, 1:] < 0) | (pts[:, 1:] > 1)):
+            raise ValueError("transfer function colours and opacities must lie in [0, 1]")
+        if not self.vmax > self.threshold:
+            raise ValueError(
+                f"vmax ({self.vmax}) must exceed the threshold ({self.threshold}); "
+                "lower the threshold below the data maximum"
+            )
+
+    @staticmethod
+    def ramp(
+        threshold: float,
+        vmax: float,
+        width: float | None = None,
+        alpha_max: float = 0.6,
+        colors: tuple[tuple[float, float, float], ...] = ((0.95, 0.75, 0.6), (1.0, 1.0, 0.95)),
+    ) -> TransferFunction:
+        """Opacity rising linearly from the threshold to ``alpha_max`` over ``width`` values."""
+        vmax = float(max(vmax, threshold + 1e-3))
+        width = float(width if width is not None else max((vmax - threshold) * 0.25, 1e-3))
+        c0, c1 = colors
+        top = min(threshold + width, vmax)
+        pts = ((threshold, *c0, ALPHA_FLOOR * 8), (top, *c0, alpha_max), (vmax, *c1, alpha_max))
+        return TransferFunction(float(threshold), pts, vmax)
+
+    @staticmethod
+    def binary(threshold: float, vmax: float, color=(0.8, 0.82, 0.9)) -> TransferFunction:
+        """Opaque at and above the threshold: the F15 aircraft's binary classification."""
+        vmax = float(max(vmax, threshold + 1e-3))
+        return TransferFunction(float(threshold), ((threshold, *color, 1.0), (vmax, *color, 1.0)),
+                                vmax)
+
+    def with_threshold(self, threshold: float) -> TransferFunction:
+        """Same shape moved to a new threshold (interactive classification, section 2.4)."""
+        shift = float(threshold) - self.threshold
+        pts = tuple((p[0] + shift, *p[1:]) for p in self.points)
+        return TransferFunction(float(threshold), pts, max(self.vmax + shift, threshold + 1e-3))
+
+    def lut(self) -> tuple[np.ndarray, float, float]:
+        """RGBA table over [threshold, vmax]: (table (LUT_SIZE, 4) float32, v0, scale).
+
+        Index = (v - v0) * scale, linearly interpolated; alpha >= ALPHA_FLOOR everywhere.
+        """
+        pts = np.asarray(self.points, dtype=np.float64)
+        v = np.linspace(self.threshold, self.vmax, LUT_SIZE)
+        table = np.empty((LUT_SIZE, 4), np.float64)
+        for c in range(4):
+            table[:, c] = np.interp(v, pts[:, 0], pts[:, 1 + c])
+        table[:, 3] = np.maximum(table[:, 3], ALPHA_FLOOR)
+        scale = (LUT_SIZE - 1) / (self.vmax - self.threshold)
+        return table.astype(np.float32), float(self.threshold), float(scale)
+
+    def opacity(self, values: np.ndarray) -> np.ndarray:
+        """Opacity of scalar values (reference implementation, numpy)."""
+        table, v0, scale = self.lut()
+        idx = np.clip((np.asarray(values, np.float64) - v0) * scale, 0, LUT_SIZE - 1)
+        i = np.minimum(idx.astype(np.int64), LUT_SIZE - 2)
+        f = idx - i
+        a = table[i, 3] * (1 - f) + table[i + 1, 3] * f
+        return np.where(np.asarray(values) >= self.threshold, a, 0.0)

@@ -1,0 +1,291 @@
+"""Boundary cell projection into the near/far buffers Zn, Zf (section 2.2).
+
+Parallel projection uses one generic template M for every cell (all cells have
+the same footprint) and finds cell positions incrementally with additions only
+(eq. 3-6).  Three levels of accuracy:
+
+* ``low``: the template is the footprint's bounding box, near/far = centre depth -/+ d,
+  d the depth of the cell's farthest vertex from its centre plane;
+* ``middle``: as low, but only pixels the projected cell really covers;
+* ``high``: the exact near and far depth of the cell along each covered pixel's ray
+  (the scan-converted front and back faces).
+
+The template is evaluated at each pixel's true offset from the projected cell
+centre, so a centre falling between pixels needs no rounding and the bounds stay
+conservative (the paper takes the extreme of the 2-4 surrounding template pixels
+for the same purpose).  Perspective projection bounds each cell by the box of
+its 8 projected vertices, reusing the 4 it shares with the previous cell of the
+run.  Every bound is widened by a margin that covers floating-point drift.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from .camera import Camera
+from .encoding import Encoding
+
+LEVELS = {"low": 0, "middle": 1, "high": 2}
+
+
+@dataclass(frozen=True)
+class Template:
+    """The generic parallel template M of one view: footprint and depth extent of a cell.
+
+    ``hx, hy`` half-extents (pixels) of the bounding box, ``d`` the depth half-extent;
+    ``a, b, w, h`` describe the cell box for the exact (middle/high) tests.
+    """
+
+    hx: float
+    hy: float
+    d: float
+    a: np.ndarray
+    b: np.ndarray
+    w: np.ndarray
+    h: np.ndarray
+
+    def footprint(self) -> np.ndarray:
+        """Template pixel mask at integer offsets, for a cell centred on a pixel (for display)."""
+        rx, ry = int(np.floor(self.hx)), int(np.floor(self.hy))
+        ys, xs = np.mgrid[-ry : ry + 1, -rx : rx + 1]
+        return np.ones(xs.shape, bool) if xs.size else np.zeros((0, 0), bool)
+
+
+def parallel_setup(camera: Camera, enc: Encoding) -> tuple[Template, np.ndarray]:
+    """Template M and the incremental vectors: rows P0, dX, dY, dZ in (px, py, z)."""
+    s = camera.pixel_size
+    half = camera.image / 2.0 - 0.5
+    cs = np.asarray(enc.cell_size, np.float64)
+    lin = camera.lin
+    centre0 = cs / 2.0
+    e0 = lin @ centre0 + camera.off
+    p0 = np.array([e0[0] / s + half, e0[1] / s + half, e0[2]])
+    incs = [np.array([lin[0, a] * cs[a] / s, lin[1, a] * cs[a] / s, lin[2, a] * cs[a]])
+            for a in range(3)]
+    h = cs / 2.0 + enc.margin
+    hx = float(sum(abs(lin[0, a]) * h[a] for a in range(3)) / s)
+    hy = float(sum(abs(lin[1, a]) * h[a] for a in range(3)) / s)
+    d = float(sum(abs(lin[2, a]) * h[a] for a in range(3)))
+    inv = camera.inv
+    tmpl = Template(hx, hy, d, inv[:, 0] * s, inv[:, 1] * s, inv[:, 2].copy(), h)
+    return tmpl, np.stack([p0, *incs])
+
+
+def drift_margin(camera: Camera, enc: Encoding, vecs: np.ndarray, dtype) -> float:
+    """Bound on the rounding drift of the incremental positions (pixels or depth units)."""
+    gz, gy, gx = enc.grid_shape
+    cmax = float(np.abs(vecs[0]).max() + gx * np.abs(vecs[1]).max()
+                 + gy * np.abs(vecs[2]).max() + gz * np.abs(vecs[3]).max()) + camera.image
+    ops = 2 * (gx + gy + gz) + 8
+    return 4.0 * ops * float(np.finfo(dtype).eps) * cmax + 1e-9
+
+
+@nb.njit(cache=True, nogil=True)
+def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn, zf,
+                      run_pixels):
+    n = zn.shape[0]
+    hxm = hx + margin
+    hym = hy + margin
+    dm = d + margin
+    c = 0
+    for r in range(run_len.shape[0]):
+        written = 0
+        for _ in range(run_len[r]):
+            fx = pos[c, 0]
+            fy = pos[c, 1]
+            z = pos[c, 2]
+            c += 1
+            x0 = max(int(np.ceil(fx - hxm)), 0)
+            x1 = min(int(np.floor(fx + hxm)), n - 1)
+            y0 = max(int(np.ceil(fy - hym)), 0)
+            y1 = min(int(np.floor(fy + hym)), n - 1)
+            for py in range(y0, y1 + 1):
+                ry = py - fy
+                for px in range(x0, x1 + 1):
+                    near = z - dm
+                    far = z + dm
+                    if level > 0:  # exact coverage (and, for high, exact depth) of the box
+                        rx = px - fx
+                        lo = -1e300
+                        hi = 1e300
+                        for a in range(3):
+                            pa = ta[a] * rx + tb[a] * ry
+                            ha = th[a] + margin
+                            if abs(tw[a]) > 1e-12:
+                                u0 = (-ha - pa) / tw[a]
+                                u1 = (ha - pa) / tw[a]
+                                if u0 > u1:
+                                    u0, u1 = u1, u0
+                                lo = max(lo, u0)
+                                hi = min(hi, u1)
+                            elif abs(pa) > ha:
+                                lo = 1.0
+                                hi = -1.0
+                        if lo > hi + margin:
+                            continue
+                        if level == 2:
+                            near = z + lo - margin
+                            far = z + hi + margin
+                    if near < zn[py, px]:
+                        zn[py, px] = near
+                    if far > zf[py, px]:
+                        zf[py, px] = far
+                    written += 1
+        run_pixels[r] = written
+
+
+@nb.njit(cache=True, nogil=True)
+def _project_perspective(run_x, run_len, run_j, run_k, lin, off, cs, margin, pix, z_near,
+                         zn, zf, run_pixels):
+    n = zn.shape[0]
+    half = n / 2.0 - 0.5
+    face = np.empty((2, 4, 3))  # eye coords of the x-faces [previous, next] of a cell
+    for r in range(run_x.shape[0]):
+        y0c = run_j[r] * cs[1] - margin
+        y1c = (run_j[r] + 1) * cs[1] + margin
+        z0c = run_k[r] * cs[2] - margin
+        z1c = (run_k[r] + 1) * cs[2] + margin
+        written = 0
+        for c in range(run_len[r] + 1):
+            # cells of a run share x-faces; the margin widens only the run's two ends
+            xv = (run_x[r] + c) * cs[0]
+            if c == 0:
+                xv -= margin
+            elif c == run_len[r]:
+                xv += margin
+            if c > 0:  # reuse the 4 vertices shared with the previous cell
+                for v in range(4):
+                    for q in range(3):
+                        face[0, v, q] = face[1, v, q]
+            v = 0
+            for yy in (y0c, y1c):
+                for zz in (z0c, z1c):
+                    for q in range(3):
+                        face[1, v, q] = lin[q, 0] * xv + lin[q, 1] * yy + lin[q, 2] * zz + off[q]
+                    v += 1
+            if c == 0:
+                continue
+            zmin = 1e300
+            zmax = -1e300
+            pxmin = 1e300
+            pxmax = -1e300
+            pymin = 1e300
+            pymax = -1e300
+            for f in range(2):
+                for v in range(4):
+                    ez = face[f, v, 2]
+                    zmin = min(zmin, ez)
+                    zmax = max(zmax, ez)
+                    if ez > z_near:
+                        px = face[f, v, 0] / ez / pix + half
+                        py = face[f, v, 1] / ez / pix + half
+                        pxmin = min(pxmin, px)
+                        pxmax = max(pxmax, px)
+                        pymin = min(pymin, py)
+                        pymax = max(pymax, py)
+            if zmax <= z_near:
+                continue  # behind the eye
+            if zmin <= z_near:  # straddles the near plane: may cover any pixel
+                near = z_near
+                x0, x1, y0, y1 = 0, n - 1, 0, n - 1
+            else:
+                near = zmin - margin
+                x0 = max(int(np.ceil(pxmin - margin)), 0)
+                x1 = min(int(np.floor(pxmax + margin)), n - 1)
+                y0 = max(int(np.ceil(pymin - margin)), 0)
+                y1 = min(int(np.floor(pymax + margin)), n - 1)
+            far = zmax + margin
+            for py in range(y0, y1 + 1):
+                for px in range(x0, x1 + 1):
+                    if near < zn[py, px]:
+                        zn[py, px] = near
+                    if far > zf[py, px]:
+                        zf[py, px] = far
+                    written += 1
+        run_pixels[r] = written
+
+
+def empty_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Zn = +inf, Zf = -inf: no boundary cell behind any pixel yet."""
+    return np.full((n, n), np.inf), np.full((n, n), -np.inf)
+
+
+def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float64,
+            runs: slice | np.ndarray | None = None, buffers=None):
+    """Project the encoding's runs (all, or a subset ``runs``) into Zn, Zf.
+
+    Returns (zn, zf, run_pixels) where run_pixels counts the buffer pixels each run wrote.
+    """
+    if template not in LEVELS:
+        raise ValueError(f"template must be one of {sorted(LEVELS)}, got {template!r}")
+    sel = slice(None) if runs is None else runs
+    rx, rl, rj, rk = (np.ascontiguousarray(a[sel]) for a in
+                      (enc.run_x, enc.run_len, enc.run_j, enc.run_k))
+    zn, zf = empty_buffers(camera.image) if buffers is None else buffers
+    run_pixels = np.zeros(rx.size, np.int64)
+    if camera.kind == "parallel":
+        tmpl, vecs = parallel_setup(camera, enc)
+        margin = drift_margin(camera, enc, vecs, dtype)
+        pos = np.empty((int(rl.sum()), 3), dtype)
+        _incremental_positions(rx, rl, rj, rk, vecs.astype(dtype), pos)
+        _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b,
+                          tmpl.w, tmpl.h, margin, zn, zf, run_pixels)
+    else:
+        margin = 1e-9 * (1.0 + float(np.abs(camera.off).max()) + max(enc.grid_shape))
+        _project_perspective(rx, rl, rj, rk, camera.lin, camera.off,
+                             np.asarray(enc.cell_size, np.float64), enc.margin + margin,
+                             camera.pixel_size, camera.z_near, zn, zf, run_pixels)
+    return zn, zf, run_pixels
+
+
+def direct_positions(camera: Camera, enc: Encoding) -> np.ndarray:
+    """(px, py, z) of every encoded cell centre by direct matrix projection (for drift tests)."""
+    i, j, k = enc.cell_index()
+    cs = np.asarray(enc.cell_size)
+    q = (np.stack([i, j, k], axis=1) + 0.5) * cs
+    e = camera.to_eye(q)
+    half = camera.image / 2.0 - 0.5
+    return np.stack([e[:, 0] / camera.pixel_size + half, e[:, 1] / camera.pixel_size + half,
+                     e[:, 2]], axis=1)
+
+
+@nb.njit(cache=True)
+def _incremental_positions(run_x, run_len, run_j, run_k, vecs, out):
+    p0, dxv, dyv, dzv = vecs[0], vecs[1], vecs[2], vecs[3]
+    slice_pos = p0.copy()
+    line_pos = p0.copy()
+    pos = p0.copy()
+    cur_j = 0
+    cur_k = 0
+    c = 0
+    for r in range(run_x.shape[0]):
+        j = run_j[r]
+        k = run_k[r]
+        if k != cur_k:
+            for q in range(3):
+                slice_pos[q] = slice_pos[q] + (k - cur_k) * dzv[q]
+                line_pos[q] = slice_pos[q] + j * dyv[q]
+            cur_k = k
+            cur_j = j
+        elif j != cur_j:
+            for q in range(3):
+                line_pos[q] = line_pos[q] + (j - cur_j) * dyv[q]
+            cur_j = j
+        for q in range(3):
+            pos[q] = line_pos[q] + run_x[r] * dxv[q]
+        for _ in range(run_len[r]):
+            for q in range(3):
+                out[c, q] = pos[q]
+                pos[q] = pos[q] + dxv[q]
+            c += 1
+
+
+def incremental_positions(camera: Camera, enc: Encoding, dtype=np.float64) -> np.ndarray:
+    """(px, py, z) of every encoded cell centre by the additions of eq. 3-6, in ``dtype``."""
+    _, vecs = parallel_setup(camera, enc)
+    out = np.empty((enc.n_cells, 3), dtype)
+    _incremental_positions(enc.run_x, enc.run_len, enc.run_j, enc.run_k, vecs.astype(dtype), out)
+    return out

@@ -1,0 +1,278 @@
+"""One frame of presence-accelerated ray casting, end to end (sections 2.1-2.4).
+
+``render(volume, settings)`` encodes the boundary cells (cached), projects them
+into Zn/Zf, casts rays only where a boundary cell lies behind the pixel, and
+optionally records the trace.  ``reference=True`` gives the brute-force image
+with the same sampling.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from . import adaptive as ad
+from .camera import Camera, make_camera, rotation
+from .classify import TransferFunction
+from .encoding import ENCODINGS, Encoding
+from .projection import project
+from .trace import FORMAT_VERSION, Trace
+from .traversal import cast_rays, gradient_volume
+from .volume import Volume
+
+PHONG = (0.15, 0.7, 0.35, 20.0)  # ambient, diffuse, specular, shininess
+LIGHT_EYE = (-0.35, -0.45, -1.0)  # towards the light, eye space (upper left, in front)
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Everything that shapes a frame.  Defaults are the paper's (section 4)."""
+
+    image: int = 256
+    view: str = "parallel"
+    rotate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    threshold: float | None = None  # None: the transfer function's
+    encode_threshold: float | None = None  # t0 of the encoding (interactive classification)
+    macrocell: int = 2
+    template: str = "low"
+    adaptive: bool = False
+    tile: int = 3
+    color_diff: float = 25.0
+    ert: float = 0.95
+    step: float = 1.0  # sample spacing along the viewing axis, in voxels
+    shading: bool = True
+    fov_deg: float = 30.0
+    eye_distance: float = 1.6
+    eye: tuple[float, float, float] | None = None
+    lod_margin: float = 0.0
+    proj_dtype: str = "float64"
+
+    def validate(self) -> None:
+        if self.macrocell < 1:
+            raise ValueError(f"--macrocell must be >= 1, got {self.macrocell}")
+        if not 0.0 < self.ert <= 1.0:
+            raise ValueError(f"early-termination opacity must lie in (0, 1], got {self.ert}")
+        if not self.step > 0:
+            raise ValueError(f"sample step must be positive, got {self.step}")
+        if self.proj_dtype not in ("float32", "float64"):
+            raise ValueError("proj_dtype must be 'float32' or 'float64'")
+
+
+@dataclass
+class Frame:
+    """A rendered frame: image (N, N, 3) float32 in [0, 1], buffers, timings, counts, trace."""
+
+    image: np.ndarray
+    zn: np.ndarray | None
+    zf: np.ndarray | None
+    timings: dict
+    stats: dict
+    trace: Trace | None = None
+    encoding: Encoding | None = field(default=None, repr=False)
+
+
+_GRADIENTS: dict = {}
+
+
+def gradients(volume: Volume) -> np.ndarray:
+    """The volume's gradient, computed once and cached (only needed when shading)."""
+    hit = _GRADIENTS.get(id(volume.data))
+    if hit is None or hit[0] is not volume.data:
+        if len(_GRADIENTS) > 4:
+            _GRADIENTS.clear()
+        hit = (volume.data, gradient_volume(volume))
+        _GRADIENTS[id(volume.data)] = hit
+    return hit[1]
+
+
+def camera_for(volume: Volume, s: RenderSettings) -> Camera:
+    return make_camera(volume.dims, volume.spacing, s.view, s.rotate, s.image, s.fov_deg,
+                       s.eye_distance, s.eye, z_near=0.0 if s.view == "parallel" else 0.05)
+
+
+def _light_world(camera: Camera, rotate) -> np.ndarray:
+    lw = rotation(rotate).T @ np.asarray(LIGHT_EYE, np.float64)
+    return lw / np.linalg.norm(lw)
+
+
+def eye_in_object(volume: Volume, camera: Camera, threshold: float, reach: float) -> bool:
+    """Whether some voxel near the eye reaches the threshold (rays may start inside the object)."""
+    e = camera.eye_index()
+    lo = np.floor(e - reach - 1).astype(int)
+    hi = np.ceil(e + reach + 1).astype(int)
+    dims = np.asarray(volume.dims)
+    lo = np.clip(lo, 0, dims - 1)
+    hi = np.clip(hi, 0, dims - 1)
+    if np.any(e + reach + 1 < 0) or np.any(e - reach - 1 > dims - 1):
+        return False
+    block = volume.data[lo[2] : hi[2] + 1, lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
+    return bool(block.size and block.max() >= threshold)
+
+
+class RayCaster:
+    """Casts rays for lists of pixels with one view, volume and classification."""
+
+    def __init__(self, volume: Volume, tf: TransferFunction, camera: Camera, s: RenderSettings):
+        self.n = camera.image
+        self.frame = camera.ray_frame()
+        self.vol = volume.data
+        self.shading = bool(s.shading)
+        self.grad = gradients(volume) if self.shading else np.zeros((1, 1, 1, 3), np.float32)
+        self.lut, self.v0, self.lscale = tf.lut()
+        self.thr = float(tf.threshold)
+        self.dz = float(s.step) * min(volume.spacing)
+        self.z_near = camera.z_near
+        self.ert = float(s.ert)
+        self.light = _light_world(camera, s.rotate)
+        self.phong = np.asarray(PHONG, np.float64)
+        self.spacing = np.asarray(volume.spacing, np.float64)
+
+    def cast(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None):
+        """(rgb (m, 3) float64, stats (m, 4) int64) for flat pixel indices."""
+        pixels = np.ascontiguousarray(pixels, np.int64)
+        rgb = np.zeros((pixels.size, 3))
+        stats = np.zeros((pixels.size, 4), np.int64)
+        bounded = zn is not None
+        dummy = np.zeros(1)
+        cast_rays(pixels, self.n, self.frame, zn.ravel() if bounded else dummy,
+                  zf.ravel() if bounded else dummy, bounded, self.vol, self.grad, self.shading,
+                  self.lut, self.v0, self.lscale, self.thr, self.dz, self.z_near, self.ert,
+                  self.light, self.phong, self.spacing, rgb, stats)
+        return rgb, stats
+
+
+def default_tf(volume: Volume, threshold: float) -> TransferFunction:
+    return TransferFunction.ramp(threshold, float(volume.data.max()))
+
+
+def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None = None,
+           reference: bool = False, trace: bool = False, low_lod: Volume | None = None,
+           camera: Camera | None = None) -> Frame:
+    """Render one frame; see the module docstring."""
+    s = settings
+    s.validate()
+    if tf is None:
+        if s.threshold is None:
+            raise ValueError("give a transfer function or a threshold")
+        tf = default_tf(volume, s.threshold)
+    elif s.threshold is not None and s.threshold != tf.threshold:
+        tf = tf.with_threshold(s.threshold)
+    t_enc = tf.threshold if s.encode_threshold is None else float(s.encode_threshold)
+    if t_enc > tf.threshold:
+        raise ValueError(f"the encoding threshold {t_enc} exceeds the rendering threshold "
+                         f"{tf.threshold}: an encoding serves only thresholds at or above its own")
+    camera = camera or camera_for(volume, s)
+    n = camera.image
+    timings: dict = {}
+    enc = None
+    t0 = time.perf_counter()
+    if reference:
+        zn = zf = None
+        timings["preprocess_s"] = 0.0
+        timings["projection_s"] = 0.0
+    else:
+        enc = ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
+        timings["preprocess_s"] = enc.build_s
+        t0 = time.perf_counter()
+        zn, zf, run_pixels = project(camera, enc, s.template, np.dtype(s.proj_dtype))
+        if camera.kind == "perspective":
+            reach = camera.z_near * float(np.abs(camera.ray_frame()[3:]).sum(0).max()) * 2 + 1
+            if eye_in_object(volume, camera, t_enc, reach):
+                zn[zf >= zn] = camera.z_near
+        timings["projection_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    caster = RayCaster(volume, tf, camera, s)
+    image = np.zeros((n * n, 3))
+    pstats = np.zeros((n * n, 4), np.int64)
+    pstats[:, 0] = -1
+    cast = np.zeros(n * n, bool)
+    tiles = None
+    if not s.adaptive:
+        pix = np.arange(n * n) if reference else np.flatnonzero((zf >= zn).ravel())
+        rgb, st = caster.cast(pix, zn, zf)
+        image[pix], pstats[pix], cast[pix] = rgb, st, st[:, 0] >= 0
+    else:
+        lx = ly = ad.lattice(n, s.tile)
+        first = ad.corner_pixels(n, lx, ly)
+        rgb, st = caster.cast(first, zn, zf)
+        image[first], pstats[first], cast[first] = rgb, st, True
+        refine = ad.refine_mask(image.reshape(n, n, 3)[np.ix_(ly, lx)], s.color_diff)
+        more = ad.refined_pixels(n, lx, ly, refine, cast)
+        rgb, st = caster.cast(more, zn, zf)
+        image[more], pstats[more], cast[more] = rgb, st, True
+        img2 = image.reshape(n, n, 3)
+        ad.bilinear_fill(img2, cast, lx, ly)
+        tiles = (lx, ly, refine) + ad.tile_counts(n, lx, ly, cast.reshape(n, n))
+    timings["traversal_s"] = time.perf_counter() - t1
+    timings["total_s"] = timings["projection_s"] + timings["traversal_s"]
+    img = np.clip(image.reshape(n, n, 3), 0.0, 1.0).astype(np.float32)
+    rays = int(np.count_nonzero(pstats[:, 0] >= 0)) if not s.adaptive else int(cast.sum())
+    stats = {
+        "rays": rays,
+        "samples": int(pstats[:, 1].sum()),
+        "shaded": int(pstats[:, 2].sum()),
+        "early": int(pstats[:, 3].sum()),
+        "viable_pixels": int(np.count_nonzero(zf >= zn)) if zn is not None else n * n,
+    }
+    if enc is not None:
+        stats.update(boundary_cells=enc.n_cells, boundary_cells_found=enc.boundary_cells_found,
+                     runs=enc.n_runs, volume_cells=enc.volume_cells,
+                     boundary_fraction=enc.boundary_cells_found / enc.volume_cells)
+    tr = None
+    if trace:
+        tr = _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles,
+                         run_pixels if enc is not None else None, reference)
+    return Frame(img, zn, zf, timings, stats, tr, enc)
+
+
+def _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles, run_pixels,
+                reference) -> Trace:
+    n = camera.image
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "volume": volume.name,
+        "dims": list(volume.dims),
+        "spacing": list(volume.spacing),
+        "image": n,
+        "view": camera.kind,
+        "reference": bool(reference),
+        "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(s).items()},
+        "threshold": tf.threshold,
+        "encode_threshold": t_enc,
+        "camera": {"lin": camera.lin.tolist(), "off": camera.off.tolist(),
+                   "pixel_size": camera.pixel_size, "z_near": camera.z_near,
+                   "frame": camera.ray_frame().tolist()},
+        "dz": float(s.step) * min(volume.spacing),
+    }
+    arrays = {
+        "pix_n0": pstats[:, 0].astype(np.int32),
+        "pix_samples": pstats[:, 1].astype(np.int32),
+        "pix_shaded": pstats[:, 2].astype(np.int32),
+        "pix_early": pstats[:, 3].astype(np.uint8),
+        "pix_cast": cast.astype(np.uint8),
+        "zn": (np.full(n * n, -np.inf) if zn is None else zn.ravel()).astype(np.float64),
+        "zf": (np.full(n * n, np.inf) if zf is None else zf.ravel()).astype(np.float64),
+    }
+    empty = np.zeros(0, np.int32)
+    if enc is not None:
+        meta["encoding"] = {"grid_shape": list(enc.grid_shape), "cell_size": list(enc.cell_size),
+                            "margin": enc.margin, "source": enc.source,
+                            "macrocell": enc.macrocell, "boundary_cells": enc.n_cells,
+                            "boundary_cells_found": enc.boundary_cells_found,
+                            "memory_bytes": enc.memory_bytes()}
+        arrays.update(run_x=enc.run_x, run_len=enc.run_len, run_j=enc.run_j, run_k=enc.run_k,
+                      run_pixels=run_pixels.astype(np.int32), table_t=enc.table_t)
+    else:
+        arrays.update(run_x=empty, run_len=empty, run_j=empty, run_k=empty, run_pixels=empty,
+                      table_t=np.zeros((0, 0), np.int32))
+    if tiles is not None:
+        lx, ly, refine, rays, filled = tiles
+        arrays.update(lattice_x=lx.astype(np.int32), lattice_y=ly.astype(np.int32),
+                      tile_refined=refine.astype(np.uint8), tile_rays=rays, tile_filled=filled)
+    return Trace(meta, arrays)
+
+
+def with_settings(s: RenderSettings, **kw) -> RenderSettings:
+    return replace(s, **kw)

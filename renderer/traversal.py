@@ -1,0 +1,218 @@
+"""Ray traversal (section 2.3): resample, shade and composite between Zn and Zf.
+
+One kernel serves both the presence-accelerated caster and the brute-force
+reference: samples lie on the global lattice ``z = n * dz`` (eye-space depth), the
+reference takes every lattice sample inside the volume, the accelerated caster
+only those inside [Zn, Zf].  Samples below the opacity threshold are transparent
+and contribute exactly nothing, so when every visible sample lies in [Zn, Zf]
+the two images are equal.
+
+Per sample: trilinear resampling of the scalar, classification by the transfer
+function's table, and, for visible samples only, the trilinearly interpolated
+central-difference gradient and Phong shading with one light; front-to-back
+compositing with early ray termination.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .volume import Volume
+
+
+def gradient_volume(volume: Volume) -> np.ndarray:
+    """Central-difference gradient in world units at every voxel, (Z, Y, X, 3) float32 (x, y, z).
+
+    One-sided differences on the faces.  Computed once per volume and cached by the caller.
+    """
+    d = volume.data
+    g = np.empty(d.shape + (3,), np.float32)
+    for comp, axis in ((0, 2), (1, 1), (2, 0)):
+        g[..., comp] = np.gradient(d, volume.spacing[comp], axis=axis)
+    return g
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _slab1(o, d, hi, tin, tout):
+    """Clip [tin, tout] to the slab 0 <= o + z d <= hi of one axis."""
+    if abs(d) < 1e-300:
+        if o < 0.0 or o > hi:
+            return 1.0, -1.0
+        return tin, tout
+    t0 = (0.0 - o) / d
+    t1 = (hi - o) / d
+    if t0 > t1:
+        t0, t1 = t1, t0
+    return max(tin, t0), min(tout, t1)
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _tri(a, iz, iy, ix, q, fx, fy, fz):
+    """Trilinear interpolation of component q of a (Z, Y, X, C) array."""
+    a00 = a[iz, iy, ix, q] + fx * (a[iz, iy, ix + 1, q] - a[iz, iy, ix, q])
+    a01 = a[iz, iy + 1, ix, q] + fx * (a[iz, iy + 1, ix + 1, q] - a[iz, iy + 1, ix, q])
+    a10 = a[iz + 1, iy, ix, q] + fx * (a[iz + 1, iy, ix + 1, q] - a[iz + 1, iy, ix, q])
+    a11 = a[iz + 1, iy + 1, ix, q] + fx * (a[iz + 1, iy + 1, ix + 1, q] - a[iz + 1, iy + 1, ix, q])
+    b0 = a00 + fy * (a01 - a00)
+    b1 = a10 + fy * (a11 - a10)
+    return b0 + fz * (b1 - b0)
+
+
+@nb.njit(cache=True, nogil=True)
+def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, z_near, ert,
+         light, phong, spacing, rgb_out, stats_out):
+    """Cast one ray; writes rgb_out[0:3] and stats_out = (n0, samples, shaded, early)."""
+    nz, ny, nx = vol.shape
+    hx_, hy_, hz_ = nx - 1.0, ny - 1.0, nz - 1.0
+    ox = frame[0, 0] + px * frame[1, 0] + py * frame[2, 0]
+    oy = frame[0, 1] + px * frame[1, 1] + py * frame[2, 1]
+    oz = frame[0, 2] + px * frame[1, 2] + py * frame[2, 2]
+    dx = frame[3, 0] + px * frame[4, 0] + py * frame[5, 0]
+    dy = frame[3, 1] + px * frame[4, 1] + py * frame[5, 1]
+    dzr = frame[3, 2] + px * frame[4, 2] + py * frame[5, 2]
+    tin, tout = _slab1(ox, dx, hx_, -1e300, 1e300)
+    tin, tout = _slab1(oy, dy, hy_, tin, tout)
+    tin, tout = _slab1(oz, dzr, hz_, tin, tout)
+    tin = max(tin, z_near, zlo)
+    tout = min(tout, zhi)
+    rgb_out[0] = 0.0
+    rgb_out[1] = 0.0
+    rgb_out[2] = 0.0
+    stats_out[0] = -1
+    stats_out[1] = 0
+    stats_out[2] = 0
+    stats_out[3] = 0
+    if not tin <= tout:
+        return
+    n0 = int(np.ceil(tin / dz))
+    n1 = int(np.floor(tout / dz))
+    if n1 < n0:
+        return
+    # world-space ray direction: view vector, half vector and opacity correction
+    dwx = dx * spacing[0]
+    dwy = dy * spacing[1]
+    dwz = dzr * spacing[2]
+    dlen = np.sqrt(dwx * dwx + dwy * dwy + dwz * dwz)
+    hx = light[0] - dwx / dlen
+    hy = light[1] - dwy / dlen
+    hz = light[2] - dwz / dlen
+    hn = np.sqrt(hx * hx + hy * hy + hz * hz)
+    if hn > 0:
+        hx /= hn
+        hy /= hn
+        hz /= hn
+    expo = dz * dlen / min(spacing[0], min(spacing[1], spacing[2]))
+    correct = abs(expo - 1.0) > 1e-12
+    ka, kd, ks, shin = phong[0], phong[1], phong[2], phong[3]
+    lmax = lut.shape[0] - 1
+    cr = 0.0
+    cg = 0.0
+    cb = 0.0
+    acc = 0.0
+    taken = 0
+    shaded = 0
+    early = 0
+    for n in range(n0, n1 + 1):
+        z = n * dz
+        x = min(max(ox + z * dx, 0.0), hx_)
+        y = min(max(oy + z * dy, 0.0), hy_)
+        w = min(max(oz + z * dzr, 0.0), hz_)
+        ix = min(int(x), nx - 2)
+        iy = min(int(y), ny - 2)
+        iz = min(int(w), nz - 2)
+        fx = x - ix
+        fy = y - iy
+        fz = w - iz
+        taken += 1
+        c000 = vol[iz, iy, ix]
+        c001 = vol[iz, iy, ix + 1]
+        c010 = vol[iz, iy + 1, ix]
+        c011 = vol[iz, iy + 1, ix + 1]
+        c100 = vol[iz + 1, iy, ix]
+        c101 = vol[iz + 1, iy, ix + 1]
+        c110 = vol[iz + 1, iy + 1, ix]
+        c111 = vol[iz + 1, iy + 1, ix + 1]
+        a00 = c000 + fx * (c001 - c000)
+        a01 = c010 + fx * (c011 - c010)
+        a10 = c100 + fx * (c101 - c100)
+        a11 = c110 + fx * (c111 - c110)
+        b0 = a00 + fy * (a01 - a00)
+        b1 = a10 + fy * (a11 - a10)
+        v = b0 + fz * (b1 - b0)
+        if v < thr:
+            continue
+        # rounding must not lift a cell whose voxels all lie below the threshold
+        vmax = max(max(max(c000, c001), max(c010, c011)), max(max(c100, c101), max(c110, c111)))
+        if vmax < thr:
+            continue
+        li = (v - v0) * lscale
+        if li > lmax:
+            li = lmax
+        i0 = min(int(li), lmax - 1)
+        f = li - i0
+        alpha = lut[i0, 3] + f * (lut[i0 + 1, 3] - lut[i0, 3])
+        r = lut[i0, 0] + f * (lut[i0 + 1, 0] - lut[i0, 0])
+        g = lut[i0, 1] + f * (lut[i0 + 1, 1] - lut[i0, 1])
+        b = lut[i0, 2] + f * (lut[i0 + 1, 2] - lut[i0, 2])
+        if correct:
+            alpha = 1.0 - (1.0 - alpha) ** expo
+        shaded += 1
+        if shading:
+            gx = _tri(grad, iz, iy, ix, 0, fx, fy, fz)
+            gy = _tri(grad, iz, iy, ix, 1, fx, fy, fz)
+            gz = _tri(grad, iz, iy, ix, 2, fx, fy, fz)
+            gl = np.sqrt(gx * gx + gy * gy + gz * gz)
+            if gl > 1e-12:
+                ndl = abs(gx * light[0] + gy * light[1] + gz * light[2]) / gl
+                ndh = abs(gx * hx + gy * hy + gz * hz) / gl
+                diff = ka + kd * ndl
+                spec = ks * ndh**shin
+            else:
+                diff = ka + kd
+                spec = 0.0
+            r = r * diff + spec
+            g = g * diff + spec
+            b = b * diff + spec
+        wgt = (1.0 - acc) * alpha
+        cr += wgt * r
+        cg += wgt * g
+        cb += wgt * b
+        acc += wgt
+        if acc >= ert:
+            early = 1
+            break
+    rgb_out[0] = cr
+    rgb_out[1] = cg
+    rgb_out[2] = cb
+    stats_out[0] = n0
+    stats_out[1] = taken
+    stats_out[2] = shaded
+    stats_out[3] = early
+
+
+@nb.njit(cache=True, nogil=True)
+def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0, lscale, thr,
+              dz, z_near, ert, light, phong, spacing, rgb, stats):
+    """Cast the rays of flat pixel indices ``pixels``; results at the same positions of
+    ``rgb`` (m, 3) and ``stats`` (m, 4).  ``bounded``: use [Zn, Zf], else the whole volume."""
+    for m in range(pixels.shape[0]):
+        p = pixels[m]
+        py = p // n_image
+        px = p - py * n_image
+        if bounded:
+            zlo = zn[p]
+            zhi = zf[p]
+            if zhi < zlo:  # no boundary cell behind this pixel: no ray
+                for q in range(3):
+                    rgb[m, q] = 0.0
+                stats[m, 0] = -1
+                stats[m, 1] = 0
+                stats[m, 2] = 0
+                stats[m, 3] = 0
+                continue
+        else:
+            zlo = -1e300
+            zhi = 1e300
+        _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, z_near, ert,
+             light, phong, spacing, rgb[m], stats[m])

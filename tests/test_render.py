@@ -1,0 +1,138 @@
+"""Presence acceleration never changes the image: accelerated == brute force, same sampling."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from renderer.camera import make_camera
+from renderer.classify import TransferFunction
+from renderer.encoding import encode
+from renderer.render import RenderSettings, camera_for, render
+from renderer.verify import presence_violations
+from renderer.volume import Volume, VolumeError
+
+
+def blob_volume(shape, seed=0, smooth=True):
+    rng = np.random.default_rng(seed)
+    data = rng.random(shape).astype(np.float32) * 255
+    if smooth:
+        for ax in range(3):
+            data = (data + np.roll(data, 1, ax) + np.roll(data, -1, ax)) / 3
+    return Volume(data.astype(np.float32))
+
+
+def check_equal(vol, s, low_lod=None):
+    acc = render(vol, s)
+    ref = render(vol, s, reference=True)
+    assert np.abs(acc.image - ref.image).max() <= 1e-6
+    cam = camera_for(vol, s)
+    v = presence_violations(vol.data, s.threshold, cam, acc.zn, acc.zf, s.step * min(vol.spacing))
+    assert v["violations"] == 0, v
+    return acc, ref
+
+
+@st.composite
+def scenes(draw):
+    shape = tuple(draw(st.integers(2, 11)) for _ in range(3))
+    seed = draw(st.integers(0, 10_000))
+    vol = blob_volume(shape, seed, smooth=draw(st.booleans()))
+    lo, hi = float(vol.data.min()), float(vol.data.max())
+    thr = draw(st.floats(lo, hi)) if hi > lo else lo
+    view = draw(st.sampled_from(["parallel", "perspective"]))
+    rot = tuple(draw(st.sampled_from([0.0, 45.0, 90.0, draw(st.floats(-180, 180))]))
+                for _ in range(3))
+    eye = None
+    if view == "perspective" and draw(st.booleans()):  # eye inside the volume
+        eye = tuple(draw(st.floats(0, d - 1)) for d in (shape[2], shape[1], shape[0]))
+    s = RenderSettings(image=draw(st.integers(4, 24)), view=view, rotate=rot, threshold=thr,
+                       macrocell=draw(st.integers(1, 3)),
+                       template=draw(st.sampled_from(["low", "middle", "high"])),
+                       ert=draw(st.sampled_from([0.95, 1.0])), eye=eye,
+                       step=draw(st.sampled_from([1.0, 0.5, 0.7])),
+                       shading=draw(st.booleans()))
+    return vol, s
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenes())
+def test_accelerated_equals_brute_force(scene):
+    vol, s = scene
+    check_equal(vol, s)
+
+
+@pytest.mark.parametrize("view", ["parallel", "perspective"])
+@pytest.mark.parametrize("template", ["low", "middle", "high"])
+def test_sphere_views(view, template):
+    z, y, x = np.mgrid[0:30, 0:34, 0:38]
+    d = np.sqrt((x - 19) ** 2 + (y - 17) ** 2 + (z - 15) ** 2)
+    vol = Volume((220 * np.exp(-((d / 10) ** 2))).astype(np.float32))
+    for rot in [(0, 0, 0), (45, 45, 0), (30, 20, 10), (90, 0, 0)]:
+        acc, ref = check_equal(vol, RenderSettings(image=48, view=view, rotate=rot,
+                                                   threshold=60.0, template=template))
+        assert acc.stats["samples"] < ref.stats["samples"] / 2
+        assert acc.image.max() > 0.2
+
+
+def test_interactive_classification_same_image():
+    vol = blob_volume((14, 12, 16), 3)
+    t0, t1 = 100.0, 140.0
+    tf = TransferFunction.ramp(t1, 255.0)
+    for view in ["parallel", "perspective"]:
+        a = render(vol, RenderSettings(image=32, view=view, rotate=(20, 30, 0),
+                                       encode_threshold=t0), tf=tf)
+        b = render(vol, RenderSettings(image=32, view=view, rotate=(20, 30, 0)), tf=tf)
+        assert np.array_equal(a.image, b.image)
+        assert a.stats["boundary_cells"] > b.stats["boundary_cells"]
+    with pytest.raises(ValueError, match="encoding threshold"):
+        render(vol, RenderSettings(encode_threshold=200.0), tf=tf)
+
+
+def test_empty_volume_casts_no_rays():
+    vol = Volume(np.zeros((6, 7, 8), np.float32))
+    f = render(vol, RenderSettings(image=16, threshold=10.0))
+    assert f.stats["rays"] == 0 and f.stats["boundary_cells"] == 0
+    assert f.image.max() == 0
+
+
+def test_fully_opaque_volume():
+    vol = Volume(np.full((6, 7, 8), 200.0, np.float32))
+    for view in ["parallel", "perspective"]:
+        acc, ref = check_equal(vol, RenderSettings(image=20, view=view, rotate=(10, 20, 30),
+                                                   threshold=10.0))
+        assert acc.image.max() > 0.1
+    enc = encode(vol, 10.0, macrocell=1)
+    assert enc.n_cells > 0  # the volume's faces bound a fully opaque object
+
+
+def test_one_voxel_thick_and_tiny_volumes():
+    data = np.zeros((9, 10, 11), np.float32)
+    data[4, :, :] = 255.0  # a one-voxel-thick slab
+    data[:, 5, 3] = 255.0  # and a one-voxel-thin rod
+    for rot in [(0, 0, 0), (90, 0, 0), (0, 90, 0), (33, 12, 5)]:
+        for m in (1, 2):
+            check_equal(Volume(data), RenderSettings(image=24, rotate=rot, threshold=128.0,
+                                                     macrocell=m))
+    two = Volume(np.array([[[0, 255], [0, 0]], [[0, 0], [0, 0]]], np.float32))
+    for view in ["parallel", "perspective"]:
+        check_equal(two, RenderSettings(image=12, view=view, threshold=50.0, macrocell=1))
+
+
+def test_nan_is_a_clear_error():
+    data = np.ones((4, 4, 4), np.float32)
+    data[1, 2, 3] = np.nan
+    with pytest.raises(VolumeError, match="NaN"):
+        Volume(data)
+
+
+def test_anisotropic_spacing_and_eye_inside():
+    vol = blob_volume((10, 14, 12), 7)
+    vol = Volume(vol.data, spacing=(1.0, 1.0, 2.5))
+    check_equal(vol, RenderSettings(image=24, rotate=(40, 10, 0), threshold=128.0))
+    check_equal(vol, RenderSettings(image=24, view="perspective", threshold=128.0,
+                                    eye=(6.0, 7.0, 5.0)))
+
+
+def test_camera_rejects_bad_view():
+    with pytest.raises(ValueError, match="parallel"):
+        make_camera((4, 4, 4), view="fisheye")
