@@ -59,6 +59,18 @@ def _tri(a, iz, iy, ix, q, fx, fy, fz):
     return b0 + fz * (b1 - b0)
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _ipow(x, k):
+    """x**k for a non-negative integer k by squaring (the specular exponent)."""
+    r = 1.0
+    while k > 0:
+        if k & 1:
+            r *= x
+        x *= x
+        k >>= 1
+    return r
+
+
 @nb.njit(cache=True, nogil=True)
 def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, z_near, ert,
          light, phong, spacing, rgb_out, stats_out):
@@ -105,6 +117,8 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
     expo = dz * dlen / min(spacing[0], min(spacing[1], spacing[2]))
     correct = abs(expo - 1.0) > 1e-12
     ka, kd, ks, shin = phong[0], phong[1], phong[2], phong[3]
+    ishin = int(shin)
+    int_shin = ishin == shin and ishin >= 0
     lmax = lut.shape[0] - 1
     cr = 0.0
     cg = 0.0
@@ -167,7 +181,7 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
                 ndl = abs(gx * light[0] + gy * light[1] + gz * light[2]) / gl
                 ndh = abs(gx * hx + gy * hy + gz * hz) / gl
                 diff = ka + kd * ndl
-                spec = ks * ndh**shin
+                spec = ks * (_ipow(ndh, ishin) if int_shin else ndh**shin)
             else:
                 diff = ka + kd
                 spec = 0.0

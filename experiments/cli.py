@@ -1,0 +1,209 @@
+"""The ``presence-sim`` command line: render, bench, simulate, reproduce."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from renderer.volume import VolumeError
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
+    return vals
+
+
+def add_volume_args(p: argparse.ArgumentParser) -> None:
+    """A data set name or a file, shared by render and simulate."""
+    p.add_argument("volume", nargs="?", help="data set name (see --list) or a volume file "
+                   "(.raw/.raw.gz with --dims/--dtype, .vtk, .nrrd/.nhdr, .nii/.nii.gz)")
+    p.add_argument("--list", action="store_true", help="list the named data sets and exit")
+    p.add_argument("--native", action="store_true",
+                   help="use a data set at its native size, not resampled to the paper's")
+    p.add_argument("--dims", nargs=3, type=int, metavar=("X", "Y", "Z"), help="raw file size")
+    p.add_argument("--dtype", choices=["uint8", "uint16", "int16", "float32"],
+                   help="raw file voxel type")
+    p.add_argument("--byteorder", choices=["little", "big"], default="little")
+    p.add_argument("--spacing", type=_triple, help="voxel spacing sx,sy,sz")
+    p.add_argument("--lod", help="low-LOD volume (data set name or file) for boundary "
+                   "estimation; rays still sample the full volume")
+
+
+def add_render_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threshold", type=float, help="opacity threshold (default: the data "
+                   "set's)")
+    p.add_argument("--encode-threshold", type=float,
+                   help="build the encoding at this lower threshold t0 (interactive "
+                   "classification: an encoding at t0 serves any threshold >= t0)")
+    p.add_argument("--view", choices=["parallel", "perspective"], default="parallel")
+    p.add_argument("--rotate", type=_triple, default=(0.0, 0.0, 0.0),
+                   help="rotation about X,Y,Z in degrees")
+    p.add_argument("--image", type=int, default=256, help="image size N (N x N pixels)")
+    p.add_argument("--macrocell", type=int, default=2, help="macrocell size m (1 = cells)")
+    p.add_argument("--template", choices=["low", "middle", "high"], default="low")
+    p.add_argument("--adaptive", action="store_true", help="adaptive image sampling")
+    p.add_argument("--tile", type=int, default=3, help="adaptive tile size w")
+    p.add_argument("--color-diff", type=float, default=25.0,
+                   help="adaptive refinement threshold, Euclidean RGB distance in 0-255")
+    p.add_argument("--ert", type=float, default=0.95, help="early ray termination opacity")
+    p.add_argument("--step", type=float, default=1.0, help="sample step in voxels")
+    p.add_argument("--no-shading", action="store_true", help="no gradient, no Phong shading")
+    p.add_argument("--fov", type=float, default=30.0, help="perspective field of view, degrees")
+    p.add_argument("--eye-distance", type=float, default=1.6,
+                   help="perspective eye distance in bounding-sphere radii")
+    p.add_argument("--eye", type=_triple, help="perspective eye position x,y,z in voxel "
+                   "indices (may lie inside the volume)")
+
+
+def volume_from_args(a, which: str | None = None):
+    from renderer import datasets
+    from renderer.io import load_volume
+
+    name = a.volume if which is None else which
+    if name is None:
+        raise VolumeError("name a data set (see `presence-sim render --list`) or a file")
+    if not Path(name).suffix and not Path(name).exists():
+        return datasets.load_dataset(name, native=a.native)
+    return load_volume(name, dims=a.dims, dtype=a.dtype, byteorder=a.byteorder,
+                       spacing=a.spacing)
+
+
+def settings_from_args(a, volume):
+    from renderer import datasets
+    from renderer.render import RenderSettings
+
+    thr = a.threshold
+    if thr is None:
+        thr = datasets.default_threshold(volume)
+    return RenderSettings(
+        image=a.image, view=a.view, rotate=tuple(a.rotate), threshold=float(thr),
+        encode_threshold=a.encode_threshold, macrocell=a.macrocell, template=a.template,
+        adaptive=a.adaptive, tile=a.tile, color_diff=a.color_diff, ert=a.ert, step=a.step,
+        shading=not a.no_shading, fov_deg=a.fov, eye_distance=a.eye_distance,
+        eye=None if a.eye is None else tuple(a.eye))
+
+
+def transfer_function_for(volume, settings):
+    from renderer import datasets
+
+    return datasets.transfer_function(volume, settings.threshold)
+
+
+def cmd_render(a) -> int:
+    from experiments.output import save_image
+    from renderer import datasets
+    from renderer.render import render
+
+    if a.list:
+        print(datasets.dataset_table())
+        return 0
+    vol = volume_from_args(a)
+    lod = volume_from_args(a, a.lod) if a.lod else None
+    s = settings_from_args(a, vol)
+    tf = transfer_function_for(vol, s)
+    frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod)
+              for _ in range(max(1, a.repeat))]
+    last = frames[-1]
+    med = {k: statistics.median(f.timings[k] for f in frames)
+           for k in ("projection_s", "traversal_s", "total_s")}
+    if a.out:
+        save_image(a.out, last.image)
+    if a.trace:
+        last.trace.save(a.trace)
+    report = {"volume": vol.name, "dims": list(vol.dims), "source": vol.source,
+              "reference": bool(a.reference), **med,
+              "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
+              "boundary_cells": last.stats.get("boundary_cells", 0),
+              "runs": last.stats.get("runs", 0), **last.stats}
+    if a.json:
+        print(json.dumps(report))
+    else:
+        kind = "brute force" if a.reference else "presence-accelerated"
+        print(f"{vol.name} {vol.dims[0]}x{vol.dims[1]}x{vol.dims[2]} ({kind}, {s.view}, "
+              f"threshold {s.threshold:g}): frame {med['total_s'] * 1e3:.1f} ms "
+              f"(projection {med['projection_s'] * 1e3:.1f}, traversal "
+              f"{med['traversal_s'] * 1e3:.1f}; median of {len(frames)}), "
+              f"{report['rays']} rays, {report['samples']} samples"
+              + (f", {report['boundary_cells']} boundary cells in {report['runs']} runs"
+                 if not a.reference else ""))
+        if a.out:
+            print(f"wrote {a.out}")
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from experiments.bench import run_bench
+
+    result = run_bench(dataset=a.dataset, image=a.image, repeat=a.repeat, native=a.native)
+    if a.json:
+        print(json.dumps(result))
+    else:
+        from experiments.bench import format_bench
+
+        print(format_bench(result))
+    return 0
+
+
+def cmd_reproduce(a) -> int:
+    from experiments.reproduce import run_reproduce
+
+    return run_reproduce(out=Path(a.out), quick=a.quick)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="presence-sim", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("render", help="render a volume to an image",
+                       description="Render one frame with presence-accelerated ray casting "
+                       "(or brute force with --reference).")
+    add_volume_args(r)
+    add_render_args(r)
+    r.add_argument("--out", help="output image, .png or .npy (float RGB, shape (N, N, 3))")
+    r.add_argument("--reference", action="store_true", help="brute-force ray casting")
+    r.add_argument("--trace", help="save the work trace to FILE.npz")
+    r.add_argument("--repeat", type=int, default=1, help="render K frames, report the median")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(func=cmd_render)
+
+    b = sub.add_parser("bench", help="speed of the renderer against brute force",
+                       description="Measure accelerated vs brute-force frames, preprocessing "
+                       "and encoding size on one core; prints ratios from one run.")
+    b.add_argument("--dataset", default="head")
+    b.add_argument("--native", action="store_true")
+    b.add_argument("--image", type=int, default=256)
+    b.add_argument("--repeat", type=int, default=7, help="repeats per measurement (median)")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench)
+
+    rp = sub.add_parser("reproduce", help="the main job: reproduce the paper's results",
+                        description="Render the paper's data sets and run the benchmark; "
+                        "results go to --out.")
+    rp.add_argument("--out", default="out")
+    rp.add_argument("--quick", action="store_true", help="smaller, faster run")
+    rp.set_defaults(func=cmd_reproduce)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (VolumeError, ValueError, OSError) as exc:
+        print(f"presence-sim: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    sys.exit(main())
