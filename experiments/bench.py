@@ -16,7 +16,7 @@ from renderer import datasets
 from renderer.encoding import encode
 from renderer.render import RenderSettings, render
 
-BENCH_VIEW = (90.0, 0.0, 0.0)  # the head seen from the front (Figure 4 is a parallel view)
+BENCH_VIEW = (-90.0, 180.0, 0.0)  # the head upright, seen from the front (as in Figure 4)
 
 
 def _median_time(fn, repeat: int) -> tuple[float, object]:

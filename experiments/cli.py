@@ -59,7 +59,7 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--step", type=float, default=1.0, help="sample step in voxels")
     p.add_argument("--no-shading", action="store_true", help="no gradient, no Phong shading")
     p.add_argument("--fov", type=float, default=30.0, help="perspective field of view, degrees")
-    p.add_argument("--eye-distance", type=float, default=1.6,
+    p.add_argument("--eye-distance", type=float, default=4.0,
                    help="perspective eye distance in bounding-sphere radii")
     p.add_argument("--eye", type=_triple, help="perspective eye position x,y,z in voxel "
                    "indices (may lie inside the volume)")

@@ -16,7 +16,7 @@ class FigureImage:
     dataset: str
     caption: str
     view: str = "parallel"
-    rotate: tuple[float, float, float] = (90.0, 0.0, 0.0)
+    rotate: tuple[float, float, float] = (-90.0, 180.0, 0.0)
     threshold: float | None = None  # None: the data set's default
     encode_threshold: float | None = None
     lod: str | None = None
@@ -24,9 +24,9 @@ class FigureImage:
 
 FIGURES = (
     FigureImage("fig3_brain_perspective", "brain", "Figure 3: MRI brain, perspective",
-                "perspective", (90.0, 0.0, 0.0)),
+                "perspective", (-90.0, 180.0, 0.0)),
     FigureImage("fig4_head_parallel", "head", "Figure 4: CT head, parallel", "parallel",
-                (90.0, 0.0, 0.0)),
+                (-90.0, 180.0, 0.0)),
     FigureImage("fig6a_hipip_t10", "hipip", "Figure 6a: HiPIP, threshold 10", threshold=10.0,
                 rotate=(30.0, 30.0, 0.0)),
     FigureImage("fig6b_hipip_t120", "hipip", "Figure 6b: HiPIP, threshold 120 (interactive, "

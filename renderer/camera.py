@@ -84,7 +84,7 @@ def make_camera(
     rotate: tuple[float, float, float] = (0.0, 0.0, 0.0),
     image: int = 256,
     fov_deg: float = 30.0,
-    eye_distance: float = 1.6,
+    eye_distance: float = 4.0,
     eye: tuple[float, float, float] | None = None,
     z_near: float = 0.05,
 ) -> Camera:

@@ -9,6 +9,7 @@ opacity is exactly 0, from t on it is at least ``ALPHA_FLOOR``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -75,6 +76,11 @@ class TransferFunction:
         return TransferFunction(float(threshold), pts, max(self.vmax + shift, threshold + 1e-3))
 
     def lut(self) -> tuple[np.ndarray, float, float]:
+        """The cached :attr:`table`."""
+        return self.table
+
+    @cached_property
+    def table(self) -> tuple[np.ndarray, float, float]:
         """RGBA table over [threshold, vmax]: (table (LUT_SIZE, 4) float32, v0, scale).
 
         Index = (v - v0) * scale, linearly interpolated; alpha >= ALPHA_FLOOR everywhere.

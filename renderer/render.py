@@ -44,7 +44,7 @@ class RenderSettings:
     step: float = 1.0  # sample spacing along the viewing axis, in voxels
     shading: bool = True
     fov_deg: float = 30.0
-    eye_distance: float = 1.6
+    eye_distance: float = 4.0
     eye: tuple[float, float, float] | None = None
     lod_margin: float = 0.0
     proj_dtype: str = "float64"
@@ -129,18 +129,16 @@ class RayCaster:
         self.phong = np.asarray(PHONG, np.float64)
         self.spacing = np.asarray(volume.spacing, np.float64)
 
-    def cast(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None):
-        """(rgb (m, 3) float64, stats (m, 4) int64) for flat pixel indices."""
+    def cast(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None,
+             rgb: np.ndarray, stats: np.ndarray) -> None:
+        """Cast the rays of flat pixel indices into rgb (N*N, 3) and stats (N*N, 4), in place."""
         pixels = np.ascontiguousarray(pixels, np.int64)
-        rgb = np.zeros((pixels.size, 3))
-        stats = np.zeros((pixels.size, 4), np.int64)
         bounded = zn is not None
         dummy = np.zeros(1)
         cast_rays(pixels, self.n, self.frame, zn.ravel() if bounded else dummy,
                   zf.ravel() if bounded else dummy, bounded, self.vol, self.grad, self.shading,
                   self.lut, self.v0, self.lscale, self.thr, self.dz, self.z_near, self.ert,
                   self.light, self.phong, self.spacing, rgb, stats)
-        return rgb, stats
 
 
 def default_tf(volume: Volume, threshold: float) -> TransferFunction:
@@ -191,24 +189,24 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     tiles = None
     if not s.adaptive:
         pix = np.arange(n * n) if reference else np.flatnonzero((zf >= zn).ravel())
-        rgb, st = caster.cast(pix, zn, zf)
-        image[pix], pstats[pix], cast[pix] = rgb, st, st[:, 0] >= 0
+        caster.cast(pix, zn, zf, image, pstats)
+        cast = pstats[:, 0] >= 0
     else:
         lx = ly = ad.lattice(n, s.tile)
         first = ad.corner_pixels(n, lx, ly)
-        rgb, st = caster.cast(first, zn, zf)
-        image[first], pstats[first], cast[first] = rgb, st, True
+        caster.cast(first, zn, zf, image, pstats)
+        cast[first] = True
         refine = ad.refine_mask(image.reshape(n, n, 3)[np.ix_(ly, lx)], s.color_diff)
         more = ad.refined_pixels(n, lx, ly, refine, cast)
-        rgb, st = caster.cast(more, zn, zf)
-        image[more], pstats[more], cast[more] = rgb, st, True
+        caster.cast(more, zn, zf, image, pstats)
+        cast[more] = True
         img2 = image.reshape(n, n, 3)
         ad.bilinear_fill(img2, cast, lx, ly)
         tiles = (lx, ly, refine) + ad.tile_counts(n, lx, ly, cast.reshape(n, n))
     timings["traversal_s"] = time.perf_counter() - t1
     timings["total_s"] = timings["projection_s"] + timings["traversal_s"]
     img = np.clip(image.reshape(n, n, 3), 0.0, 1.0).astype(np.float32)
-    rays = int(np.count_nonzero(pstats[:, 0] >= 0)) if not s.adaptive else int(cast.sum())
+    rays = int(np.count_nonzero(cast))
     stats = {
         "rays": rays,
         "samples": int(pstats[:, 1].sum()),

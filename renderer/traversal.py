@@ -208,8 +208,9 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
 @nb.njit(cache=True, nogil=True)
 def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0, lscale, thr,
               dz, z_near, ert, light, phong, spacing, rgb, stats):
-    """Cast the rays of flat pixel indices ``pixels``; results at the same positions of
-    ``rgb`` (m, 3) and ``stats`` (m, 4).  ``bounded``: use [Zn, Zf], else the whole volume."""
+    """Cast the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
+    ``stats[p]`` (N*N, 4) in place.  ``bounded``: sample [Zn, Zf], else the whole volume.
+    A pixel with no boundary cell behind it (Zf < Zn) casts no ray."""
     for m in range(pixels.shape[0]):
         p = pixels[m]
         py = p // n_image
@@ -217,16 +218,16 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
         if bounded:
             zlo = zn[p]
             zhi = zf[p]
-            if zhi < zlo:  # no boundary cell behind this pixel: no ray
+            if zhi < zlo:
                 for q in range(3):
-                    rgb[m, q] = 0.0
-                stats[m, 0] = -1
-                stats[m, 1] = 0
-                stats[m, 2] = 0
-                stats[m, 3] = 0
+                    rgb[p, q] = 0.0
+                stats[p, 0] = -1
+                stats[p, 1] = 0
+                stats[p, 2] = 0
+                stats[p, 3] = 0
                 continue
         else:
             zlo = -1e300
             zhi = 1e300
         _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, z_near, ert,
-             light, phong, spacing, rgb[m], stats[m])
+             light, phong, spacing, rgb[p], stats[p])
