@@ -67,6 +67,7 @@ class Trace:
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez_compressed(fh, _meta=np.array(json.dumps(self.meta)), **self.arrays)
+            os.chmod(tmp, 0o644)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
