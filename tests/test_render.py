@@ -136,3 +136,22 @@ def test_anisotropic_spacing_and_eye_inside():
 def test_camera_rejects_bad_view():
     with pytest.raises(ValueError, match="parallel"):
         make_camera((4, 4, 4), view="fisheye")
+
+
+def test_low_lod_boundaries_measured():
+    """A low-LOD encoding is exact when the coarse object is not thinner (paper, section 2.3)."""
+    z, y, x = np.mgrid[0:33, 0:33, 0:33]
+    d = np.sqrt((x - 16) ** 2 + (y - 16) ** 2 + (z - 16) ** 2)
+    full = Volume((255 * np.clip(12 - d, 0, 1)).astype(np.float32))
+    zl, yl, xl = np.mgrid[0:17, 0:17, 0:17]
+    dl = np.sqrt((xl - 8) ** 2 + (yl - 8) ** 2 + (zl - 8) ** 2) * 2
+    fat = Volume((255 * np.clip(14 - dl, 0, 1)).astype(np.float32))  # not thinner
+    thin = Volume((255 * np.clip(8 - dl, 0, 1)).astype(np.float32))  # thinner: misses samples
+    s = RenderSettings(image=40, rotate=(20, 30, 0), threshold=128.0, macrocell=1)
+    ref = render(full, s, reference=True)
+    ok = render(full, s, low_lod=fat)
+    assert ok.encoding.source == "low-lod"
+    assert np.abs(ok.image - ref.image).max() <= 1e-6
+    bad = render(full, s, low_lod=thin)
+    v = presence_violations(full.data, 128.0, camera_for(full, s), bad.zn, bad.zf, 1.0)
+    assert v["violations"] > 0 and np.abs(bad.image - ref.image).max() > 0.1
