@@ -1,0 +1,412 @@
+"""Machine descriptions as plain parameter objects.
+
+A machine is data, not a code path (in the manner of gem5's configuration objects): every
+field carries its unit in its name, and every number has a one-line source in
+``Machine.sources``, keyed by the field's dotted path (``"bus.clock_hz"``,
+``"op_cycles.sample"``). The simulator in ``sim/`` reads these objects and never asks which
+machine it is running.
+
+The per-operation cycle costs in ``Machine.op_cycles`` are the costs of the renderer's kernels
+on one CPU with every access hitting in the caches (L1/L2 hit latencies are already inside
+them); cache misses served by the bus are added by the timing engine. Their keys are fixed by
+``OP_KEYS`` below so that a typo is an error rather than a silently ignored cost.
+
+Example
+-------
+>>> from machine_models import POWER_CHALLENGE
+>>> slow_bus = POWER_CHALLENGE.with_(bus_clock_hz=POWER_CHALLENGE.bus.clock_hz / 2)
+>>> round(slow_bus.peak_bus_bytes_per_s / 1e9, 2)
+0.61
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+#: Keys of ``Machine.op_cycles``: one CPU's cost, in cycles, of one operation of a kernel of
+#: the 1999 renderer, all accesses hitting in L1/L2.
+OP_KEYS: dict[str, str] = {
+    "proj_cell_parallel": "one boundary cell, parallel template projection (eq. 3 vector add "
+    "+ template placement)",
+    "proj_pixel": "one template-pixel compare/update of Zn and Zf",
+    "proj_cell_perspective": "one boundary cell, perspective: 4 new vertex projections "
+    "(4x4 matrix, divides) + bounding box",
+    "proj_run": "per-run overhead (eq. 6)",
+    "proj_scanline": "per scanline of table T",
+    "combine_pixel": "min/max of one partial-buffer pixel into Zn/Zf",
+    "ray_setup": "per cast ray",
+    "sample": "one trilinear resample + classification (transparent sample)",
+    "sample_shaded": "extra for a non-transparent sample: gradient interpolation, Phong, "
+    "compositing",
+    "pixel_fill": "bilinear fill of one non-cast pixel (adaptive mode)",
+    "tile": "per adaptive tile, including the colour difference test",
+    "pixel_skip": "one non-viable pixel skipped",
+    "alarm_check": "read one shared-pixel alarm flag",
+}
+
+
+class MachineSpecError(ValueError):
+    """A machine description is inconsistent or incomplete."""
+
+
+class FrozenDict(dict):
+    """A ``dict`` that refuses mutation, hashes by content and pickles as a plain mapping."""
+
+    def _refuse(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError("machine parameters are read-only; use Machine.with_(...)")
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _refuse  # type: ignore[assignment]
+    __ior__ = _refuse  # type: ignore[assignment]
+
+    def __hash__(self) -> int:  # type: ignore[override]
+        return hash(tuple(sorted(self.items())))
+
+    def __reduce__(self) -> tuple:
+        return (FrozenDict, (dict(self),))
+
+
+def _require(cond: bool, msg: str) -> None:
+    if not cond:
+        raise MachineSpecError(msg)
+
+
+def _is_pos_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x > 0
+
+
+def _is_real(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+@dataclass(frozen=True)
+class CacheLevelSpec:
+    """One cache level of one CPU.
+
+    Parameters
+    ----------
+    size_bytes : capacity in bytes.
+    assoc : ways per set.
+    line_bytes : line size in bytes (a power of two).
+    hit_cycles : load-to-use latency of a hit in this level, CPU cycles.
+    write_back : True for a write-back cache (dirty victims cause write-backs).
+    """
+
+    size_bytes: int
+    assoc: int
+    line_bytes: int
+    hit_cycles: float
+    write_back: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("size_bytes", "assoc", "line_bytes"):
+            v = getattr(self, name)
+            _require(_is_pos_int(v), f"CacheLevelSpec.{name} must be a positive int, got {v!r}")
+        _require(
+            self.line_bytes & (self.line_bytes - 1) == 0,
+            f"CacheLevelSpec.line_bytes must be a power of two, got {self.line_bytes}",
+        )
+        _require(
+            self.size_bytes % (self.assoc * self.line_bytes) == 0,
+            f"CacheLevelSpec.size_bytes={self.size_bytes} is not a multiple of "
+            f"assoc*line_bytes={self.assoc * self.line_bytes}",
+        )
+        _require(
+            _is_real(self.hit_cycles) and self.hit_cycles >= 0,
+            f"CacheLevelSpec.hit_cycles must be a finite number >= 0, got {self.hit_cycles!r}",
+        )
+        _require(isinstance(self.write_back, bool), "CacheLevelSpec.write_back must be a bool")
+
+    @property
+    def n_sets(self) -> int:
+        """Number of sets."""
+        return self.size_bytes // (self.assoc * self.line_bytes)
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """A split-transaction shared bus with separate address and data buses.
+
+    Parameters
+    ----------
+    width_bytes : data-path width, bytes per bus cycle.
+    clock_hz : bus clock.
+    address_slot_bus_cycles : bus cycles one transaction holds the address bus.
+    data_slot_bus_cycles : bus cycles one line transfer holds the data bus.
+    max_outstanding_reads : reads in flight on the whole bus at once (request to data).
+    line_bytes : bytes moved per data slot (one coherence line).
+    """
+
+    width_bytes: int
+    clock_hz: float
+    address_slot_bus_cycles: float
+    data_slot_bus_cycles: float
+    max_outstanding_reads: int
+    line_bytes: int
+
+    def __post_init__(self) -> None:
+        _require(_is_pos_int(self.width_bytes), "BusSpec.width_bytes must be a positive int")
+        _require(_is_pos_int(self.line_bytes), "BusSpec.line_bytes must be a positive int")
+        _require(
+            _is_pos_int(self.max_outstanding_reads),
+            "BusSpec.max_outstanding_reads must be a positive int",
+        )
+        _require(
+            _is_real(self.clock_hz) and self.clock_hz > 0,
+            f"BusSpec.clock_hz must be finite and > 0, got {self.clock_hz!r}",
+        )
+        for name in ("address_slot_bus_cycles", "data_slot_bus_cycles"):
+            v = getattr(self, name)
+            _require(_is_real(v) and v > 0, f"BusSpec.{name} must be finite and > 0, got {v!r}")
+        _require(
+            self.width_bytes * self.data_slot_bus_cycles >= self.line_bytes,
+            f"a data slot of {self.data_slot_bus_cycles} cycles x {self.width_bytes} B cannot "
+            f"carry a {self.line_bytes} B line",
+        )
+
+    @property
+    def cycle_s(self) -> float:
+        """One bus cycle, seconds."""
+        return 1.0 / self.clock_hz
+
+    @property
+    def address_slot_s(self) -> float:
+        """Address-bus occupancy of one transaction, seconds."""
+        return self.address_slot_bus_cycles / self.clock_hz
+
+    @property
+    def data_slot_s(self) -> float:
+        """Data-bus occupancy of one line transfer, seconds."""
+        return self.data_slot_bus_cycles / self.clock_hz
+
+
+@dataclass(frozen=True)
+class Machine:
+    """A shared-memory multiprocessor: identical CPUs, private L1 D and L2, one shared bus.
+
+    Parameters
+    ----------
+    name : registry name.
+    n_cpus : number of CPUs.
+    cpu_clock_hz : CPU clock.
+    l1d, l2 : private cache levels of each CPU (L2 inclusive of L1 D).
+    bus : the shared bus.
+    mem_latency_ns : unloaded memory part of an L2 miss (DRAM + leaf controllers + the CPU's
+        own share), *excluding* the address and data bus slots, nanoseconds.
+    mshr_per_cpu : misses (bus requests) one CPU may have outstanding.
+    op_cycles : cycles per kernel operation, keys ``OP_KEYS``.
+    sources : field path -> one-line citation ("facts §3 ...", "estimate: ...", "fitted: ...").
+    """
+
+    name: str
+    n_cpus: int
+    cpu_clock_hz: float
+    l1d: CacheLevelSpec
+    l2: CacheLevelSpec
+    bus: BusSpec
+    mem_latency_ns: float
+    mshr_per_cpu: int
+    op_cycles: Mapping[str, float]
+    sources: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "op_cycles", FrozenDict(self.op_cycles))
+        object.__setattr__(self, "sources", FrozenDict(self.sources))
+        self.validate()
+
+    # ---------------------------------------------------------------- validation
+    def validate(self) -> None:
+        """Raise ``MachineSpecError`` with a clear message if the description is inconsistent."""
+        _require(isinstance(self.name, str) and self.name, "Machine.name must be a non-empty str")
+        _require(
+            _is_pos_int(self.n_cpus), f"Machine.n_cpus must be a positive int, got {self.n_cpus!r}"
+        )
+        _require(_is_pos_int(self.mshr_per_cpu), "Machine.mshr_per_cpu must be a positive int")
+        _require(
+            _is_real(self.cpu_clock_hz) and self.cpu_clock_hz > 0,
+            f"Machine.cpu_clock_hz must be finite and > 0, got {self.cpu_clock_hz!r}",
+        )
+        _require(
+            _is_real(self.mem_latency_ns) and self.mem_latency_ns >= 0,
+            f"Machine.mem_latency_ns must be finite and >= 0, got {self.mem_latency_ns!r}",
+        )
+        for name, typ in (("l1d", CacheLevelSpec), ("l2", CacheLevelSpec), ("bus", BusSpec)):
+            _require(
+                isinstance(getattr(self, name), typ), f"Machine.{name} must be a {typ.__name__}"
+            )
+        _require(
+            self.l1d.line_bytes <= self.l2.line_bytes,
+            "L1 D lines must not be longer than L2 lines",
+        )
+        _require(self.l1d.size_bytes <= self.l2.size_bytes, "L2 must be at least as large as L1 D")
+        _require(
+            self.l2.line_bytes == self.bus.line_bytes,
+            f"bus line ({self.bus.line_bytes} B) must equal the L2 line ({self.l2.line_bytes} B)",
+        )
+        missing = sorted(set(OP_KEYS) - set(self.op_cycles))
+        unknown = sorted(set(self.op_cycles) - set(OP_KEYS))
+        _require(not missing, f"Machine.op_cycles lacks keys {missing}")
+        _require(
+            not unknown, f"Machine.op_cycles has unknown keys {unknown}; known: {list(OP_KEYS)}"
+        )
+        for k, v in self.op_cycles.items():
+            _require(_is_real(v) and v >= 0, f"op_cycles[{k!r}] must be finite and >= 0, got {v!r}")
+        paths = set(_leaf_paths(self.to_dict()))
+        bad = sorted(set(self.sources) - paths)
+        _require(not bad, f"Machine.sources has keys that are not fields: {bad}")
+        for k, v in self.sources.items():
+            _require(isinstance(v, str) and v.strip(), f"sources[{k!r}] must be a non-empty str")
+
+    # ---------------------------------------------------------------- derived figures
+    @property
+    def cycle_s(self) -> float:
+        """One CPU cycle, seconds."""
+        return 1.0 / self.cpu_clock_hz
+
+    @property
+    def bus_cycle_s(self) -> float:
+        """One bus cycle, seconds."""
+        return self.bus.cycle_s
+
+    @property
+    def line_transfer_s(self) -> float:
+        """Data-bus occupancy of one line (one data slot), seconds."""
+        return self.bus.data_slot_s
+
+    @property
+    def peak_bus_bytes_per_s(self) -> float:
+        """Peak line throughput of the data bus: one line per data slot, bytes/s."""
+        return self.bus.line_bytes / self.bus.data_slot_s
+
+    @property
+    def raw_bus_bytes_per_s(self) -> float:
+        """Raw data-path rate, width x clock, bytes/s (ignores slot overhead)."""
+        return self.bus.width_bytes * self.bus.clock_hz
+
+    @property
+    def mem_latency_s(self) -> float:
+        """Unloaded memory part of a miss (between address and data slots), seconds."""
+        return self.mem_latency_ns * 1e-9
+
+    @property
+    def unloaded_miss_s(self) -> float:
+        """Unloaded L2 miss: address slot + memory latency + data slot, seconds."""
+        return self.bus.address_slot_s + self.mem_latency_s + self.bus.data_slot_s
+
+    def op_s(self, key: str) -> float:
+        """Seconds for one operation ``key`` of ``op_cycles``."""
+        return self.op_cycles[key] * self.cycle_s
+
+    # ---------------------------------------------------------------- what-if copies
+    def with_(self, **changes: Any) -> Machine:
+        """Return a modified copy (the original is untouched).
+
+        Keywords are top-level fields (``n_cpus=64``, ``mem_latency_ns=400``) or a sub-field
+        named ``<part>_<field>`` for ``part`` in ``l1d``, ``l2``, ``bus``
+        (``bus_clock_hz=...``, ``l2_size_bytes=...``); ``op_cycles`` and ``sources`` given as
+        mappings are merged into the existing ones. Each changed numeric field gets a source
+        "what-if: ..." unless ``sources`` names it.
+
+        >>> from machine_models import POWER_CHALLENGE as pc
+        >>> pc.with_(l2_size_bytes=pc.l2.size_bytes // 2).l2.size_bytes
+        1048576
+        """
+        top: dict[str, Any] = {}
+        parts: dict[str, dict[str, Any]] = {"l1d": {}, "l2": {}, "bus": {}}
+        new_sources = dict(self.sources)
+        given_sources = dict(changes.pop("sources", {}) or {})
+        field_names = {f.name for f in dataclasses.fields(self)}
+        for key, value in changes.items():
+            if key == "op_cycles":
+                merged = dict(self.op_cycles)
+                merged.update(value)
+                for k, v in value.items():
+                    new_sources[f"op_cycles.{k}"] = f"what-if: set to {v!r}"
+                top["op_cycles"] = merged
+            elif key in field_names:
+                top[key] = value
+                if _is_real(value):
+                    new_sources[key] = f"what-if: {getattr(self, key)!r} -> {value!r}"
+            else:
+                part, _, sub = key.partition("_")
+                if part not in parts or sub not in {
+                    f.name for f in dataclasses.fields(getattr(self, part))
+                }:
+                    raise MachineSpecError(
+                        f"with_(): unknown field {key!r}; use a Machine field "
+                        f"{sorted(field_names)} or <l1d|l2|bus>_<field>"
+                    )
+                parts[part][sub] = value
+                if _is_real(value):
+                    old = getattr(getattr(self, part), sub)
+                    new_sources[f"{part}.{sub}"] = f"what-if: {old!r} -> {value!r}"
+        for part, sub_changes in parts.items():
+            if sub_changes:
+                top[part] = dataclasses.replace(getattr(self, part), **sub_changes)
+        new_sources.update(given_sources)
+        top["sources"] = new_sources
+        return dataclasses.replace(self, **top)
+
+    # ---------------------------------------------------------------- serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able nested dict (``json.dumps(m.to_dict())`` works)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for part in ("l1d", "l2", "bus"):
+            d[part] = dataclasses.asdict(d[part])
+        d["op_cycles"] = dict(self.op_cycles)
+        d["sources"] = dict(self.sources)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Machine:
+        """Inverse of ``to_dict``; unknown or missing keys are errors."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(names))
+        missing = sorted(set(names) - set(d) - {"sources"})
+        _require(not unknown, f"Machine.from_dict: unknown keys {unknown}")
+        _require(not missing, f"Machine.from_dict: missing keys {missing}")
+        kw = dict(d)
+        try:
+            kw["l1d"] = CacheLevelSpec(**d["l1d"])
+            kw["l2"] = CacheLevelSpec(**d["l2"])
+            kw["bus"] = BusSpec(**d["bus"])
+        except TypeError as e:
+            raise MachineSpecError(f"Machine.from_dict: {e}") from None
+        return cls(**kw)
+
+    def to_json(self) -> str:
+        """``to_dict`` as a JSON string with sorted keys."""
+        return json.dumps(self.to_dict(), sort_keys=True, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> Machine:
+        """Inverse of ``to_json``."""
+        return cls.from_dict(json.loads(text))
+
+    def numeric_fields(self) -> list[str]:
+        """Dotted paths of every numeric (int/float, not bool) leaf field."""
+        d = self.to_dict()
+        d.pop("sources")
+        return [p for p, v in _leaf_items(d) if _is_real(v) or isinstance(v, float)]
+
+    def __hash__(self) -> int:
+        return hash(json.dumps(self.to_dict(), sort_keys=True))
+
+
+def _leaf_items(d: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    out: list[tuple[str, Any]] = []
+    for k, v in d.items():
+        path = f"{prefix}{k}"
+        if isinstance(v, Mapping) and k != "sources":
+            out.extend(_leaf_items(v, path + "."))
+        else:
+            out.append((path, v))
+    return out
+
+
+def _leaf_paths(d: Mapping[str, Any]) -> list[str]:
+    return [p for p, _ in _leaf_items(d)]

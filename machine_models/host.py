@@ -1,0 +1,209 @@
+"""A model of the machine this project runs on, read from the running system.
+
+Used to compare the simulator's predictions with measured multi-threaded renders here. What
+the OS reports is read (core count, cache geometry, clock); everything about the memory
+system is an estimate and is marked so in ``Machine.sources``.
+
+- cores: ``os.sched_getaffinity(0)`` (the CPUs this process may use), else ``os.cpu_count()``;
+- caches: ``/sys/devices/system/cpu/cpu0/cache/index*/`` files ``level``, ``type``, ``size``,
+  ``ways_of_associativity``, ``coherency_line_size``;
+- clock: the first ``cpu MHz`` line of ``/proc/cpuinfo``, else 2.5 GHz (estimate).
+
+Example
+-------
+>>> from machine_models.host import host_machine
+>>> m = host_machine()
+>>> m.l1d.line_bytes >= 16
+True
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from .base import BusSpec, CacheLevelSpec, Machine
+from .power_challenge import R10K_OP_CYCLES
+
+SYSFS_CACHE_DIR = "/sys/devices/system/cpu/cpu0/cache"
+CPUINFO = "/proc/cpuinfo"
+FALLBACK_CLOCK_HZ = 2.5e9
+
+# Estimates for what the OS does not report (see the sources entries).
+_L1_HIT_CYCLES = 4.0
+_L2_HIT_CYCLES = 13.0
+_MEM_LATENCY_NS = 90.0
+_MEM_BYTES_PER_S = 20e9
+_MSHR_PER_CPU = 16
+_OP_SCALE = 0.5  # a modern core does a 1999 kernel in about half the R10000's cycles
+_FALLBACK_L1D = {"size_bytes": 32 * 1024, "assoc": 8, "line_bytes": 64}
+_FALLBACK_L2 = {"size_bytes": 1024 * 1024, "assoc": 8, "line_bytes": 64}
+
+
+def parse_size(text: str) -> int:
+    """Parse a sysfs cache size such as ``"32K"``, ``"1024K"``, ``"8M"`` or ``"512"``.
+
+    >>> parse_size("48K")
+    49152
+    """
+    t = text.strip().upper()
+    mult = {"K": 1024, "M": 1024**2, "G": 1024**3}.get(t[-1:], 1)
+    digits = t[:-1] if t[-1:] in "KMG" else t
+    if not digits.isdigit():
+        raise ValueError(f"cannot parse cache size {text!r}")
+    return int(digits) * mult
+
+
+def read_cache_levels(cache_dir: str | os.PathLike = SYSFS_CACHE_DIR) -> list[dict[str, Any]]:
+    """Read every ``index*`` cache description under ``cache_dir``.
+
+    Returns a list (sorted by level, then type) of dicts with keys ``level``, ``type``
+    (``"Data"``, ``"Instruction"``, ``"Unified"``), ``size_bytes``, ``assoc``, ``line_bytes``;
+    entries missing a file are skipped. An absent directory gives ``[]``.
+    """
+    root = Path(cache_dir)
+    out: list[dict[str, Any]] = []
+    if not root.is_dir():
+        return out
+    for d in sorted(root.glob("index*")):
+        try:
+            level = int((d / "level").read_text())
+            ctype = (d / "type").read_text().strip()
+            size = parse_size((d / "size").read_text())
+            line = int((d / "coherency_line_size").read_text())
+            ways_text = (d / "ways_of_associativity").read_text().strip()
+        except (OSError, ValueError):
+            continue
+        ways = int(ways_text) if ways_text.isdigit() else 0
+        if ways <= 0:  # sysfs reports 0 for fully associative
+            ways = max(1, size // max(line, 1))
+        out.append(
+            {"level": level, "type": ctype, "size_bytes": size, "assoc": ways, "line_bytes": line}
+        )
+    out.sort(key=lambda c: (c["level"], c["type"]))
+    return out
+
+
+def read_cpu_mhz(cpuinfo: str | os.PathLike = CPUINFO) -> float | None:
+    """First ``cpu MHz`` value in ``cpuinfo``, or None if absent/unreadable."""
+    try:
+        lines = Path(cpuinfo).read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        key, _, value = line.partition(":")
+        if key.strip().lower() == "cpu mhz":
+            try:
+                mhz = float(value)
+            except ValueError:
+                return None
+            return mhz if mhz > 0 else None
+    return None
+
+
+def host_cpu_count() -> int:
+    """CPUs this process may run on (affinity mask), else ``os.cpu_count()``, else 1."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _pick(levels: list[dict[str, Any]], level: int, types: tuple[str, ...]) -> dict | None:
+    for c in levels:
+        if c["level"] == level and c["type"] in types:
+            return c
+    return None
+
+
+def host_machine(
+    n_cpus: int | None = None,
+    *,
+    cache_dir: str | os.PathLike = SYSFS_CACHE_DIR,
+    cpuinfo: str | os.PathLike = CPUINFO,
+    **overrides: Any,
+) -> Machine:
+    """Build a ``Machine`` for this computer (see the module docstring for what is read).
+
+    Parameters
+    ----------
+    n_cpus : CPUs to model; default the CPUs available to this process.
+    cache_dir, cpuinfo : where to read cache geometry and clock (tests point these at
+        fake trees).
+    overrides : passed to ``Machine.with_``.
+    """
+    levels = read_cache_levels(cache_dir)
+    src: dict[str, str] = {"name": "registry name"}
+
+    if n_cpus is None:
+        n_cpus = host_cpu_count()
+        src["n_cpus"] = "os.sched_getaffinity(0) (else os.cpu_count())"
+    else:
+        src["n_cpus"] = "given by the caller"
+
+    mhz = read_cpu_mhz(cpuinfo)
+    if mhz is not None:
+        clock_hz = mhz * 1e6
+        src["cpu_clock_hz"] = f"{cpuinfo}: first 'cpu MHz' line"
+    else:
+        clock_hz = FALLBACK_CLOCK_HZ
+        src["cpu_clock_hz"] = "estimate: 2.5 GHz fallback ('cpu MHz' not found)"
+
+    def spec(part: str, found: dict | None, fallback: dict, hit: float, label: str):
+        geo = found if found is not None else fallback
+        where = f"{cache_dir}/index*" if found is not None else "estimate: sysfs entry missing"
+        for f in ("size_bytes", "assoc", "line_bytes"):
+            src[f"{part}.{f}"] = f"{where} ({label})"
+        src[f"{part}.hit_cycles"] = f"estimate: typical modern {label} load-to-use latency"
+        src[f"{part}.write_back"] = "estimate: modern caches are write-back"
+        return CacheLevelSpec(geo["size_bytes"], geo["assoc"], geo["line_bytes"], hit, True)
+
+    l1d = spec("l1d", _pick(levels, 1, ("Data", "Unified")), _FALLBACK_L1D, _L1_HIT_CYCLES, "L1 D")
+    l2 = spec("l2", _pick(levels, 2, ("Unified", "Data")), _FALLBACK_L2, _L2_HIT_CYCLES, "L2")
+    l3 = _pick(levels, 3, ("Unified",))
+    if l3 is not None:
+        src["l2.size_bytes"] += f"; L3 of {l3['size_bytes'] // 1024} KB not modelled"
+
+    line = l2.line_bytes
+    bus_clock_hz = _MEM_BYTES_PER_S / line  # one line per bus cycle at the estimated bandwidth
+    bus = BusSpec(
+        width_bytes=line,
+        clock_hz=bus_clock_hz,
+        address_slot_bus_cycles=1,
+        data_slot_bus_cycles=1,
+        max_outstanding_reads=_MSHR_PER_CPU * n_cpus,
+        line_bytes=line,
+    )
+    est = "estimate: memory modelled as one bus moving a line per cycle"
+    src.update(
+        {
+            "bus.width_bytes": f"{est} (width = one L2 line)",
+            "bus.clock_hz": f"{est} at ~{_MEM_BYTES_PER_S / 1e9:.0f} GB/s shared DRAM bandwidth",
+            "bus.address_slot_bus_cycles": f"{est}; requests are not the bottleneck",
+            "bus.data_slot_bus_cycles": f"{est}",
+            "bus.max_outstanding_reads": "estimate: no global limit below n_cpus x mshr_per_cpu",
+            "bus.line_bytes": "= L2 line (sysfs coherency_line_size)",
+            "mem_latency_ns": f"estimate: ~{_MEM_LATENCY_NS:.0f} ns DRAM load-to-use, "
+            "a typical modern server figure",
+            "mshr_per_cpu": "estimate: modern x86 L1 D miss buffers, 10-24",
+        }
+    )
+    ops = {k: v * _OP_SCALE for k, v in R10K_OP_CYCLES.items()}
+    for k in ops:
+        src[f"op_cycles.{k}"] = (
+            f"estimate (to be fitted): R10000 first estimate x {_OP_SCALE} (wider core)"
+        )
+    m = Machine(
+        name="host",
+        n_cpus=n_cpus,
+        cpu_clock_hz=clock_hz,
+        l1d=l1d,
+        l2=l2,
+        bus=bus,
+        mem_latency_ns=_MEM_LATENCY_NS,
+        mshr_per_cpu=_MSHR_PER_CPU,
+        op_cycles=ops,
+        sources=src,
+    )
+    return m.with_(**overrides) if overrides else m

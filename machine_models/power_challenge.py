@@ -1,0 +1,153 @@
+"""The SGI POWER Challenge 10000: 16 MIPS R10000 CPUs at 195 MHz on the POWERpath-2 bus.
+
+Every figure cites the line of /work/shared/machine-facts.md ("facts") it comes from, or is
+marked "estimate" (derived here, to be swept) or "fitted" (set by calibration).
+
+The kernel costs ``R10K_OP_CYCLES`` are first estimates for the calibration step, derived
+from the R10000 latency/repeat table (facts §1 "Operation latencies") for a 4-wide
+out-of-order core with one load/store unit, one FP adder and one FP multiplier (facts §1
+"Execution units"), all accesses hitting in L1/L2. For each kernel the estimate is the
+larger of (a) the issue bound of its busiest unit and (b) its critical dependency chain, with
+a 32-entry window too small to overlap two iterations of the long kernels. The derivations
+are spelled out in ``R10K_OP_DERIVATION``.
+
+Example
+-------
+>>> from machine_models.power_challenge import POWER_CHALLENGE, power_challenge
+>>> round(POWER_CHALLENGE.unloaded_miss_s * 1e9)
+535
+>>> power_challenge(n_cpus=64).n_cpus
+64
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import BusSpec, CacheLevelSpec, Machine
+
+_F = "machine-facts.md"
+
+#: First estimates (cycles), see ``R10K_OP_DERIVATION``; replaced by calibration.
+R10K_OP_CYCLES: dict[str, float] = {
+    "proj_cell_parallel": 12.0,
+    "proj_pixel": 5.0,
+    "proj_cell_perspective": 110.0,
+    "proj_run": 20.0,
+    "proj_scanline": 8.0,
+    "combine_pixel": 4.0,
+    "ray_setup": 40.0,
+    "sample": 40.0,
+    "sample_shaded": 110.0,
+    "pixel_fill": 20.0,
+    "tile": 40.0,
+    "pixel_skip": 4.0,
+    "alarm_check": 3.0,
+}
+
+#: How each first estimate was obtained (latencies/repeats from facts §1 table).
+R10K_OP_DERIVATION: dict[str, str] = {
+    "proj_cell_parallel": "eq. 3: 3 independent FP adds (adder, repeat 1) ~3 + 2 cvt (2) + "
+    "mfc1 (2) to get the pixel, address y*W+x (shift/add or MULT 5), RLE/loop load+branch "
+    "~4; partly overlapped -> ~12",
+    "proj_pixel": "low template: dn=z-d, df=z+d hoisted per cell; per pixel 2 FP loads (3), "
+    "2 compares (2), <=2 stores -> ~4 load/store-unit slots + data-dependent branch -> ~5",
+    "proj_cell_perspective": "4 vertices x (4x4 matrix: 12 madd + 4 mul ~16 mul-port "
+    "issues; 1 recip.d, repeat 21) -> divider-bound ~84; bbox: 3 coords x 7 min + 7 max "
+    "compares ~42 on the adder, overlapping; + int conversion/loop -> ~110",
+    "proj_run": "eq. 6: load L[t] (2), int sub, mtc1 (3) + cvt.d.w (4), 3 madd (4), "
+    "run-end branch mispredict ~4 -> ~20",
+    "proj_scanline": "load T[j,k] (2), test/branch (predictable), eqs. 4/5: 3 FP adds (2) -> ~8",
+    "combine_pixel": "2 FP loads of the partial pixel, min and max (compare 2 + cmov) "
+    "against register-held Zn/Zf, loop overhead -> ~4",
+    "ray_setup": "load Zn, Zf (3); start = eye + zn*dir (3 madd, 4); sample count "
+    "(zf-zn)*inv_step (mul 2) + cvt (2) + mfc1; voxel-space step; loop-exit mispredict "
+    "~5 -> ~40",
+    "sample": "step add (2), 3 floor cvt (2) + mfc1, address shifts/adds; 8 byte loads "
+    "(load unit, 8 issues); 8 mtc1+cvt.s.w (repeat 2 -> 16 adder cycles); 7 lerps "
+    "(sub + madd, chain depth 3 x 4); opacity table load (2) + compare/branch; adder "
+    "issue ~33, chain ~35-45 -> ~40",
+    "sample_shaded": "gradient: 3 channels x 8 loads + 7 lerps (~24 loads, ~42 FP ops); "
+    "normalise: dot (3 madd) + rsqrt.d (latency 52); Phong N.L, N.H (6 madd), specular "
+    "table load; colour/alpha lookups (3 loads); composite (4 madd) + termination test; "
+    "chain ~75, load unit ~30 -> ~110",
+    "pixel_fill": "4 corners x 3 channels = 12 loads; weights from a per-tile table; "
+    "12 madd; 3 stores -> ~15 load/store issues -> ~20",
+    "tile": "12 corner-colour loads, 3 channels x (max-min over 4: 6 compares) + abs + "
+    "threshold compare, likely mispredict ~5, tile indexing -> ~40",
+    "pixel_skip": "load Zn (3), compare with +inf (2), predictable branch, background store -> ~4",
+    "alarm_check": "int load of the flag (2) + compare/branch (1) -> ~3",
+}
+
+
+def _sources() -> dict[str, str]:
+    s = {
+        "name": "registry name",
+        "n_cpus": f"{_F} §5 'CPU clock ... 16 CPUs = 4 IP25 boards'; §1 'CPU board' (M)",
+        "cpu_clock_hz": f"{_F} §1 'Clock in POWER Challenge 10000': 195 MHz nominal (M)",
+        "l1d.size_bytes": f"{_F} §2 'L1 D-cache': 32 KB (H)",
+        "l1d.assoc": f"{_F} §2 'L1 D-cache': 2-way LRU (H)",
+        "l1d.line_bytes": f"{_F} §2 'L1 D-cache': 32 B lines (H)",
+        "l1d.hit_cycles": f"estimate: mean of int (2) and FP (3) load-use, {_F} §1 latency "
+        "table and §5 'hit = load-use latency (2 int / 3 FP)'",
+        "l1d.write_back": f"{_F} §2 'L1 D-cache': write-back (H)",
+        "l2.size_bytes": f"{_F} §5 'L2: unified, 2 MB (run 1 MB as a sensitivity case)'; "
+        "§2 'L2 size on POWER Challenge 10000' (M)",
+        "l2.assoc": f"{_F} §2 'L2 (secondary), chip limits': 2-way (H)",
+        "l2.line_bytes": f"{_F} §2 'L2 line on the POWER Challenge': 128 B (M)",
+        "l2.hit_cycles": f"estimate: {_F} §2 'L1-miss/L2-hit latency' 8-10 cycles, §5 "
+        "'about 9 cycles (sweep 8-10)' (L)",
+        "l2.write_back": f"{_F} §2 'L2 (secondary)': write-back (H)",
+        "bus.width_bytes": f"{_F} §3 'Data path': 256 bits (H)",
+        "bus.clock_hz": f"{_F} §3 'Clock': 47.6 MHz (H)",
+        "bus.address_slot_bus_cycles": f"{_F} §3 'Protocol': address phase = 5-cycle "
+        "sequence; §5 'Bus' (M)",
+        "bus.data_slot_bus_cycles": f"{_F} §3 'Protocol': data response = 5-cycle slot; §5 "
+        "'Bus' (M)",
+        "bus.max_outstanding_reads": f"{_F} §3 'Outstanding transactions': 8 on the whole "
+        "bus (H mechanism / M count); §5 'Global limit: 8 outstanding reads'",
+        "bus.line_bytes": f"{_F} §3 'Memory transaction': 128 B per transaction (M)",
+        "mem_latency_ns": f"estimate: {_F} §5 'Memory' split, ~250-300 ns DRAM/leaf "
+        "(midpoint 275) + ~50 ns in the CPU/L2; with the two 105 ns slots the unloaded "
+        "miss is 535 ns ~ '0.5 us, ~100 CPU cycles' (L)",
+        "mshr_per_cpu": f"{_F} §2 'Misses outstanding per CPU': 4 (H)",
+    }
+    for k, why in R10K_OP_DERIVATION.items():
+        s[f"op_cycles.{k}"] = f"estimate (to be fitted) from {_F} §1 latency table: {why}"
+    return s
+
+
+POWER_CHALLENGE = Machine(
+    name="power_challenge",
+    n_cpus=16,
+    cpu_clock_hz=195e6,
+    l1d=CacheLevelSpec(
+        size_bytes=32 * 1024, assoc=2, line_bytes=32, hit_cycles=2.5, write_back=True
+    ),
+    l2=CacheLevelSpec(
+        size_bytes=2 * 1024 * 1024, assoc=2, line_bytes=128, hit_cycles=9.0, write_back=True
+    ),
+    bus=BusSpec(
+        width_bytes=32,
+        clock_hz=47.6e6,
+        address_slot_bus_cycles=5,
+        data_slot_bus_cycles=5,
+        max_outstanding_reads=8,
+        line_bytes=128,
+    ),
+    mem_latency_ns=325.0,
+    mshr_per_cpu=4,
+    op_cycles=R10K_OP_CYCLES,
+    sources=_sources(),
+)
+
+
+def power_challenge(n_cpus: int = 16, **overrides: Any) -> Machine:
+    """The POWER Challenge with ``n_cpus`` CPUs and any ``Machine.with_`` overrides.
+
+    >>> power_challenge(8, bus_clock_hz=95.2e6).bus.clock_hz
+    95200000.0
+    """
+    if n_cpus != POWER_CHALLENGE.n_cpus:
+        overrides["n_cpus"] = n_cpus
+    return POWER_CHALLENGE.with_(**overrides) if overrides else POWER_CHALLENGE

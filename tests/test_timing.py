@@ -1,0 +1,366 @@
+"""Tests of the bus/CPU timing engine (sim/timing.py)."""
+
+from __future__ import annotations
+
+import doctest
+
+import numpy as np
+import pytest
+import simpy
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from machine_models import POWER_CHALLENGE as PC
+from sim import timing
+from sim.timing import LEVELS, CpuWork, barrier, simulate_phase
+
+A = PC.bus.address_slot_s
+D = PC.bus.data_slot_s
+LAT = PC.mem_latency_s
+L = PC.unloaded_miss_s
+CYC = PC.cycle_s
+
+
+def mixed_work(P=16, n=300, compute_scale=600.0, seed=1):
+    """Rays of ~3*scale cycles with a few misses, write-backs, c2c and upgrades each."""
+    rng = np.random.default_rng(seed)
+    return [
+        CpuWork(
+            rng.gamma(3.0, compute_scale, n),
+            mem_reads=rng.poisson(3.0, n),
+            c2c=rng.poisson(0.3, n),
+            writebacks=rng.poisson(1.0, n),
+            upgrades=rng.poisson(0.3, n),
+        )
+        for _ in range(P)
+    ]
+
+
+# ----------------------------------------------------------------------------- exactness
+@pytest.mark.parametrize("level", LEVELS)
+@pytest.mark.parametrize("start", [0.0, 1.25e-3])
+def test_no_misses_finish_is_compute_times_cycle(level, start):
+    cc = np.random.default_rng(3).uniform(0, 5000, 200)
+    r = simulate_phase(PC, [CpuWork(cc)], start_s=start, level=level)
+    expect = start + np.cumsum(cc) * CYC
+    assert np.array_equal(r.finish_s[0], expect)  # bit for bit
+    assert r.phase_end_s == pytest.approx(start + cc.sum() * CYC, rel=1e-12)
+    assert r.stall_s[0] == pytest.approx(0.0, abs=1e-15)
+    assert r.busy_s[0] == pytest.approx(cc.sum() * CYC, rel=1e-12)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_isolated_miss_costs_address_latency_data(level):
+    m = PC.with_(mshr_per_cpu=1)
+    c = 100.0  # the miss is issued after c/2 cycles; the unit then waits for it
+    r = simulate_phase(m, [CpuWork(np.full(6, c), mem_reads=np.ones(6, int))], level=level)
+    per_unit = np.diff(np.r_[0.0, r.finish_s[0]])
+    assert per_unit == pytest.approx(np.full(6, c / 2 * CYC + A + LAT + D), rel=1e-12)
+
+
+def test_isolated_miss_without_compute_is_exactly_unloaded_latency():
+    m = PC.with_(mshr_per_cpu=1)
+    r = simulate_phase(m, [CpuWork(np.zeros(10), mem_reads=np.ones(10, int))])
+    assert np.diff(np.r_[0.0, r.finish_s[0]]) == pytest.approx(np.full(10, L), rel=1e-12)
+    assert r.bus.mean_read_latency_s == pytest.approx(L, rel=1e-12)
+    assert r.bus.mean_queue_delay_s == pytest.approx(0.0, abs=1e-18)
+
+
+def test_four_mshrs_pipeline_misses():
+    # n reads at once, 4 MSHRs: the k-th batch of 4 ends at k*L + (position)*A.
+    n = 400
+    r = simulate_phase(PC, [CpuWork(np.zeros(1), mem_reads=np.array([n]))])
+    assert r.phase_time_s == pytest.approx(n / 4 * L + 3 * A, rel=1e-12)
+    assert r.bus.max_outstanding_reads == 4
+
+
+def test_four_mshrs_bus_bound_when_latency_is_short():
+    # With no memory latency 4 MSHRs could do 4 lines per A+D: the data bus binds.
+    m = PC.with_(mem_latency_ns=0.0)
+    n = 1000
+    r = simulate_phase(m, [CpuWork(np.zeros(1), mem_reads=np.array([n]))])
+    assert r.phase_time_s == pytest.approx(n * D + A, rel=1e-9)
+    assert r.bus.data_utilization == pytest.approx(1.0, rel=1e-2)
+
+
+def test_token_limit_serialises_reads():
+    m = PC.with_(bus_max_outstanding_reads=1)
+    n, P = 50, 4
+    work = [CpuWork(np.zeros(1), mem_reads=np.array([n]))] * P
+    r = simulate_phase(m, work)
+    assert r.phase_time_s == pytest.approx(P * n * L, rel=1e-9)
+    assert r.bus.max_outstanding_reads == 1
+    for level in ("analytic", "unit"):
+        assert simulate_phase(m, work, level=level).phase_time_s >= P * n * L * (1 - 1e-9)
+
+
+def test_writeback_and_upgrade_slots():
+    # one write-back: both buses for max(A, D); one upgrade: the address bus for A
+    w = simulate_phase(PC, [CpuWork(np.zeros(1), writebacks=np.array([1]))])
+    assert w.phase_time_s == pytest.approx(max(A, D), rel=1e-12)
+    assert w.bus.address_busy_s == pytest.approx(max(A, D)) and w.bus.data_busy_s > 0
+    u = simulate_phase(PC, [CpuWork(np.zeros(1), upgrades=np.array([1]))])
+    assert u.phase_time_s == pytest.approx(A, rel=1e-12)
+    assert u.bus.data_busy_s == 0.0
+
+
+# ----------------------------------------------------------------------------- limits
+@pytest.mark.parametrize("level", LEVELS)
+def test_infinite_bus_gives_pure_imbalance(level):
+    fast = PC.with_(bus_clock_hz=1e18, mem_latency_ns=0.0)
+    work = mixed_work(P=8, n=100)
+    r = simulate_phase(fast, work, level=level)
+    compute = max(w.compute_cycles.sum() for w in work) * CYC
+    assert r.phase_time_s == pytest.approx(compute, rel=1e-9)
+    assert r.stall_s.max() < 1e-9 * compute
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_saturated_bus_respects_bandwidth_bound(level):
+    rng = np.random.default_rng(7)
+    work = [CpuWork(rng.uniform(0, 50, 400), mem_reads=rng.poisson(8, 400)) for _ in range(16)]
+    data_time = sum(int(w.mem_reads.sum()) for w in work) * D
+    r = simulate_phase(PC, work, level=level)
+    assert r.phase_time_s >= data_time * (1 - 1e-12)
+    assert r.bus.data_utilization <= 1 + 1e-12
+    if level == "transaction":
+        assert r.phase_time_s <= 1.03 * data_time
+        assert r.bus.max_outstanding_reads <= PC.bus.max_outstanding_reads
+
+
+def test_levels_agree_on_moderate_mixed_workload():
+    """Stated tolerance: at ~70% data-bus load, analytic and unit within 6% of transaction;
+    over a load sweep they are never more than 15% off (they miss queueing and the idle
+    slots a joint write-back slot leaves, so they run short, never long)."""
+    r = {lv: simulate_phase(PC, mixed_work(compute_scale=600), level=lv) for lv in LEVELS}
+    t = r["transaction"].phase_time_s
+    assert 0.6 < r["transaction"].bus.data_utilization < 0.85
+    for lv in ("analytic", "unit"):
+        assert r[lv].phase_time_s == pytest.approx(t, rel=0.06)
+    for scale in (3000, 300, 60):
+        r = {lv: simulate_phase(PC, mixed_work(P=8, n=150, compute_scale=scale), level=lv)
+             for lv in LEVELS}  # fmt: skip
+        t = r["transaction"].phase_time_s
+        for lv in ("analytic", "unit"):
+            assert 0.85 * t <= r[lv].phase_time_s <= 1.01 * t
+            dev = timing.deviation(r[lv], r["transaction"])
+            assert -0.15 <= dev["phase_time_rel"] <= 0.01 and dev["max_finish_abs_s"] < t
+
+
+# ----------------------------------------------------------------------------- oracle
+def literal_transaction_model(machine, works, start=0.0):
+    """The 'transaction' level written naively with simpy.Resource for every server."""
+    k = timing._Consts.of(machine)
+    env = simpy.Environment()
+    addr, data = simpy.Resource(env, 1), simpy.Resource(env, 1)
+    tokens = simpy.Resource(env, k.R)
+
+    def read(mshr, slot):
+        tok = tokens.request()
+        yield tok
+        with addr.request() as a:
+            yield a
+            yield env.timeout(k.A)
+        yield env.timeout(k.lat)
+        with data.request() as d:
+            yield d
+            yield env.timeout(k.D)
+        tokens.release(tok)
+        mshr.release(slot)
+
+    def writeback(mshr, slot):
+        a, d = addr.request(), data.request()
+        yield a & d
+        yield env.timeout(k.W)
+        addr.release(a)
+        data.release(d)
+        mshr.release(slot)
+
+    def upgrade(mshr, slot):
+        with addr.request() as a:
+            yield a
+            yield env.timeout(k.A)
+        mshr.release(slot)
+
+    body = {timing.READ: read, timing.C2C: read, timing.WRITEBACK: writeback,
+            timing.UPGRADE: upgrade}  # fmt: skip
+
+    def cpu(w, out):
+        mshr = simpy.Resource(env, k.m)
+        t_anchor, c_anchor, cum = start, 0.0, 0.0
+        for u in range(w.n_units):
+            c = float(w.compute_cycles[u])
+            kinds = timing._interleave(int(w.mem_reads[u]), int(w.c2c[u]),
+                                       int(w.upgrades[u]), int(w.writebacks[u]))  # fmt: skip
+            procs = []
+            for j, kind in enumerate(kinds, 1):
+                x = cum + j * c / (len(kinds) + 1)
+                t = t_anchor + (x - c_anchor) * k.cyc
+                if t > env.now:
+                    yield env.timeout(t - env.now)
+                slot = mshr.request()
+                if not slot.triggered:
+                    yield slot
+                    t_anchor, c_anchor = env.now, x
+                procs.append(env.process(body[kind](mshr, slot)))
+            cum += c
+            t = t_anchor + (cum - c_anchor) * k.cyc
+            if t > env.now:
+                yield env.timeout(t - env.now)
+            alive = [p for p in procs if p.is_alive]
+            if alive:
+                yield env.all_of(alive)
+                t_anchor, c_anchor, t = env.now, cum, env.now
+            out.append(t)
+
+    outs = [[] for _ in works]
+    for w, out in zip(works, outs, strict=True):
+        env.process(cpu(w, out))
+    env.run()
+    return [np.array(o) for o in outs]
+
+
+@pytest.mark.parametrize("compute_scale,P", [(300.0, 8), (40.0, 16)])
+def test_transaction_level_matches_literal_simpy_resources(compute_scale, P):
+    """Under contention, slot chains make equal-time events common and the two models order
+    some of them differently (both are valid FIFO orders), after which the schedules drift
+    apart; they must still agree closely in aggregate."""
+    work = mixed_work(P=P, n=60, compute_scale=compute_scale, seed=11)
+    fast = simulate_phase(PC, work, level="transaction")
+    ref = literal_transaction_model(PC, work)
+    assert max(f[-1] for f in ref) == pytest.approx(fast.phase_end_s, rel=1e-2)
+    for a, b in zip(fast.finish_s, ref, strict=True):
+        assert a.mean() == pytest.approx(b.mean(), rel=2e-2)
+
+
+def test_transaction_level_equals_literal_model_without_contention():
+    work = mixed_work(P=4, n=60, compute_scale=3000.0, seed=11)
+    fast = simulate_phase(PC, work, level="transaction")
+    assert fast.stall_s.sum() > 0 and fast.bus.mean_queue_delay_s > 0  # some contention
+    ref = literal_transaction_model(PC, work)
+    for a, b in zip(fast.finish_s, ref, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+
+
+# ----------------------------------------------------------------------------- properties
+@settings(max_examples=25, deadline=None)
+@given(
+    P=st.integers(1, 6),
+    n=st.integers(0, 12),
+    seed=st.integers(0, 2**31 - 1),
+    level=st.sampled_from(LEVELS),
+    mshr=st.integers(1, 4),
+)
+def test_lower_bounds_hold(P, n, seed, level, mshr):
+    rng = np.random.default_rng(seed)
+    m = PC.with_(mshr_per_cpu=mshr)
+    work = [
+        CpuWork(
+            rng.uniform(0, 400, n) * rng.integers(0, 2, n),
+            mem_reads=rng.integers(0, 6, n),
+            c2c=rng.integers(0, 2, n),
+            writebacks=rng.integers(0, 3, n),
+            upgrades=rng.integers(0, 2, n),
+        )
+        for _ in range(P)
+    ]
+    start = rng.uniform(0, 1e-5, P)
+    r = simulate_phase(m, work, start_s=start, level=level)
+    eps = 1e-12
+    assert np.all(r.end_s - r.start_s >= r.busy_s * (1 - eps) - 1e-18)
+    for f, s in zip(r.finish_s, start, strict=True):
+        assert np.all(np.diff(np.r_[s, f]) >= -1e-18)
+    t0 = start.min()
+    n_rd = sum(int((w.mem_reads + w.c2c).sum()) for w in work)
+    n_wb = sum(int(w.writebacks.sum()) for w in work)
+    assert r.phase_end_s >= t0 + (n_rd * D + n_wb * max(A, D)) * (1 - eps)
+    assert r.bus.n_transactions == sum(w.n_transactions for w in work)
+    if level == "transaction" and n_rd:
+        assert r.bus.mean_read_latency_s >= L * (1 - eps)
+        assert 1 <= r.bus.max_outstanding_reads <= m.bus.max_outstanding_reads
+
+
+# ----------------------------------------------------------------------------- interface
+@pytest.mark.parametrize("level", LEVELS)
+def test_deterministic_bit_for_bit(level):
+    work = mixed_work(P=8, n=150, compute_scale=200)
+    a = simulate_phase(PC, work, level=level)
+    b = simulate_phase(PC, mixed_work(P=8, n=150, compute_scale=200), level=level)
+    for x, y in zip(a.finish_s, b.finish_s, strict=True):
+        assert np.array_equal(x, y)
+    assert a.bus == b.bus and a.n_events == b.n_events
+    assert np.array_equal(a.stall_s, b.stall_s)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_result_bookkeeping(level):
+    work = mixed_work(P=4, n=50, compute_scale=300)
+    work.append(CpuWork(np.zeros(0)))  # a CPU with nothing to do
+    r = simulate_phase(PC, work, start_s=[0, 1e-6, 2e-6, 0, 5e-6], level=level)
+    assert len(r.finish_s) == 5 and r.finish_s[4].size == 0 and r.end_s[4] == 5e-6
+    np.testing.assert_allclose(r.end_s - r.start_s, r.busy_s + r.stall_s, rtol=1e-12)
+    assert r.phase_end_s == barrier(r.finish_s)
+    assert 0 < r.bus.data_utilization <= 1 and 0 < r.bus.address_utilization <= 1
+    assert (r.bus.n_reads, r.bus.n_writebacks) == (
+        sum(int(w.mem_reads.sum()) for w in work),
+        sum(int(w.writebacks.sum()) for w in work),
+    )
+    assert r.wall_s > 0
+    assert (r.n_events > 0) == (level != "analytic")
+
+
+def test_later_start_shifts_a_lone_cpu():
+    w = [CpuWork(np.full(5, 100.0), mem_reads=np.ones(5, int))]
+    a = simulate_phase(PC, w, start_s=0.0)
+    b = simulate_phase(PC, w, start_s=1e-3)
+    np.testing.assert_allclose(b.finish_s[0] - 1e-3, a.finish_s[0], rtol=0, atol=1e-15)
+
+
+def test_mapping_work_and_barrier():
+    r = simulate_phase(PC, [{"compute_cycles": [195.0], "mem_reads": [0]}], level="unit")
+    assert r.phase_end_s == pytest.approx(1e-6)
+    assert barrier([np.array([1.0, 3.0]), 2.0, np.array([])]) == 3.0
+    assert barrier([np.array([])], default=7.0) == 7.0
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"compute_cycles": [-1.0]}, "compute_cycles"),
+        ({"compute_cycles": [np.nan]}, "compute_cycles"),
+        ({"compute_cycles": [1.0, 2.0], "mem_reads": [1]}, "entries"),
+        ({"compute_cycles": [1.0], "writebacks": [-1]}, "writebacks"),
+        ({"compute_cycles": [1.0], "upgrades": [0.5]}, "whole"),
+    ],
+)
+def test_work_validation(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CpuWork(**kwargs)
+
+
+def test_simulate_phase_validation():
+    w = [CpuWork(np.ones(3))]
+    with pytest.raises(ValueError, match="unknown level"):
+        simulate_phase(PC, w, level="cycle")
+    with pytest.raises(ValueError, match="16-CPU machine"):
+        simulate_phase(PC, w * 17)
+    with pytest.raises(ValueError, match="start_s"):
+        simulate_phase(PC, w, start_s=-1.0)
+    with pytest.raises(ValueError, match="at least one"):
+        simulate_phase(PC, [])
+    with pytest.raises(ValueError, match="unknown work fields"):
+        simulate_phase(PC, [{"compute_cycles": [1.0], "misses": [1]}])
+    with pytest.raises(TypeError):
+        simulate_phase(PC, [np.ones(3)])
+
+
+def test_many_cpus_what_if():
+    m = PC.with_(n_cpus=128)
+    work = [CpuWork(np.full(20, 2000.0), mem_reads=np.full(20, 2))] * 128
+    for level in LEVELS:
+        r = simulate_phase(m, work, level=level)
+        assert r.phase_time_s >= 128 * 20 * 2 * D * (1 - 1e-12)
+
+
+def test_docstring_examples():
+    assert doctest.testmod(timing).failed == 0
