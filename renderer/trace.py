@@ -19,13 +19,15 @@ Arrays (see docs/trace-format.md):
 
 from __future__ import annotations
 
+import io
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_write_bytes
 
 FORMAT_VERSION = 1
 REQUIRED = ("run_x", "run_len", "run_j", "run_k", "run_pixels", "table_t", "pix_n0",
@@ -62,17 +64,9 @@ class Trace:
         path = Path(path)
         if path.suffix != ".npz":
             raise TraceError(f"trace files end in .npz, got {path.name!r}")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".trace-", suffix=".npz", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, _meta=np.array(json.dumps(self.meta)), **self.arrays)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        buf = io.BytesIO()
+        np.savez_compressed(buf, _meta=np.array(json.dumps(self.meta)), **self.arrays)
+        return atomic_write_bytes(path, buf.getvalue())
 
     @staticmethod
     def load(path: str | os.PathLike) -> Trace:

@@ -60,6 +60,33 @@ def _tri(a, iz, iy, ix, q, fx, fy, fz):
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
+def _sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz):
+    """Cell (ix, iy, iz) and fractions (fx, fy, fz) of the sample at depth z, clamped inside."""
+    x = min(max(ox + z * dx, 0.0), nx - 1.0)
+    y = min(max(oy + z * dy, 0.0), ny - 1.0)
+    w = min(max(oz + z * dzr, 0.0), nz - 1.0)
+    ix = min(int(x), nx - 2)
+    iy = min(int(y), ny - 2)
+    iz = min(int(w), nz - 2)
+    return ix, iy, iz, x - ix, y - iy, w - iz
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _ray_setup(frame, px, py, nx, ny, nz):
+    """Origin, direction and the [tin, tout] depth range inside the volume of pixel (px, py)."""
+    ox = frame[0, 0] + px * frame[1, 0] + py * frame[2, 0]
+    oy = frame[0, 1] + px * frame[1, 1] + py * frame[2, 1]
+    oz = frame[0, 2] + px * frame[1, 2] + py * frame[2, 2]
+    dx = frame[3, 0] + px * frame[4, 0] + py * frame[5, 0]
+    dy = frame[3, 1] + px * frame[4, 1] + py * frame[5, 1]
+    dzr = frame[3, 2] + px * frame[4, 2] + py * frame[5, 2]
+    tin, tout = _slab1(ox, dx, nx - 1.0, -1e300, 1e300)
+    tin, tout = _slab1(oy, dy, ny - 1.0, tin, tout)
+    tin, tout = _slab1(oz, dzr, nz - 1.0, tin, tout)
+    return ox, oy, oz, dx, dy, dzr, tin, tout
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
 def _ipow(x, k):
     """x**k for a non-negative integer k by squaring (the specular exponent)."""
     r = 1.0
@@ -76,16 +103,7 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
          light, phong, spacing, rgb_out, stats_out):
     """Cast one ray; writes rgb_out[0:3] and stats_out = (n0, samples, shaded, early)."""
     nz, ny, nx = vol.shape
-    hx_, hy_, hz_ = nx - 1.0, ny - 1.0, nz - 1.0
-    ox = frame[0, 0] + px * frame[1, 0] + py * frame[2, 0]
-    oy = frame[0, 1] + px * frame[1, 1] + py * frame[2, 1]
-    oz = frame[0, 2] + px * frame[1, 2] + py * frame[2, 2]
-    dx = frame[3, 0] + px * frame[4, 0] + py * frame[5, 0]
-    dy = frame[3, 1] + px * frame[4, 1] + py * frame[5, 1]
-    dzr = frame[3, 2] + px * frame[4, 2] + py * frame[5, 2]
-    tin, tout = _slab1(ox, dx, hx_, -1e300, 1e300)
-    tin, tout = _slab1(oy, dy, hy_, tin, tout)
-    tin, tout = _slab1(oz, dzr, hz_, tin, tout)
+    ox, oy, oz, dx, dy, dzr, tin, tout = _ray_setup(frame, px, py, nx, ny, nz)
     tin = max(tin, z_near, zlo)
     tout = min(tout, zhi)
     rgb_out[0] = 0.0
@@ -128,16 +146,7 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
     shaded = 0
     early = 0
     for n in range(n0, n1 + 1):
-        z = n * dz
-        x = min(max(ox + z * dx, 0.0), hx_)
-        y = min(max(oy + z * dy, 0.0), hy_)
-        w = min(max(oz + z * dzr, 0.0), hz_)
-        ix = min(int(x), nx - 2)
-        iy = min(int(y), ny - 2)
-        iz = min(int(w), nz - 2)
-        fx = x - ix
-        fy = y - iy
-        fz = w - iz
+        ix, iy, iz, fx, fy, fz = _sample_cell(ox, oy, oz, dx, dy, dzr, n * dz, nx, ny, nz)
         taken += 1
         c000 = vol[iz, iy, ix]
         c001 = vol[iz, iy, ix + 1]

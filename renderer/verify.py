@@ -11,42 +11,25 @@ import numba as nb
 import numpy as np
 
 from .camera import Camera
-from .traversal import _slab1
+from .traversal import _ray_setup, _sample_cell
 
 
 @nb.njit(cache=True)
 def _violations(n, frame, zn, zf, vol, thr, dz, z_near):
     nz, ny, nx = vol.shape
-    hx_, hy_, hz_ = nx - 1.0, ny - 1.0, nz - 1.0
     count = 0
     worst = 0.0
     visible = 0
     for p in range(n * n):
         py = p // n
         px = p - py * n
-        ox = frame[0, 0] + px * frame[1, 0] + py * frame[2, 0]
-        oy = frame[0, 1] + px * frame[1, 1] + py * frame[2, 1]
-        oz = frame[0, 2] + px * frame[1, 2] + py * frame[2, 2]
-        dx = frame[3, 0] + px * frame[4, 0] + py * frame[5, 0]
-        dy = frame[3, 1] + px * frame[4, 1] + py * frame[5, 1]
-        dzr = frame[3, 2] + px * frame[4, 2] + py * frame[5, 2]
-        tin, tout = _slab1(ox, dx, hx_, -1e300, 1e300)
-        tin, tout = _slab1(oy, dy, hy_, tin, tout)
-        tin, tout = _slab1(oz, dzr, hz_, tin, tout)
+        ox, oy, oz, dx, dy, dzr, tin, tout = _ray_setup(frame, px, py, nx, ny, nz)
         tin = max(tin, z_near)
         if not tin <= tout:
             continue
         for s in range(int(np.ceil(tin / dz)), int(np.floor(tout / dz)) + 1):
             z = s * dz
-            x = min(max(ox + z * dx, 0.0), hx_)
-            y = min(max(oy + z * dy, 0.0), hy_)
-            w = min(max(oz + z * dzr, 0.0), hz_)
-            ix = min(int(x), nx - 2)
-            iy = min(int(y), ny - 2)
-            iz = min(int(w), nz - 2)
-            fx = x - ix
-            fy = y - iy
-            fz = w - iz
+            ix, iy, iz, fx, fy, fz = _sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz)
             hi = -1e300
             for c in range(8):
                 hi = max(hi, vol[iz + (c >> 2), iy + ((c >> 1) & 1), ix + (c & 1)])

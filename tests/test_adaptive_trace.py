@@ -59,7 +59,7 @@ def test_trace_roundtrip_and_totals(tmp_path):
     assert (t.run_pixels > 0).all()
     viable = t.zf >= t.zn
     assert not (t.pix_cast.astype(bool) & ~viable).any()
-    assert not list(tmp_path.glob(".trace-*"))  # no temporary left behind
+    assert [q.name for q in tmp_path.iterdir()] == ["t.npz"]  # no temporary left behind
     with pytest.raises(TraceError, match="npz"):
         f.trace.save(tmp_path / "t.txt")
     with pytest.raises(TraceError, match="no trace"):
