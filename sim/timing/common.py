@@ -1,0 +1,235 @@
+"""Inputs, results and helpers shared by the timing engine's levels (see ``sim.timing``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import simpy
+from simpy.core import EmptySchedule
+
+from machine_models.base import Machine
+
+LEVELS = ("analytic", "unit", "transaction")
+READ, C2C, UPGRADE, WRITEBACK = 0, 1, 2, 3
+_COUNT_FIELDS = ("mem_reads", "c2c", "writebacks", "upgrades")
+
+
+@dataclass(frozen=True, eq=False)
+class CpuWork:
+    """One CPU's ordered work units for one phase (arrays of equal length, one per unit)."""
+
+    compute_cycles: np.ndarray
+    mem_reads: np.ndarray | None = None
+    c2c: np.ndarray | None = None
+    writebacks: np.ndarray | None = None
+    upgrades: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        cc = np.ascontiguousarray(self.compute_cycles, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(cc)) or np.any(cc < 0):
+            raise ValueError("compute_cycles must be finite and >= 0")
+        object.__setattr__(self, "compute_cycles", cc)
+        for name in _COUNT_FIELDS:
+            v = getattr(self, name)
+            if v is None:
+                a = np.zeros(cc.size, dtype=np.int64)
+            else:
+                raw = np.asarray(v).reshape(-1)
+                if raw.size and not np.all(np.equal(np.mod(raw, 1), 0)):
+                    raise ValueError(f"{name} must hold whole numbers")
+                a = np.ascontiguousarray(raw, dtype=np.int64)
+            if a.size != cc.size:
+                raise ValueError(f"{name} has {a.size} entries, compute_cycles has {cc.size}")
+            if np.any(a < 0):
+                raise ValueError(f"{name} must be >= 0")
+            object.__setattr__(self, name, a)
+
+    @property
+    def n_units(self) -> int:
+        return int(self.compute_cycles.size)
+
+    @property
+    def n_transactions(self) -> int:
+        return int(sum(getattr(self, f).sum() for f in _COUNT_FIELDS))
+
+
+@dataclass(frozen=True)
+class BusStats:
+    """Bus figures of one phase; ``None`` where a level does not model the quantity.
+
+    Utilizations are busy time over the phase span (earliest start to barrier).
+    ``mean_queue_delay_s``: per transaction, time spent waiting for tokens and bus slots
+    ('transaction'); per unit, the wait of its aggregate bus block ('unit'); None
+    ('analytic'). ``max_outstanding_reads`` and ``mean_read_latency_s`` (issue to end of data
+    slot) are measured by 'transaction' only.
+    """
+
+    address_busy_s: float
+    data_busy_s: float
+    address_utilization: float
+    data_utilization: float
+    n_reads: int
+    n_c2c: int
+    n_writebacks: int
+    n_upgrades: int
+    mean_queue_delay_s: float | None
+    max_outstanding_reads: int | None
+    mean_read_latency_s: float | None
+
+    @property
+    def n_transactions(self) -> int:
+        return self.n_reads + self.n_c2c + self.n_writebacks + self.n_upgrades
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseResult:
+    """Timing of one phase. Times are absolute simulated seconds."""
+
+    level: str
+    start_s: np.ndarray  # (P,) phase start per CPU
+    finish_s: tuple[np.ndarray, ...]  # per CPU, finish time of each unit
+    end_s: np.ndarray  # (P,) last unit's finish (start if no units)
+    busy_s: np.ndarray  # (P,) compute time
+    stall_s: np.ndarray  # (P,) end - start - busy: waiting for the memory system
+    bus: BusStats
+    wall_s: float  # wall-clock seconds this engine took
+    n_events: int  # simpy events processed (0 for "analytic")
+
+    @property
+    def phase_end_s(self) -> float:
+        """Barrier time: when the last CPU finishes."""
+        return float(self.end_s.max()) if self.end_s.size else 0.0
+
+    @property
+    def phase_time_s(self) -> float:
+        """Barrier time minus the earliest start."""
+        return self.phase_end_s - float(self.start_s.min()) if self.start_s.size else 0.0
+
+    @property
+    def events_per_s(self) -> float:
+        return self.n_events / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def barrier(finish_times: Sequence[Any], default: float = 0.0) -> float:
+    """Time at which every CPU has finished: the max over CPUs of their finish times.
+
+    ``finish_times`` holds, per CPU, a scalar end time or an array of unit finish times
+    (empty arrays are skipped); ``default`` is returned if nothing remains.
+
+    >>> barrier([np.array([1.0, 2.0]), np.array([]), 1.5])
+    2.0
+    """
+    best = None
+    for f in finish_times:
+        a = np.asarray(f, dtype=np.float64)
+        if a.size:
+            v = float(a.max())
+            best = v if best is None else max(best, v)
+    return default if best is None else best
+
+
+def deviation(result: PhaseResult, reference: PhaseResult) -> dict[str, float]:
+    """How far ``result`` is from ``reference`` (usually the 'transaction' level).
+
+    Returns the relative phase-time error, the largest unit finish-time error (seconds) and
+    the wall-time ratio.
+    """
+    worst = 0.0
+    for a, b in zip(result.finish_s, reference.finish_s, strict=True):
+        if a.size:
+            worst = max(worst, float(np.max(np.abs(a - b))))
+    ref_t = reference.phase_time_s
+    return {
+        "phase_time_rel": (result.phase_time_s - ref_t) / ref_t if ref_t > 0 else 0.0,
+        "max_finish_abs_s": worst,
+        "wall_ratio": result.wall_s / reference.wall_s if reference.wall_s > 0 else float("nan"),
+    }
+
+
+# --------------------------------------------------------------------------- preparation
+@dataclass(frozen=True)
+class _Consts:
+    cyc: float  # CPU cycle, s
+    A: float  # address slot, s
+    D: float  # data slot, s
+    W: float  # write-back joint slot, s
+    lat: float  # memory latency between slots, s
+    L: float  # unloaded read: A + lat + D
+    R: int  # bus-wide outstanding reads
+    m: int  # MSHRs per CPU
+
+    @classmethod
+    def of(cls, mc: Machine) -> _Consts:
+        A, D = mc.bus.address_slot_s, mc.bus.data_slot_s
+        lat = mc.mem_latency_s
+        return cls(mc.cycle_s, A, D, max(A, D), lat, A + lat + D, mc.bus.max_outstanding_reads,
+                   mc.mshr_per_cpu)  # fmt: skip
+
+
+def _unit_terms(w: CpuWork, k: _Consts) -> dict[str, np.ndarray]:
+    """Per-unit quantities shared by the 'analytic' and 'unit' levels (seconds)."""
+    n_mem = w.mem_reads + w.c2c
+    n_tx = n_mem + w.writebacks + w.upgrades
+    addr = k.A * (n_mem + w.upgrades) + k.W * w.writebacks
+    data = k.D * n_mem + k.W * w.writebacks
+    tok = n_mem * (k.L / k.R)
+    lat_sum = k.L * n_mem + k.W * w.writebacks + k.A * w.upgrades
+    comp_s = w.compute_cycles * k.cyc
+    has = n_tx > 0
+    safe_n = np.where(has, n_tx, 1)
+    chunk_s = comp_s / (n_tx + 1)
+    mem_alone = np.maximum(chunk_s + lat_sum / k.m, comp_s - chunk_s + lat_sum / safe_n)
+    return {
+        "has": has,
+        "addr": addr,
+        "data": data,
+        "tok": tok,
+        "demand": np.maximum(np.maximum(addr, data), tok),
+        "chunk_s": chunk_s,
+        "mem_alone": np.where(has, mem_alone, 0.0),
+        "tail": np.where(n_mem > 0, k.lat, 0.0),
+    }
+
+
+def _counts(works: Sequence[CpuWork]) -> tuple[int, int, int, int]:
+    return tuple(int(sum(getattr(w, f).sum() for w in works)) for f in _COUNT_FIELDS)  # type: ignore[return-value]
+
+
+def _bus_stats(addr, data, span, counts, qdelay=None, max_out=None, read_lat=None) -> BusStats:
+    nr, nc, nw, nu = counts
+    util = lambda b: b / span if span > 0 else 0.0  # noqa: E731
+    return BusStats(addr, data, util(addr), util(data), nr, nc, nw, nu, qdelay, max_out, read_lat)
+
+
+# --------------------------------------------------------------------------- simpy helpers
+class _Tick(simpy.events.Event):
+    """A timeout with a heap priority (CPU-index tie-breaking), a callback and a payload.
+
+    ``delay=None`` creates it unscheduled; ``fire_in(delay)`` schedules it later.
+    """
+
+    def __init__(self, env, delay: float | None, prio: int, cb=None, a=None, b=None) -> None:
+        # Inlined as simpy's own Timeout.__init__ is, for speed.
+        self.env = env
+        self.callbacks = [cb] if cb is not None else []
+        self._value = None
+        self._ok = True
+        self.prio, self.a, self.b = prio, a, b
+        if delay is not None:
+            env.schedule(self, prio, delay)
+
+    def fire_in(self, delay: float) -> None:
+        self.env.schedule(self, self.prio, delay)
+
+
+def _run(env: simpy.Environment) -> int:
+    step, n = env.step, 0
+    try:
+        while True:
+            step()
+            n += 1
+    except EmptySchedule:
+        return n

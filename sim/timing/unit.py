@@ -1,0 +1,71 @@
+"""The 'unit' level: simpy, one event per unit with bus work on an aggregate FIFO bus."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import simpy
+
+from machine_models.base import Machine
+
+from .common import CpuWork, _bus_stats, _Consts, _counts, _run, _Tick, _unit_terms
+
+
+class _AggregateBus:
+    """FIFO single server for whole units' bus demand."""
+
+    def __init__(self) -> None:
+        self.free = 0.0
+        self.wait_sum = 0.0
+        self.n = 0
+
+    def reserve(self, now: float, demand: float) -> float:
+        g = self.free if self.free > now else now
+        self.free = g + demand
+        self.wait_sum += g - now
+        self.n += 1
+        return g
+
+
+def _unit_cpu(env, prio, bus, k, start, cc, t, out):
+    """One CPU at the 'unit' level: one event per unit that uses the bus."""
+    has, demand, chunk, alone, tail = t
+    t_anchor, c_anchor, cum, now_t = start, 0.0, 0.0, start
+    for u in range(len(cc)):
+        cum += cc[u]
+        t_comp = t_anchor + (cum - c_anchor) * k.cyc
+        if has[u]:
+            e = now_t + chunk[u]
+            if e > env.now:
+                yield _Tick(env, e - env.now, prio)
+            g = bus.reserve(env.now, demand[u])
+            end = max(t_comp, now_t + alone[u], g + demand[u] + tail[u])
+            if end > t_comp:
+                t_anchor, c_anchor = end, cum
+        else:
+            end = t_comp
+        out[u] = now_t = end
+
+
+def _unit(mc: Machine, works: Sequence[CpuWork], start: np.ndarray):
+    k = _Consts.of(mc)
+    env, bus = simpy.Environment(), _AggregateBus()
+    outs, totals = [], np.zeros(2)
+    for p, (w, s) in enumerate(zip(works, start, strict=True)):
+        t = _unit_terms(w, k)
+        totals += [t["addr"].sum(), t["data"].sum()]
+        terms = [t[x].tolist() for x in ("has", "demand", "chunk_s", "mem_alone", "tail")]
+        out = [0.0] * w.n_units
+        outs.append(out)
+        env.process(_unit_cpu(env, 2 + p, bus, k, float(s), w.compute_cycles.tolist(), terms, out))
+    n_events = _run(env)
+    finishes = [np.array(o, dtype=np.float64) for o in outs]
+    ends = np.array([f[-1] if f.size else s for f, s in zip(finishes, start, strict=True)])
+    span = float(ends.max()) - float(start.min())
+    q = bus.wait_sum / bus.n if bus.n else 0.0
+    return (
+        finishes,
+        _bus_stats(float(totals[0]), float(totals[1]), span, _counts(works), q),
+        n_events,
+    )
