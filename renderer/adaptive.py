@@ -23,7 +23,11 @@ def lattice(n: int, w: int) -> np.ndarray:
 
 
 def owner_tiles(n: int, lat: np.ndarray) -> np.ndarray:
-    """Tile index along one axis that owns each pixel coordinate (left/top tile wins on edges)."""
+    """Tile index along one axis that owns each pixel coordinate.
+
+    A pixel on an interior lattice line belongs to the tile that starts there (below/right);
+    the last line, N - 1, to the last tile.
+    """
     idx = np.searchsorted(lat, np.arange(n), side="right") - 1
     return np.minimum(idx, lat.size - 2)
 
