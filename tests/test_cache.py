@@ -1,0 +1,282 @@
+"""Cache model: numba CacheSystem == plain-Python ReferenceCache == hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sim.cache import (
+    C2C,
+    CLEAN_EXCL,
+    DIRTY_EXCL,
+    INTERVENTIONS,
+    INVALIDATIONS_RECEIVED,
+    L1_HIT,
+    L1_WRITEBACK,
+    L2_HIT,
+    MEM_READ,
+    N_COUNTS,
+    POWER_CHALLENGE_L1,
+    POWER_CHALLENGE_L2,
+    SHARED,
+    UPGRADE,
+    WRITEBACK,
+    CacheLevel,
+    CacheSystem,
+)
+from sim.cache_reference import ReferenceCache
+
+TINY_L1 = CacheLevel(128, 2, 32)  # 4 lines, 2 sets
+TINY_L2 = CacheLevel(2048, 2, 128)  # 16 lines, 8 sets
+GEOMETRIES = [  # (L1, L2): L1 line 1/4, 1/2 and equal to the L2 line
+    (TINY_L1, TINY_L2),
+    (CacheLevel(128, 2, 32), CacheLevel(1024, 2, 64)),
+    (CacheLevel(64, 1, 32), CacheLevel(512, 4, 32)),
+]
+IMPLS = [CacheSystem, ReferenceCache]
+
+
+def run(cs, trace: list[tuple[int, int, bool]]) -> list[int]:
+    cpu, addr, wr = (np.array(x) for x in zip(*trace, strict=True))
+    return cs.access(cpu.astype(np.int32), addr.astype(np.int64), wr.astype(bool)).tolist()
+
+
+def check_directory(cs: CacheSystem) -> None:
+    """The directory lists exactly the CPUs whose L2 holds each line."""
+    want: dict[int, int] = {}
+    for (c, level), lines in cs.contents().items():
+        for line in lines if level == 2 else ():
+            want[line] = want.get(line, 0) | 1 << c
+    assert cs.directory() == want
+
+
+def check_consistent(cs) -> None:
+    if isinstance(cs, CacheSystem):
+        check_directory(cs)
+    else:
+        cs.check_invariants()
+
+
+# ---------------------------------------------------------------- oracle equivalence
+@st.composite
+def scenario(draw):
+    l1, l2 = draw(st.sampled_from(GEOMETRIES))
+    n_cpus = draw(st.integers(2, 4))
+    # A small range makes conflicts and sharing frequent; a far base exercises directory growth.
+    addr = st.tuples(st.sampled_from([0, 0, 0, 3 << 30]), st.integers(0, 4095)).map(sum)
+    acc = st.tuples(st.integers(0, n_cpus - 1), addr, st.booleans())
+    streams = [draw(st.lists(acc, min_size=1, max_size=150)) for _ in range(2)]
+    inval = draw(st.none() | st.tuples(st.integers(0, 4095), st.integers(1, 1024), st.booleans()))
+    return l1, l2, n_cpus, streams, inval
+
+
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenario())
+def test_matches_reference_across_calls(case) -> None:
+    l1, l2, n_cpus, streams, inval = case
+    fast, ref = CacheSystem(n_cpus, l1, l2), ReferenceCache(n_cpus, l1, l2)
+    for k, stream in enumerate(streams):
+        assert run(fast, stream) == run(ref, stream)
+        np.testing.assert_array_equal(fast.counts, ref.counts)
+        assert fast.contents() == ref.contents()
+        check_directory(fast)
+        ref.check_invariants()
+        if k == 0 and inval is not None:
+            lo, size, write_back = inval
+            fast.invalidate_all_copies(lo, lo + size, write_back)
+            ref.invalidate_all_copies(lo, lo + size, write_back)
+            np.testing.assert_array_equal(fast.counts, ref.counts)
+            assert fast.contents() == ref.contents()
+
+
+def test_matches_reference_on_power_challenge_geometry() -> None:
+    rng = np.random.default_rng(7)
+    n = 20_000
+    cpu = rng.integers(0, 4, n)
+    addr = rng.integers(0, 6 << 20, n) // 8 * 8  # 6 MB: more than 2 MB L2s hold
+    wr = rng.random(n) < 0.3
+    fast = CacheSystem(4, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
+    ref = ReferenceCache(4, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
+    np.testing.assert_array_equal(fast.access(cpu, addr, wr), ref.access(cpu, addr, wr))
+    np.testing.assert_array_equal(fast.counts, ref.counts)
+
+
+# ---------------------------------------------------------------- hand-computed cases
+@pytest.mark.parametrize("impl", IMPLS)
+def test_l1_lru_eviction_order(impl) -> None:
+    # L1: 2 sets x 2 ways of 32 B; lines 0, 64, 128 all map to set 0. The L2 never conflicts here.
+    cs = impl(1, CacheLevel(128, 2, 32), CacheLevel(4096, 2, 32))
+    a, b, c = 0, 64, 128
+    got = run(cs, [(0, x, False) for x in (a, b, a, c, a, b, c, a)])
+    # c evicts b (a was used at t3); b evicts c (a used at t5); c evicts a; a evicts b.
+    assert got == [MEM_READ, MEM_READ, L1_HIT, MEM_READ, L1_HIT, L2_HIT, L2_HIT, L2_HIT]
+    assert cs.contents()[(0, 1)] == {c // 32: CLEAN_EXCL, a // 32: CLEAN_EXCL}
+
+
+@pytest.mark.parametrize("impl", IMPLS)
+def test_inclusion_and_l2_lru_ignores_l1_hits(impl) -> None:
+    # One L2 set of 2 ways (128 B lines), one L1 set of 2 ways (32 B lines).
+    cs = impl(1, CacheLevel(64, 2, 32), CacheLevel(256, 2, 128))
+    x, y, z = 0, 128, 256
+    assert (
+        run(cs, [(0, x, False), (0, y, False)] + [(0, x, False)] * 5)
+        == [MEM_READ] * 2 + [L1_HIT] * 5
+    )
+    # x is the hottest line in L1, but the L2 only saw it at t1, so z's fill evicts x from L2
+    # and, by inclusion, from L1 too.
+    assert run(cs, [(0, z, False)]) == [MEM_READ]
+    assert x // 32 not in cs.contents()[(0, 1)]
+    assert set(cs.contents()[(0, 2)]) == {y // 128, z // 128}
+    assert run(cs, [(0, x, False)]) == [MEM_READ]
+    check_consistent(cs)
+
+
+@pytest.mark.parametrize("impl", IMPLS)
+def test_dirty_victim_written_back_once(impl) -> None:
+    l1, l2 = CacheLevel(64, 2, 32), CacheLevel(256, 2, 128)
+    # (a) the L2 evicts a line still dirty in L1: merged into the victim, one bus write-back.
+    cs = impl(1, l1, l2)
+    run(cs, [(0, 0, True), (0, 128, False), (0, 256, False)])
+    assert cs.counts[0, WRITEBACK] == 1 and cs.counts[0, L1_WRITEBACK] == 1
+    # (b) the L1 evicts it first (into L2, no bus), later the L2 evicts the dirty line.
+    cs = impl(1, l1, l2)
+    run(cs, [(0, 0, True), (0, 32, False), (0, 64, False)])
+    assert cs.counts[0, L1_WRITEBACK] == 1 and cs.counts[0, WRITEBACK] == 0
+    run(cs, [(0, 128, False), (0, 256, False)])
+    assert cs.counts[0, L1_WRITEBACK] == 1 and cs.counts[0, WRITEBACK] == 1
+    # (c) clean victims cost nothing.
+    cs = impl(1, l1, l2)
+    run(cs, [(0, 0, False), (0, 128, False), (0, 256, False)])
+    assert cs.counts[0, WRITEBACK] == 0 and cs.counts[0, L1_WRITEBACK] == 0
+
+
+@pytest.mark.parametrize("impl", IMPLS)
+def test_mesi_transitions(impl) -> None:
+    cs = impl(3, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
+    x = 1 << 20  # L2 line x // 128, L1 lines x // 32 .. x // 32 + 3
+
+    def state(cpu: int, level: int, a: int = x) -> int | None:
+        return cs.contents()[(cpu, level)].get(a // (32 if level == 1 else 128))
+
+    assert run(cs, [(0, x, False)]) == [MEM_READ]  # no other copy: Exclusive-clean
+    assert state(0, 2) == CLEAN_EXCL and state(0, 1) == CLEAN_EXCL
+    assert run(cs, [(1, x, False)]) == [MEM_READ]  # E -> S on another CPU's read, from memory
+    assert state(0, 2) == state(1, 2) == state(0, 1) == state(1, 1) == SHARED
+    assert run(cs, [(0, x + 8, True)]) == [UPGRADE]  # S -> M: invalidate only, L1 hit
+    assert cs.counts[1, INVALIDATIONS_RECEIVED] == 1
+    assert state(1, 2) is None and state(1, 1) is None
+    assert state(0, 2) == DIRTY_EXCL and state(0, 1) == DIRTY_EXCL
+    assert run(cs, [(1, x, False)]) == [C2C]  # M -> S: the owner supplies the line
+    assert state(0, 2) == state(1, 2) == state(0, 1) == SHARED
+    assert cs.counts[0, INTERVENTIONS] == 1 and cs.counts[:, WRITEBACK].sum() == 0
+    assert run(cs, [(1, x + 32, True)]) == [UPGRADE]  # L1 miss, L2 hit on a Shared line
+    assert state(1, 2) == DIRTY_EXCL and state(1, 1) == CLEAN_EXCL  # other L1 sub-line: writable
+    assert state(0, 2) is None and cs.counts[0, INVALIDATIONS_RECEIVED] == 1
+    assert run(cs, [(0, x, True)]) == [C2C]  # write miss on another's dirty line: it moves
+    assert state(1, 2) is None and cs.counts[1, INVALIDATIONS_RECEIVED] == 2
+    assert cs.counts[1, INTERVENTIONS] == 1
+    assert run(cs, [(0, x + 64, False)]) == [L2_HIT]
+    assert state(0, 1, x + 64) == CLEAN_EXCL  # writable: the L2 line is Dirty-exclusive
+    y = 2 << 20
+    assert run(cs, [(2, y, False), (2, y, True)]) == [MEM_READ, L1_HIT]  # E -> M is silent
+    assert state(2, 2, y) == DIRTY_EXCL and cs.counts[:2, INVALIDATIONS_RECEIVED].sum() == 3
+    assert run(cs, [(0, y + 100, False)]) == [C2C]  # a different L1 line of the same L2 line
+    check_consistent(cs)
+
+
+@pytest.mark.parametrize("impl", IMPLS)
+def test_private_streaming_read_costs_one_memory_read_per_l2_line(impl) -> None:
+    cs = impl(2, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
+    n_lines, stride = 64, 4
+    offs = np.arange(0, n_lines * 128, stride)
+    trace = [(c, c * (1 << 24) + int(o), False) for o in offs for c in (0, 1)]  # interleaved
+    got = np.array(run(cs, trace)).reshape(-1, 2)
+    want = np.where(offs % 128 == 0, MEM_READ, np.where(offs % 32 == 0, L2_HIT, L1_HIT))
+    for c in (0, 1):
+        np.testing.assert_array_equal(got[:, c], want)
+        assert cs.counts[c, MEM_READ] == n_lines
+        assert cs.counts[c, L2_HIT] == n_lines * (128 // 32 - 1)
+        assert cs.counts[c, L1_HIT] == len(offs) - n_lines * 128 // 32
+
+
+def test_write_stream_larger_than_l2_counts_every_write_back() -> None:
+    cs = CacheSystem(1, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
+    n_bytes = 4 << 20  # twice the L2
+    addr = np.arange(0, n_bytes, 32)  # one write per L1 line
+    out = cs.access(np.zeros(addr.size, np.int32), addr, np.ones(addr.size, bool))
+    l1_lines, l2_lines = n_bytes // 32, n_bytes // 128
+    assert (out == MEM_READ).sum() == l2_lines and (out == L2_HIT).sum() == l1_lines - l2_lines
+    assert cs.counts[0, WRITEBACK] == l2_lines - POWER_CHALLENGE_L2.n_lines
+    assert cs.counts[0, L1_WRITEBACK] == l1_lines - POWER_CHALLENGE_L1.n_lines
+
+
+# ---------------------------------------------------------------- state, determinism, API
+def test_deterministic_and_split_calls_equal_one_call() -> None:
+    rng = np.random.default_rng(3)
+    n = 50_000
+    cpu, addr, wr = rng.integers(0, 4, n), rng.integers(0, 1 << 22, n), rng.random(n) < 0.2
+    a, b, split = (
+        CacheSystem(4, CacheLevel(1024, 2, 32), CacheLevel(16384, 2, 128)) for _ in "abc"
+    )
+    out_a, out_b = a.access(cpu, addr, wr), b.access(cpu, addr, wr)
+    assert out_a.dtype == np.uint8 and out_a.tobytes() == out_b.tobytes()
+    np.testing.assert_array_equal(a.counts, b.counts)
+    k = n // 3
+    out_s = np.concatenate(
+        [split.access(cpu[:k], addr[:k], wr[:k]), split.access(cpu[k:], addr[k:], wr[k:])]
+    )
+    np.testing.assert_array_equal(out_s, out_a)
+    np.testing.assert_array_equal(split.counts, a.counts)
+
+
+def test_directory_grows_over_sparse_addresses() -> None:
+    fast = CacheSystem(2, TINY_L1, TINY_L2)
+    ref = ReferenceCache(2, TINY_L1, TINY_L2)
+    addr = np.arange(60) * (1 << 19) + (1 << 35)  # 60 directory chunks, far from zero
+    cpu, wr = np.arange(60) % 2, np.arange(60) % 3 == 0
+    for _ in range(2):
+        np.testing.assert_array_equal(fast.access(cpu, addr, wr), ref.access(cpu, addr, wr))
+    np.testing.assert_array_equal(fast.counts, ref.counts)
+    check_directory(fast)
+
+
+@pytest.mark.parametrize("impl", IMPLS)
+def test_flush_reset_and_invalidate(impl) -> None:
+    cs = impl(2, TINY_L1, TINY_L2)
+    run(cs, [(0, 0, True), (1, 256, False), (0, 256, False)])
+    cs.invalidate_all_copies(0, 1)  # only line 0: dirty in CPU 0, written back
+    assert cs.counts[0, WRITEBACK] == 1 and cs.counts[0, L1_WRITEBACK] == 1
+    assert 0 not in cs.contents()[(0, 2)] and 2 in cs.contents()[(0, 2)]
+    run(cs, [(1, 256, True)])
+    cs.invalidate_all_copies(200, 300, write_back=False)  # discarded: no write-back counted
+    assert cs.counts[1, WRITEBACK] == 0 and not any(cs.contents().values())
+    check_consistent(cs)
+    cs.reset_counts()
+    assert not cs.counts.any() and cs.counts.shape == (2, N_COUNTS)
+    run(cs, [(0, 512, False)])
+    cs.flush()
+    assert not any(cs.contents().values()) and cs.counts[0, MEM_READ] == 1
+    assert run(cs, [(0, 512, False)]) == [MEM_READ]  # cold again
+
+
+def test_bad_arguments_name_the_fix() -> None:
+    with pytest.raises(ValueError, match="positive power of two"):
+        CacheLevel(3000, 2, 32)
+    with pytest.raises(ValueError, match="positive power of two"):
+        CacheLevel(4096, 2, 0)
+    with pytest.raises(ValueError, match="raise size_bytes"):
+        CacheLevel(64, 4, 32)
+    with pytest.raises(ValueError, match="smaller L1 line"):
+        CacheSystem(2, CacheLevel(1024, 2, 128), CacheLevel(4096, 2, 64))
+    with pytest.raises(ValueError, match="n_cpus"):
+        CacheSystem(65, TINY_L1, TINY_L2)
+    cs = CacheSystem(2, TINY_L1, TINY_L2)
+    with pytest.raises(ValueError, match="cpu ids"):
+        cs.access(np.array([2]), np.array([0]), np.array([False]))
+    with pytest.raises(ValueError, match="same length"):
+        cs.access(np.array([0, 1]), np.array([0]), np.array([False]))
+    with pytest.raises(ValueError, match="byte addresses"):
+        cs.access(np.array([0]), np.array([-8]), np.array([False]))
+    assert cs.access(np.array([], int), np.array([], int), np.array([], bool)).size == 0
