@@ -1,8 +1,12 @@
 """Boundary cell projection into the near/far buffers Zn, Zf (section 2.2).
 
 Parallel projection uses one generic template M for every cell (all cells have
-the same footprint) and finds cell positions incrementally with additions only
-(eq. 3-6).  Three levels of accuracy:
+the same footprint) and finds cell positions incrementally (eq. 3-6): along a run by one
+vector addition per cell (eq. 3), to a run's first cell from its scanline's origin by
+eq. 6, and to a scanline's origin from C(0, 0, 0) by eq. 4-5 in the same multiplied form.
+Anchoring every scanline at C(0, 0, 0) keeps the positions independent of which runs a
+processor projects, so any partition of the run list reproduces the serial buffers bit
+for bit.  Three levels of accuracy:
 
 * ``low``: the template is the footprint's bounding box, near/far = centre depth -/+ d,
   d the depth of the cell's farthest vertex from its centre plane;
@@ -255,29 +259,23 @@ def direct_positions(camera: Camera, enc: Encoding) -> np.ndarray:
 @nb.njit(cache=True)
 def _incremental_positions(run_x, run_len, run_j, run_k, vecs, out):
     p0, dxv, dyv, dzv = vecs[0], vecs[1], vecs[2], vecs[3]
-    slice_pos = p0.copy()
     line_pos = p0.copy()
     pos = p0.copy()
-    cur_j = 0
-    cur_k = 0
+    cur_j = -1
+    cur_k = -1
     c = 0
     for r in range(run_x.shape[0]):
         j = run_j[r]
         k = run_k[r]
-        if k != cur_k:
+        if j != cur_j or k != cur_k:  # eq. 4-5 in the form of eq. 6, from cell C(0, 0, 0)
             for q in range(3):
-                slice_pos[q] = slice_pos[q] + (k - cur_k) * dzv[q]
-                line_pos[q] = slice_pos[q] + j * dyv[q]
+                line_pos[q] = (p0[q] + k * dzv[q]) + j * dyv[q]
+            cur_j = j
             cur_k = k
-            cur_j = j
-        elif j != cur_j:
-            for q in range(3):
-                line_pos[q] = line_pos[q] + (j - cur_j) * dyv[q]
-            cur_j = j
-        for q in range(3):
+        for q in range(3):  # eq. 6: the run's first cell, from the scanline's origin
             pos[q] = line_pos[q] + run_x[r] * dxv[q]
         for _ in range(run_len[r]):
-            for q in range(3):
+            for q in range(3):  # eq. 3: the next cell of the run
                 out[c, q] = pos[q]
                 pos[q] = pos[q] + dxv[q]
             c += 1

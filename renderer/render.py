@@ -243,6 +243,7 @@ def _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles, 
                    "pixel_size": camera.pixel_size, "z_near": camera.z_near,
                    "frame": camera.ray_frame().tolist()},
         "dz": float(s.step) * min(volume.spacing),
+        "voxel_bytes": voxel_bytes(volume),
     }
     arrays = {
         "pix_n0": pstats[:, 0].astype(np.int32),
@@ -270,6 +271,15 @@ def _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles, 
         arrays.update(lattice_x=lx.astype(np.int32), lattice_y=ly.astype(np.int32),
                       tile_refined=refine.astype(np.uint8), tile_rays=rays, tile_filled=filled)
     return Trace(meta, arrays)
+
+
+def voxel_bytes(volume: Volume) -> int:
+    """Bytes per voxel of the volume as a 1999 program would store it (its native type)."""
+    d = volume.data
+    lo, hi = float(d.min()), float(d.max())
+    if np.array_equal(d, np.round(d)) and lo >= 0:
+        return 1 if hi <= 255 else (2 if hi <= 65535 else 4)
+    return 2 if np.array_equal(d, np.round(d)) and lo >= -32768 and hi <= 32767 else 4
 
 
 def with_settings(s: RenderSettings, **kw) -> RenderSettings:

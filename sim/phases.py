@@ -1,0 +1,103 @@
+"""One program phase on the machine: address streams -> coherent caches -> bus timing.
+
+Each CPU runs an ordered list of work units.  The units of all CPUs are interleaved by
+their estimated start times (compute cycles only) so the shared caches see the CPUs'
+accesses in a plausible global order; the per-unit cache outcomes then become the bus
+transactions of the timing engine (``sim.timing``), which decides when each unit ends.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim import cache as cc
+from sim.timing import CpuWork, PhaseResult, simulate_phase
+from sim.timing.common import LEVELS
+
+
+@dataclass
+class PhaseRun:
+    """A simulated phase: units per CPU, their start/finish times, cache and bus totals."""
+
+    name: str
+    units: list[np.ndarray]  # per CPU, unit ids in execution order
+    start_s: list[np.ndarray]  # per CPU, start of each unit
+    finish_s: list[np.ndarray]  # per CPU, finish of each unit
+    timing: PhaseResult
+    counts: np.ndarray  # (P, cache.N_COUNTS) cache events in this phase
+    accesses: int
+    wall_s: float
+
+    @property
+    def end_s(self) -> float:
+        return self.timing.phase_end_s
+
+    def cpu_times(self) -> np.ndarray:
+        """Per-CPU time from the phase start to its last unit (the form of Table 3)."""
+        return self.timing.end_s - self.timing.start_s
+
+
+def interleave(units: list[np.ndarray], cycles: list[np.ndarray]) -> tuple:
+    """Global unit order by estimated start (ties by CPU): (unit ids, cpu of each, position
+    of each within its CPU's list)."""
+    est, cpu, idx, uid = [], [], [], []
+    for c, (u, cyc) in enumerate(zip(units, cycles, strict=True)):
+        est.append(np.cumsum(cyc) - cyc)
+        cpu.append(np.full(u.size, c, np.int32))
+        idx.append(np.arange(u.size))
+        uid.append(u)
+    est, cpu, idx, uid = (np.concatenate(a) if a else np.zeros(0) for a in (est, cpu, idx, uid))
+    order = np.lexsort((cpu, est))
+    return uid[order].astype(np.int64), cpu[order].astype(np.int32), idx[order]
+
+
+def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray],
+              cycles: list[np.ndarray], streams, start_s, level: str) -> PhaseRun:
+    """Simulate one phase.
+
+    ``cycles[c][i]``: compute cycles of CPU c's i-th unit (L1 hits included);
+    ``streams(unit_ids, cpu_of_unit) -> (offsets, addr, write)`` regenerates the accesses.
+    """
+    if level not in LEVELS:
+        raise ValueError(f"fidelity must be one of {LEVELS}, got {level!r}")
+    t0 = time.perf_counter()
+    P = len(units)
+    uid, ucpu, uidx = interleave(units, cycles)
+    offsets, addr, write = streams(uid, ucpu)
+    sizes = np.diff(offsets)
+    acc_cpu = np.repeat(ucpu, sizes)
+    before = caches.counts.copy()
+    outcome = caches.access(acc_cpu, addr, write) if addr.size else np.zeros(0, np.uint8)
+    counts = (caches.counts - before)[:P]
+    unit_of_acc = np.repeat(np.arange(uid.size), sizes)
+    per = {}
+    for code in (cc.L2_HIT, cc.MEM_READ, cc.C2C, cc.UPGRADE):
+        per[code] = np.bincount(unit_of_acc[outcome == code], minlength=uid.size)
+    misses = per[cc.MEM_READ] + per[cc.C2C]
+    wb = np.zeros(uid.size, np.int64)
+    for c in range(P):  # dirty victims leave on misses: share each CPU's write-backs by misses
+        sel = np.flatnonzero(ucpu == c)
+        total = int(counts[c, cc.WRITEBACK])
+        m = misses[sel].astype(np.float64)
+        if total and m.sum() > 0:
+            cum = np.round(np.cumsum(m) / m.sum() * total).astype(np.int64)
+            wb[sel] = np.diff(np.concatenate([[0], cum]))
+    work = []
+    l2_hit = machine.l2.hit_cycles
+    for c in range(P):
+        sel = np.flatnonzero(ucpu == c)
+        sel = sel[np.argsort(uidx[sel], kind="stable")]  # back to the CPU's own order
+        work.append(CpuWork(compute_cycles=np.asarray(cycles[c], np.float64)
+                            + l2_hit * per[cc.L2_HIT][sel],
+                            mem_reads=per[cc.MEM_READ][sel], c2c=per[cc.C2C][sel],
+                            writebacks=wb[sel], upgrades=per[cc.UPGRADE][sel]))
+    timing = simulate_phase(machine, work, start_s, level)
+    starts = []
+    for c in range(P):
+        f = timing.finish_s[c]
+        starts.append(np.concatenate([[timing.start_s[c]], f[:-1]]) if f.size else f)
+    return PhaseRun(name, units, starts, list(timing.finish_s), timing, counts, int(addr.size),
+                    time.perf_counter() - t0)

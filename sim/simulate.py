@@ -1,0 +1,350 @@
+"""A frame on P CPUs: the paper's parallel algorithm (section 3) replayed from a trace.
+
+Phases, with barriers between them: boundary cell projection (object-based contiguous
+partition of the run list, equal boundary cells per CPU, private partial buffers), the
+parallel combine of the partial buffers by blocks of buffer scanlines, and ray traversal
+(image-based contiguous partition balanced by g(d), the pixel as unit; with adaptive
+sampling, blocks of tile rows whose bottom tiles read the shared pixels their neighbour
+computes, checked by the alarm).  Policies beyond the paper: ``interleaved`` partitions,
+``shared-buffers`` (one Zn/Zf pair under exclusive access, no combine) and ``stealing``
+(dynamic task stealing during traversal).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from types import SimpleNamespace
+
+import numpy as np
+
+from renderer.camera import Camera
+from renderer.projection import parallel_setup
+from renderer.trace import Trace
+from sim import alarm as al
+from sim import partition as pt
+from sim import streams as st
+from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
+from sim.layout import make_layout
+from sim.phases import PhaseRun, run_phase
+
+POLICIES = ("paper", "interleaved", "shared-buffers", "stealing")
+#: Work estimates g for the image partition: ``feedback`` prices each pixel by the work its
+#: ray took (the paper's "load balancing feedback", as from the previous frame of an
+#: interactive session); ``length`` uses the bounded ray length d = Zf - Zn alone (eq. 7).
+BALANCE = ("feedback", "length")
+#: Extra cycles per Zn/Zf update under exclusive access (lock acquire/release on a shared
+#: line with LL/SC; an estimate, not a published figure).
+EXCLUSIVE_UPDATE_CYCLES = 40.0
+
+
+def camera_of(trace: Trace) -> Camera:
+    c = trace.meta["camera"]
+    return Camera(trace.meta["view"], trace.image, np.asarray(c["lin"]), np.asarray(c["off"]),
+                  float(c["pixel_size"]), tuple(trace.meta["dims"]), float(c["z_near"]))
+
+
+def _split(bounds: np.ndarray, ids: np.ndarray | None = None) -> list[np.ndarray]:
+    ids = np.arange(bounds[-1]) if ids is None else ids
+    return [ids[bounds[k]:bounds[k + 1]] for k in range(bounds.size - 1)]
+
+
+class FrameModel:
+    """Per-unit operation counts and address streams of one traced frame on one machine."""
+
+    def __init__(self, trace: Trace, machine, n_cpus: int, policy: str,
+                 balance: str = "feedback"):
+        if trace.meta.get("reference"):
+            raise ValueError("a brute-force trace has no boundary cells to project; record "
+                             "the trace of a presence-accelerated frame")
+        if policy not in POLICIES:
+            raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+        if balance not in BALANCE:
+            raise ValueError(f"balance must be one of {BALANCE}, got {balance!r}")
+        self.t, self.m, self.P, self.policy = trace, machine, int(n_cpus), policy
+        self.balance = balance
+        self.n = trace.image
+        self.oc = machine.op_cycles
+        enc = trace.meta["encoding"]
+        self.grid = enc["grid_shape"]
+        self.layout = make_layout(tuple(trace.meta["dims"]), int(trace.meta.get("voxel_bytes", 1)),
+                                  trace.run_x.size, self.grid[0] * self.grid[1], self.n,
+                                  self.P)
+        self.camera = camera_of(trace)
+        self.enc = SimpleNamespace(cell_size=tuple(enc["cell_size"]), margin=enc["margin"])
+        self.line = machine.l1d.line_bytes
+        self.frame = np.asarray(trace.meta["camera"]["frame"])
+        self.dims = np.asarray(trace.meta["dims"], np.int64)
+        self.dz = float(trace.meta["dz"])
+        cast = trace.pix_cast.astype(bool)
+        oc = self.oc
+        self.pixel_cycles = np.where(
+            cast, oc["ray_setup"] + trace.pix_samples * oc["sample"]
+            + trace.pix_shaded * oc["sample_shaded"], oc["pixel_skip"]).astype(np.float64)
+        self.private = policy != "shared-buffers" and self.P > 1
+
+    # -- projection ---------------------------------------------------------------------
+    def projection_units(self) -> list[np.ndarray]:
+        t = self.t
+        if self.policy == "interleaved":
+            return pt.interleaved_runs(t.run_x.size, self.P)
+        return _split(pt.object_partition(t.run_len, self.P))
+
+    def projection_cycles(self, units: list[np.ndarray]) -> list[np.ndarray]:
+        t, oc = self.t, self.oc
+        per_cell = oc["proj_cell_parallel"] if t.meta["view"] == "parallel" else \
+            oc["proj_cell_perspective"]
+        upd = oc["proj_pixel"] + (0.0 if self.private or self.P == 1 else EXCLUSIVE_UPDATE_CYCLES)
+        out = []
+        for u in units:
+            line = t.run_k[u].astype(np.int64) * self.grid[1] + t.run_j[u]
+            new_line = np.ones(u.size, bool)
+            new_line[1:] = line[1:] != line[:-1]
+            out.append(oc["proj_run"] + new_line * oc["proj_scanline"]
+                       + t.run_len[u] * per_cell + t.run_pixels[u] * upd)
+        return out
+
+    def projection_streams(self, uid, ucpu):
+        t, L = self.t, self.layout
+        if self.private:
+            zn = np.array([L.partial_zn(c) for c in range(self.P)], np.int64)
+            zf = np.array([L.partial_zf(c) for c in range(self.P)], np.int64)
+        else:
+            zn = np.full(self.P, L.zn, np.int64)
+            zf = np.full(self.P, L.zf, np.int64)
+        common = (t.run_x, t.run_len, t.run_j, t.run_k)
+        if t.meta["view"] == "parallel":
+            tmpl, vecs = parallel_setup(self.camera, self.enc)
+            return st.build(st.projection_parallel, uid.size, uid, ucpu, *common, vecs, tmpl.hx,
+                            tmpl.hy, self.n, L.run_list, L.table_t, self.grid[1], zn, zf)
+        c = self.camera
+        return st.build(st.projection_perspective, uid.size, uid, ucpu, *common, c.lin, c.off,
+                        np.asarray(self.enc.cell_size, np.float64), c.pixel_size, c.z_near,
+                        self.n, L.run_list, L.table_t, self.grid[1], zn, zf)
+
+    # -- combine ------------------------------------------------------------------------
+    def combine_units(self) -> list[np.ndarray]:
+        return _split(pt.combine_blocks(self.n, self.P))
+
+    def combine_cycles(self, units) -> list[np.ndarray]:
+        return [np.full(u.size, self.oc["combine_pixel"] * self.n * self.P) for u in units]
+
+    def combine_streams(self, uid, ucpu):
+        L = self.layout
+        zn = np.array([L.partial_zn(c) for c in range(self.P)], np.int64)
+        zf = np.array([L.partial_zf(c) for c in range(self.P)], np.int64)
+        return st.build(st.combine, uid.size, uid, self.n, self.P, zn, zf, L.zn, L.zf,
+                        self.line)
+
+    # -- traversal ----------------------------------------------------------------------
+    def g(self) -> np.ndarray:
+        """g(d_i) of every pixel (eq. 7), by the chosen estimate."""
+        if self.balance == "feedback":
+            return self.pixel_cycles
+        t = self.t
+        return pt.g_of_d(t.zn, t.zf, dz=self.dz)
+
+    def pixel_units(self) -> list[np.ndarray]:
+        if self.policy == "interleaved":
+            return pt.interleaved_pixels(self.n, self.P)
+        return _split(pt.image_partition(self.g(), self.n, self.P))
+
+    def pixel_streams(self, uid, ucpu):
+        t, L = self.t, self.layout
+        return st.build(st.traversal, uid.size, uid, self.n, self.frame, t.pix_n0, t.pix_samples,
+                        t.pix_shaded, t.pix_cast, self.dz, self.dims, L.volume, L.voxel_bytes,
+                        L.zn, L.zf, L.image_base, self.line)
+
+    # -- adaptive tiles -----------------------------------------------------------------
+    def tiles(self):
+        t = self.t
+        lx, ly = t.lattice_x.astype(np.int64), t.lattice_y.astype(np.int64)
+        nty, ntx = t.tile_refined.shape
+        work = pt.tile_work(self.g(), lx, ly, self.n)
+        if self.policy == "interleaved":
+            raise ValueError("interleaved partitions are not modelled with adaptive sampling "
+                             "(every tile row would share pixels); use paper or stealing")
+        rows = pt.tile_partition(work, self.P)
+        return lx, ly, nty, ntx, rows
+
+    def tile_cycles_all(self, lx, ly, nty, ntx, shared_read) -> np.ndarray:
+        from renderer.adaptive import owner_tiles
+
+        t, oc = self.t, self.oc
+        ox, oy = owner_tiles(self.n, lx), owner_tiles(self.n, ly)
+        tid = (oy[:, None] * ntx + ox[None, :]).ravel()
+        cast = t.pix_cast.astype(bool)
+        ray = np.bincount(tid[cast], weights=self.pixel_cycles[cast], minlength=nty * ntx)
+        fills = t.tile_filled.ravel() * oc["pixel_fill"]
+        checks = shared_read.astype(np.float64) * (lx[1:] - lx[:-1] + 1)[None, :].repeat(
+            nty, 0).ravel() * oc["alarm_check"]
+        return oc["tile"] + ray + fills + checks
+
+    def top_row_fraction(self, lx, ly, nty, ntx, tile_cycles) -> np.ndarray:
+        """Share of each tile's cycles spent up to its top lattice row's last pixel."""
+        from renderer.adaptive import owner_tiles
+
+        n = self.n
+        ox = owner_tiles(n, lx)
+        frac = np.ones(nty * ntx)
+        cast = self.t.pix_cast.astype(bool).reshape(n, n)
+        cyc = self.pixel_cycles.reshape(n, n)
+        for ty in range(nty):
+            y = ly[ty]
+            row = np.where(cast[y], cyc[y], 0.0)
+            top = np.bincount(ox, weights=row, minlength=ntx) + self.oc["tile"]
+            sl = slice(ty * ntx, (ty + 1) * ntx)
+            frac[sl] = np.minimum(top / np.maximum(tile_cycles[sl], 1e-30), 1.0)
+        return frac
+
+    def tile_streams(self, uid, ucpu, lx, ly, ntx, shared_read, shared_write):
+        t, L = self.t, self.layout
+        return st.build(st.adaptive_tiles, uid.size, uid, ntx, lx, ly, self.n, self.frame,
+                        t.pix_n0, t.pix_samples, t.pix_shaded, t.pix_cast, self.dz, self.dims,
+                        L.volume, L.voxel_bytes, L.zn, L.zf, L.image_base, L.flags,
+                        shared_read, shared_write, self.line)
+
+
+def _caches(machine, P: int) -> CacheSystem:
+    l1, l2 = machine.l1d, machine.l2
+    return CacheSystem(P, CacheLevel(l1.size_bytes, l1.assoc, l1.line_bytes),
+                       CacheLevel(l2.size_bytes, l2.assoc, l2.line_bytes))
+
+
+def _steal(units, cycles):
+    """Re-plan static per-CPU unit lists by dynamic task stealing (deterministic)."""
+    sched = pt.steal_schedule(cycles)
+    ids = np.concatenate(units)
+    cyc = np.concatenate(cycles)
+    new_u, new_c = [], []
+    for c in range(len(units)):
+        sel = np.flatnonzero(sched.cpu == c)
+        sel = sel[np.argsort(sched.start[sel], kind="stable")]
+        new_u.append(ids[sel])
+        new_c.append(cyc[sel])
+    return new_u, new_c, sched.n_steals
+
+
+def simulate_frame(trace: Trace, machine, n_cpus: int, policy: str = "paper",
+                   fidelity: str = "unit", balance: str = "feedback",
+                   tile_rows: np.ndarray | None = None) -> dict:
+    """Simulate one frame; returns per-phase times, load balance, bus and cache figures.
+
+    ``tile_rows`` overrides the adaptive tile-row partition (P + 1 bounds), for teaching and
+    for testing the alarm with a deliberately bad partition.
+    """
+    t0 = time.perf_counter()
+    if n_cpus > machine.n_cpus:
+        machine = machine.with_(n_cpus=n_cpus)
+    fm = FrameModel(trace, machine, n_cpus, policy, balance)
+    caches = _caches(machine, n_cpus)
+    phases: list[PhaseRun] = []
+    start = 0.0
+    pu = fm.projection_units()
+    phases.append(run_phase("projection", machine, caches, pu, fm.projection_cycles(pu),
+                            fm.projection_streams, start, fidelity))
+    start = phases[-1].end_s
+    if fm.private:
+        cu = fm.combine_units()
+        phases.append(run_phase("combine", machine, caches, cu, fm.combine_cycles(cu),
+                                fm.combine_streams, start, fidelity))
+        start = phases[-1].end_s
+    alarms, steals = [], 0
+    if not trace.adaptive:
+        units = fm.pixel_units()
+        cycles = [fm.pixel_cycles[u] for u in units]
+        if policy == "stealing" and n_cpus > 1:
+            units, cycles, steals = _steal(units, cycles)
+        phases.append(run_phase("traversal", machine, caches, units, cycles, fm.pixel_streams,
+                                start, fidelity))
+    else:
+        lx, ly, nty, ntx, rows = fm.tiles()
+        if tile_rows is not None:
+            rows = np.asarray(tile_rows, np.int64)
+            if rows.size != n_cpus + 1 or rows[0] != 0 or rows[-1] != nty or np.any(
+                    np.diff(rows) < 0):
+                raise ValueError(f"tile_rows must be {n_cpus + 1} non-decreasing bounds from 0 "
+                                 f"to {nty}")
+        shared = al.shared_pixels(lx, ly, rows, fm.n)
+        shared_read = np.zeros(nty * ntx, bool)
+        shared_write = np.zeros(nty * ntx, bool)
+        for row in shared:
+            shared_read[(row.tile_row - 1) * ntx:row.tile_row * ntx] = True
+            shared_write[row.tile_row * ntx:(row.tile_row + 1) * ntx] = True
+        all_cyc = fm.tile_cycles_all(lx, ly, nty, ntx, shared_read)
+        units = [np.arange(rows[k] * ntx, rows[k + 1] * ntx) for k in range(n_cpus)]
+        cycles = [all_cyc[u] for u in units]
+        if policy == "stealing" and n_cpus > 1:
+            units, cycles, steals = _steal(units, cycles)
+
+        def streams(uid, ucpu):
+            return fm.tile_streams(uid, ucpu, lx, ly, ntx, shared_read, shared_write)
+
+        ph = run_phase("traversal", machine, caches, units, cycles, streams, start, fidelity)
+        phases.append(ph)
+        t_start = np.full(nty * ntx, np.nan)
+        t_end = np.full(nty * ntx, np.nan)
+        t_cpu = np.zeros(nty * ntx, np.int64)
+        for c in range(n_cpus):
+            t_start[ph.units[c]] = ph.start_s[c]
+            t_end[ph.units[c]] = ph.finish_s[c]
+            t_cpu[ph.units[c]] = c
+        # a top tile sets its shared row once it has cast that row's rays (first: corners,
+        # then the refined pixels in scanline order), not when the whole tile is done
+        t_set = t_start + (t_end - t_start) * fm.top_row_fraction(lx, ly, nty, ntx, all_cyc)
+        events = al.check_schedule(shared, t_set.reshape(nty, ntx), t_start.reshape(nty, ntx),
+                                   t_cpu.reshape(nty, ntx))
+        alarms = [asdict(e) for e in events]
+    return _report(trace, machine, fm, phases, alarms, steals, fidelity,
+                   time.perf_counter() - t0)
+
+
+def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
+    P = fm.P
+    total = phases[-1].end_s
+    ph = {f"{p.name}_s": p.timing.phase_time_s for p in phases}
+    ph.setdefault("combine_s", 0.0)
+    per_cpu = {p.name: p.cpu_times().tolist() for p in phases}
+    lb = {}
+    for name, v in per_cpu.items():
+        a = np.asarray(v)
+        lb[name] = {"min_s": float(a.min()), "max_s": float(a.max()),
+                    "variation_s": float(a.max() - a.min())}
+    cpu_total = sum(p.cpu_times() for p in phases)
+    counts = sum(p.counts for p in phases) if phases else np.zeros((P, N_COUNTS))
+    acc = sum(p.accesses for p in phases)
+    l1_miss = acc - int(counts[:, L1_HIT].sum())
+    mem = int(counts[:, MEM_READ].sum()) + int(counts[:, C2C].sum())
+    data_busy = sum(p.timing.bus.data_busy_s or 0.0 for p in phases)
+    events = sum(p.timing.n_events for p in phases)
+    return {
+        "cpus": P, "policy": fm.policy, "fidelity": fidelity, "total_s": total,
+        "phases": {"projection_s": ph.get("projection_s", 0.0), "combine_s": ph["combine_s"],
+                   "traversal_s": ph.get("traversal_s", 0.0)},
+        "per_cpu_s": per_cpu, "load_balance": lb,
+        "cpu_min_s": float(cpu_total.min()), "cpu_max_s": float(cpu_total.max()),
+        "bus_utilization": data_busy / total if total > 0 else 0.0,
+        "cache": {"accesses": acc, "l1_miss_rate": l1_miss / acc if acc else 0.0,
+                  "l2_miss_rate": mem / l1_miss if l1_miss else 0.0,
+                  "mem_reads": int(counts[:, MEM_READ].sum()),
+                  "c2c": int(counts[:, C2C].sum()), "upgrades": int(counts[:, UPGRADE].sum()),
+                  "writebacks": int(counts[:, WRITEBACK].sum())},
+        "alarms": alarms, "steals": int(steals), "events": int(events), "wall_s": wall,
+        "sim_cycles_per_wall_s": total * machine.cpu_clock_hz * P / wall if wall > 0 else 0.0,
+        "timeline": [{"phase": p.name, "start_s": [s.tolist() for s in p.start_s],
+                      "finish_s": [f.tolist() for f in p.finish_s]} for p in phases],
+    }
+
+
+def simulate(trace: Trace, machine, cpus=(1, 4, 8, 12, 16), policies=("paper",),
+             fidelity: str = "unit", balance: str = "feedback") -> dict:
+    """Runs for every CPU count and policy, with speedups against the 1-CPU paper run."""
+    base = simulate_frame(trace, machine, 1, "paper", fidelity, balance)
+    runs = []
+    for policy in policies:
+        for p in cpus:
+            r = base if (p == 1 and policy == "paper") else simulate_frame(
+                trace, machine, p, policy, fidelity, balance)
+            r = dict(r, speedup=base["total_s"] / r["total_s"] if r["total_s"] > 0 else 0.0)
+            runs.append(r)
+    return {"machine": machine.name, "fidelity": fidelity, "runs": runs}
