@@ -154,10 +154,50 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def cmd_simulate(a) -> int:
+    from machine_models import get_machine
+    from renderer import datasets
+    from renderer.render import render
+    from renderer.trace import Trace
+    from sim import report
+    from sim.simulate import simulate
+
+    if a.list:
+        print(datasets.dataset_table())
+        return 0
+    try:
+        machine = get_machine(a.machine)
+    except KeyError as exc:
+        raise ValueError(str(exc.args[0] if exc.args else exc)) from exc
+    if a.load_trace:
+        trace = Trace.load(a.load_trace)
+    else:
+        vol = volume_from_args(a)
+        lod = volume_from_args(a, a.lod) if a.lod else None
+        s = settings_from_args(a, vol)
+        trace = render(vol, s, tf=transfer_function_for(vol, s), trace=True, low_lod=lod).trace
+    cpus = tuple(int(c) for c in a.cpus.split(","))
+    if not cpus or min(cpus) < 1:
+        raise ValueError(f"--cpus takes positive CPU counts like 1,4,16, got {a.cpus!r}")
+    policies = tuple(a.policy.split(","))
+    result = simulate(trace, machine, cpus, policies, a.fidelity)
+    if a.timeline:
+        report.write_timeline(a.timeline, result)
+    if a.gantt:
+        report.gantt(a.gantt, result)
+    if a.json:
+        slim = {**result, "runs": [{k: v for k, v in r.items() if k != "timeline"}
+                                   for r in result["runs"]]}
+        print(json.dumps(slim))
+    else:
+        print(report.format_table(result))
+    return 0
+
+
 def cmd_reproduce(a) -> int:
     from experiments.reproduce import run_reproduce
 
-    return run_reproduce(out=Path(a.out), quick=a.quick)
+    return run_reproduce(out=Path(a.out), quick=a.quick, table=a.table)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -186,11 +226,31 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 
+    sm = sub.add_parser("simulate", help="a frame on the simulated multiprocessor",
+                        description="Replay a frame's trace on a machine model with P CPUs: "
+                        "per-phase times, load balance (Table 3), speedups, bus and caches, "
+                        "shared-pixel alarms.")
+    add_volume_args(sm)
+    add_render_args(sm)
+    sm.add_argument("--load-trace", help="simulate a saved trace (.npz) instead of rendering")
+    sm.add_argument("--machine", default="power_challenge", help="machine model name")
+    sm.add_argument("--cpus", default="1,4,8,12,16", help="CPU counts, comma-separated")
+    sm.add_argument("--policy", default="paper", help="comma-separated: paper, interleaved, "
+                    "shared-buffers, stealing")
+    sm.add_argument("--fidelity", default="unit", choices=["analytic", "unit", "transaction"])
+    sm.add_argument("--json", action="store_true", help="print one JSON object")
+    sm.add_argument("--timeline", help="write the schedule as Chrome trace JSON (Perfetto)")
+    sm.add_argument("--gantt", help="draw the schedule to a PNG")
+    sm.set_defaults(func=cmd_simulate)
+
     rp = sub.add_parser("reproduce", help="the main job: reproduce the paper's results",
-                        description="Render the paper's data sets and run the benchmark; "
-                        "results go to --out.")
+                        description="Calibrate on Table 1's one-CPU column, simulate Tables "
+                        "1-6 and Figure 5 on the Power Challenge model beside the paper's "
+                        "numbers, render the figures' images, run the benchmark; results "
+                        "go to --out.")
     rp.add_argument("--out", default="out")
-    rp.add_argument("--quick", action="store_true", help="smaller, faster run")
+    rp.add_argument("--quick", action="store_true", help="128 x 128 images, tables only")
+    rp.add_argument("--table", type=int, help="reproduce one table (1-6) only")
     rp.set_defaults(func=cmd_reproduce)
     return p
 

@@ -1,43 +1,112 @@
 """`presence-sim reproduce`: the main job behind `make reproduce`.
 
-For now it renders the images of the paper's figures and runs the renderer
-benchmark; the paper's tables follow with the machine model.
+Calibrates the 1999 program's operation costs on the declared calibration set, simulates
+every cell of Tables 1-6 and Figure 5 on the Power Challenge model, writes them beside the
+paper's numbers (results.json, report.md, figure5.png), renders the figures' images and
+runs the renderer benchmark.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
 
+from experiments import paper_report as pr
 from experiments.bench import format_bench, run_bench
+from experiments.calibration import GROUPS, calibrate
 from experiments.figures import FIGURES, render_figure
 from experiments.output import save_json
+from experiments.tables import TABLES, figure5
+from machine_models import get_machine
+from renderer.atomic import atomic_write_bytes
+
+CALIBRATION_ROWS = set(GROUPS) | {"best_frame_rate_hz"}
 
 
-def _progress(i: int, n: int, label: str, t0: float) -> None:
-    width = 30
-    done = int(width * i / n)
-    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {i}/{n} {label:<40.40s} "
-                     f"{time.perf_counter() - t0:6.1f}s")
-    sys.stderr.flush()
+class Progress:
+    def __init__(self, total: int):
+        self.total, self.done, self.t0 = total, 0, time.perf_counter()
+
+    def step(self, label: str) -> None:
+        w = 30
+        k = int(w * self.done / self.total)
+        sys.stderr.write(f"\r[{'#' * k}{'.' * (w - k)}] {self.done}/{self.total} "
+                         f"{label:<28.28s} {time.perf_counter() - self.t0:6.1f}s")
+        sys.stderr.flush()
+        self.done += 1
+
+    def close(self) -> None:
+        self.done = self.total
+        self.step("done")
+        sys.stderr.write("\n")
 
 
-def run_reproduce(out: Path, quick: bool = False) -> int:
+def role_of(rec: dict) -> str:
+    if rec["table"] == "table1" and rec["cpus"] == 1 and rec["row"] in CALIBRATION_ROWS:
+        return "calibration"
+    if rec["table"] == "figure5" and rec["cpus"] == 1:
+        return "calibration"  # 1.0 by definition
+    return "prediction"
+
+
+def _notes(records: list[dict], calib: dict) -> list[str]:
+    notes = []
+    fit = calib["fit"]["adaptive_traversal"]
+    if abs(fit["simulated_s"] - fit["paper_s"]) > 0.1 * fit["paper_s"]:
+        notes.append(
+            f"Adaptive traversal could not be fitted ({fit['simulated_s']:.2f} s against "
+            f"{fit['paper_s']} s, brain, 1 CPU): on the substitute brain most ray work lies in "
+            "tiles that refine (long, mostly transparent rays along the silhouette), so "
+            "adaptive sampling saves little; the paper's ETL brain saved 60%. A data set "
+            "difference, not a fitted gap.")
+    notes.append("The substitute data sets differ from the paper's (see README, Data): their "
+                 "boundary cells, silhouettes and opacities set the work, so cells of Tables "
+                 "2 and 4-6 test the model's transfer to other data, not a fit.")
+    return notes
+
+
+def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    figs = FIGURES[:2] if quick else FIGURES
-    steps = len(figs) + 1
-    written = []
-    for i, fig in enumerate(figs):
-        _progress(i, steps, fig.name, t0)
-        written.append(render_figure(fig, out / "figures", image=128 if quick else 256))
-    _progress(len(figs), steps, "benchmark", t0)
-    bench = run_bench(repeat=3 if quick else 7, image=256)
-    save_json(out / "bench.json", bench)
-    _progress(steps, steps, "done", t0)
-    sys.stderr.write("\n")
-    print(format_bench(bench))
-    print(f"images: {', '.join(str(p) for p in written)}")
-    print(f"results in {out}/ ({time.perf_counter() - t0:.0f} s)")
+    image = 128 if quick else 256
+    names = list(TABLES) if table is None else [f"table{table}"]
+    if table is not None and f"table{table}" not in TABLES:
+        raise ValueError(f"--table takes 1 to 6, got {table}")
+    figs = [] if (quick or table is not None) else list(FIGURES)
+    prog = Progress(1 + len(names) + len(figs) + (1 if table is None else 0))
+    prog.step("calibration")
+    machine, calib = calibrate(get_machine("power_challenge"), image=image)
+    records = []
+    for name in names:
+        prog.step(name)
+        records += TABLES[name](machine, image=image)
+    if "table1" in names:
+        records += figure5(records)
+    records = [pr.score(r, role_of(r)) for r in records]
+    summ = pr.summary(records)
+    for fig in figs:
+        prog.step(fig.name)
+        render_figure(fig, out / "figures", image=image)
+    bench = None
+    if table is None:
+        prog.step("benchmark")
+        bench = run_bench(repeat=3 if quick else 7, image=256)
+        save_json(out / "bench.json", bench)
+    prog.close()
+    if "table1" in names:
+        pr.figure5_png(out / "figure5.png", records)
+    save_json(out / "results.json", {"machine": machine.to_dict(), "calibration": calib,
+                                     "summary": summ, "image": image, "records": records})
+    atomic_write_bytes(out / "report.md",
+                       pr.report_md(records, summ, calib, _notes(records, calib)).encode())
+    print(f"{len(records)} cells ({summ['predicted_cells']} predicted): median |error| "
+          f"{pr._pct(summ['median_abs_rel_error'])}, worst {pr._pct(summ['worst_abs_rel_error'])}"
+          f" ({summ['worst_cell']})")
+    if summ["figure5_speedup_error_16cpu"]:
+        print("Figure 5 speedup error at 16 CPUs: " + json.dumps(
+            {k: round(v, 3) for k, v in summ["figure5_speedup_error_16cpu"].items()}))
+    if bench:
+        print(format_bench(bench))
+    print(f"results in {out}/ (report.md, results.json)")
     return 0

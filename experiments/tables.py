@@ -1,0 +1,151 @@
+"""Tables 1-6 and Figure 5 of the paper, simulated cell by cell on a machine model.
+
+Each cell is a record ``{table, row, cpus, paper, simulated}``.  A projection cell is the
+projection phase plus the combine of the partial buffers (the paper's timings of the
+parallel program include it; it reports it as negligible).
+"""
+
+from __future__ import annotations
+
+from experiments.scenes import FIG_VIEWS, Scene, targets, threshold_for_fraction, trace_of
+from sim.simulate import simulate_frame
+
+_SIMS: dict = {}
+
+
+def sim(machine, scene: Scene, cpus: int, fidelity: str = "unit") -> dict:
+    """Simulated frame of a scene (cached per machine, scene, CPU count and fidelity)."""
+    key = (machine.to_json(), scene, cpus, fidelity)
+    hit = _SIMS.get(key)
+    if hit is None:
+        trace, _ = trace_of(scene)
+        hit = simulate_frame(trace, machine, cpus, "paper", fidelity)
+        hit.pop("timeline", None)
+        _SIMS[key] = hit
+    return hit
+
+
+def proj_s(r: dict) -> float:
+    return r["phases"]["projection_s"] + r["phases"]["combine_s"]
+
+
+def ray_s(r: dict) -> float:
+    return r["phases"]["traversal_s"]
+
+
+def medical_scenes(name: str, fraction: float, image: int = 256) -> dict[str, Scene]:
+    thr = threshold_for_fraction(name, fraction)
+    return {"parallel": Scene(name, thr, image=image),
+            "perspective": Scene(name, thr, view="perspective", image=image),
+            "adaptive": Scene(name, thr, adaptive=True, image=image)}
+
+
+def _rec(table, row, cpus, paper, simulated):
+    return {"table": table, "row": row, "cpus": int(cpus), "paper": float(paper),
+            "simulated": float(simulated)}
+
+
+def table_medical(machine, table: str, image: int = 256, fidelity: str = "unit") -> list[dict]:
+    """Table 1 (brain) or Table 2 (head)."""
+    key, name = ("table1_mri_brain", "brain") if table == "table1" else ("table2_ct_head", "head")
+    tg = targets()[key]
+    sc = medical_scenes(name, tg["boundary_cell_fraction"], image)
+    out = []
+    for i, p in enumerate(tg["processors"]):
+        par, per = sim(machine, sc["parallel"], p, fidelity), sim(machine, sc["perspective"], p,
+                                                                   fidelity)
+        ada = sim(machine, sc["adaptive"], p, fidelity)
+        out += [_rec(table, "parallel_projection", p, tg["parallel_projection"][i], proj_s(par)),
+                _rec(table, "perspective_projection", p, tg["perspective_projection"][i],
+                     proj_s(per)),
+                _rec(table, "nonadaptive_traversal", p, tg["nonadaptive_traversal"][i],
+                     ray_s(par)),
+                _rec(table, "adaptive_traversal", p, tg["adaptive_traversal"][i], ray_s(ada)),
+                _rec(table, "best_frame_rate_hz", p, tg["best_frame_rate_hz"][i],
+                     1.0 / (proj_s(par) + ray_s(ada)))]
+    return out
+
+
+def table3(machine, image: int = 256, fidelity: str = "unit") -> list[dict]:
+    """Per-CPU min, max and variation on 12 CPUs (brain)."""
+    tg = targets()["table3_load_balance_mri_brain_12cpu"]
+    sc = medical_scenes("brain", targets()["table1_mri_brain"]["boundary_cell_fraction"], image)
+    par, ada = sim(machine, sc["parallel"], 12, fidelity), sim(machine, sc["adaptive"], 12,
+                                                               fidelity)
+    out = []
+    for row, r, phase in (("projection", par, "projection"), ("nonadaptive_rt", par, "traversal"),
+                          ("adaptive_rt", ada, "traversal")):
+        lb = r["load_balance"][phase]
+        lo, hi = tg[f"{row}_min_max"]
+        out += [_rec("table3", f"{row}_min", 12, lo, lb["min_s"]),
+                _rec("table3", f"{row}_max", 12, hi, lb["max_s"]),
+                _rec("table3", f"{row}_variation", 12, tg[f"{row}_variation"], lb["variation_s"])]
+    return out
+
+
+def table_classification(machine, table: str, image: int = 256,
+                         fidelity: str = "unit") -> list[dict]:
+    """Table 4 (hipip) or Table 5 (lobster): interactive against fixed classification."""
+    key, name = ("table4_hipip", "hipip") if table == "table4" else ("table5_lobster", "lobster")
+    tg = targets()[key]
+    lo, hi = float(tg["threshold_low"]), float(tg["threshold_high"])
+    rot = FIG_VIEWS[name]
+    low = Scene(name, lo, rotate=rot, image=image)
+    inter = Scene(name, hi, rotate=rot, encode_threshold=lo, image=image)
+    fixed = Scene(name, hi, rotate=rot, image=image)
+    out = []
+    for i, p in enumerate(tg["processors"]):
+        rl, ri, rf = (sim(machine, s, p, fidelity) for s in (low, inter, fixed))
+        out += [_rec(table, "interactive_proj_low", p, tg["interactive_proj_low"][i], proj_s(rl)),
+                _rec(table, "interactive_ray_low", p, tg["interactive_ray_low"][i], ray_s(rl)),
+                _rec(table, "interactive_ray_high", p, tg["interactive_ray_high"][i], ray_s(ri)),
+                _rec(table, "fixed_proj_high", p, tg["fixed_proj_high"][i], proj_s(rf)),
+                _rec(table, "fixed_ray_high", p, tg["fixed_ray_high"][i], ray_s(rf))]
+    cells_low = trace_of(low)[1]["boundary_cells_found"]
+    cells_high = trace_of(fixed)[1]["boundary_cells_found"]
+    out.append(_rec(table, "boundary_cells_high_over_low", 1, tg["boundary_cells_high_over_low"],
+                    cells_high / cells_low))
+    return out
+
+
+def table6(machine, image: int = 256, fidelity: str = "unit") -> list[dict]:
+    """Table 6 (f15): boundaries from the shrunken volume (m=2) against the low-LOD volume."""
+    tg = targets()["table6_f15"]
+    rot = FIG_VIEWS["f15"]
+    thr = 128.0
+    scenes = {"shrunken": dict(macrocell=2), "lowlod": dict(macrocell=1, lod="f15-lod")}
+    out = []
+    for kind, kw in scenes.items():
+        par = Scene("f15", thr, rotate=rot, image=image, **kw)
+        per = Scene("f15", thr, view="perspective", rotate=rot, image=image, **kw)
+        for i, p in enumerate(tg["processors"]):
+            a, b = sim(machine, par, p, fidelity), sim(machine, per, p, fidelity)
+            out += [_rec("table6", f"{kind}_parallel_projection", p,
+                         tg[f"{kind}_parallel_projection"][i], proj_s(a)),
+                    _rec("table6", f"{kind}_perspective_projection", p,
+                         tg[f"{kind}_perspective_projection"][i], proj_s(b)),
+                    _rec("table6", f"{kind}_ray", p, tg[f"{kind}_ray"][i], ray_s(b))]
+    return out
+
+
+def figure5(records: list[dict]) -> list[dict]:
+    """Speedups of non-adaptive and adaptive rendering of the brain, projection included."""
+    tg = targets()["figure5_speedup_mri_brain_parallel"]
+    cell = {(r["row"], r["cpus"]): r["simulated"] for r in records if r["table"] == "table1"}
+    out = []
+    for kind in ("nonadaptive", "adaptive"):
+        one = cell[("parallel_projection", 1)] + cell[(f"{kind}_traversal", 1)]
+        for i, p in enumerate(tg["processors"]):
+            t = cell[("parallel_projection", p)] + cell[(f"{kind}_traversal", p)]
+            out.append(_rec("figure5", f"{kind}_speedup", p, tg[f"{kind}_speedup"][i], one / t))
+    return out
+
+
+TABLES = {
+    "table1": lambda m, **k: table_medical(m, "table1", **k),
+    "table2": lambda m, **k: table_medical(m, "table2", **k),
+    "table3": table3,
+    "table4": lambda m, **k: table_classification(m, "table4", **k),
+    "table5": lambda m, **k: table_classification(m, "table5", **k),
+    "table6": table6,
+}
