@@ -144,6 +144,14 @@ def cmd_render(a) -> int:
 def cmd_bench(a) -> int:
     from experiments.bench import run_bench
 
+    if a.sim:
+        from experiments.fidelity import fidelity_study, format_fidelity
+
+        rows = fidelity_study(a.dataset if a.dataset != "head" else "brain",
+                              cpus=(1, 4, 16, 64))
+        print(json.dumps(rows) if a.json else format_fidelity(rows))
+        return 0
+
     result = run_bench(dataset=a.dataset, image=a.image, repeat=a.repeat, native=a.native)
     if a.json:
         print(json.dumps(result))
@@ -224,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--image", type=int, default=256)
     b.add_argument("--repeat", type=int, default=7, help="repeats per measurement (median)")
     b.add_argument("--json", action="store_true")
+    b.add_argument("--sim", action="store_true", help="the simulator instead: each fidelity "
+                   "level's wall time and deviation from the finest (brain, 1-64 CPUs)")
     b.set_defaults(func=cmd_bench)
 
     sm = sub.add_parser("simulate", help="a frame on the simulated multiprocessor",

@@ -1,0 +1,46 @@
+"""Simulator fidelity against cost: every level's wall time and its deviation from the finest.
+
+`presence-sim bench --sim` prints, for a traced frame and several CPU counts, each fidelity
+level's wall time, simulated CPU cycles per wall second and the relative deviation of
+each phase time from the ``transaction`` level.
+"""
+
+from __future__ import annotations
+
+from experiments.scenes import Scene, threshold_for_fraction, trace_of
+from machine_models import get_machine
+from sim.simulate import simulate_frame
+from sim.timing.common import LEVELS
+
+
+def fidelity_study(dataset: str = "brain", cpus=(1, 4, 16), image: int = 256,
+                   adaptive: bool = False) -> list[dict]:
+    thr = threshold_for_fraction(dataset, 0.031) if dataset in ("brain", "head") else None
+    from renderer import datasets
+
+    thr = thr if thr is not None else datasets.default_threshold(dataset)
+    trace, _ = trace_of(Scene(dataset, thr, adaptive=adaptive, image=image))
+    m = get_machine("power_challenge")
+    rows = []
+    for p in cpus:
+        runs = {lv: simulate_frame(trace, m, p, "paper", lv) for lv in LEVELS}
+        fine = runs["transaction"]
+        for lv, r in runs.items():
+            dev = {k: (r["phases"][k] - fine["phases"][k]) / fine["phases"][k]
+                   for k in r["phases"] if fine["phases"][k] > 0}
+            rows.append({"dataset": dataset, "cpus": p, "fidelity": lv, "wall_s": r["wall_s"],
+                         "total_s": r["total_s"],
+                         "total_dev": (r["total_s"] - fine["total_s"]) / fine["total_s"],
+                         "phase_dev": dev, "sim_cycles_per_wall_s": r["sim_cycles_per_wall_s"]})
+    return rows
+
+
+def format_fidelity(rows: list[dict]) -> str:
+    out = ["dataset  CPUs  fidelity      wall s   total ms   dev total   worst phase dev  "
+           "sim cycles/wall s"]
+    for r in rows:
+        worst = max((abs(v) for v in r["phase_dev"].values()), default=0.0)
+        out.append(f"{r['dataset']:<8} {r['cpus']:>4}  {r['fidelity']:<12} {r['wall_s']:7.2f} "
+                   f"{r['total_s'] * 1e3:10.2f} {100 * r['total_dev']:+10.1f}% "
+                   f"{100 * worst:15.1f}% {r['sim_cycles_per_wall_s']:18.3g}")
+    return "\n".join(out)

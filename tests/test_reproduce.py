@@ -1,0 +1,49 @@
+"""The main job end to end on one small table, and the simulate command line."""
+
+import json
+
+from experiments.cli import main
+from experiments.scenes import boundary_fraction_curve, threshold_for_fraction
+from renderer import datasets
+from renderer.encoding import encode
+
+
+def test_reproduce_one_table(tmp_path, capsys):
+    assert main(["reproduce", "--quick", "--table", "4", "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "results.json").read_text())
+    recs = res["records"]
+    assert {r["table"] for r in recs} == {"table4"}
+    assert all(r["role"] == "prediction" for r in recs)
+    for r in recs:
+        for key in ("table", "row", "cpus", "paper", "simulated", "rel_error", "role"):
+            assert key in r
+        assert r["simulated"] > 0
+    assert res["calibration"]["fit"]["parallel_projection"]["simulated_s"] > 0
+    assert "Table 4" in (tmp_path / "report.md").read_text()
+
+
+def test_threshold_rule_matches_encoding():
+    vol = datasets.load_dataset("hipip")
+    for t in (10.0, 120.0):
+        enc = encode(vol, t, macrocell=1)
+        frac = boundary_fraction_curve(vol.data, [t])[0]
+        assert abs(frac - enc.boundary_cells_found / enc.volume_cells) < 1e-12
+    assert threshold_for_fraction("head", 0.032) >= datasets.default_threshold("head")
+
+
+def test_simulate_cli(tmp_path, capsys):
+    tl, gantt = tmp_path / "t.json", tmp_path / "g.png"
+    code = main(["simulate", "hipip", "--image", "64", "--cpus", "1,4", "--policy",
+                 "paper,stealing", "--json", "--timeline", str(tl), "--gantt", str(gantt)])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["machine"] == "power_challenge"
+    assert [(r["cpus"], r["policy"]) for r in out["runs"]] == [(1, "paper"), (4, "paper"),
+                                                              (1, "stealing"), (4, "stealing")]
+    for r in out["runs"]:
+        for key in ("cpus", "policy", "total_s", "phases", "cpu_min_s", "cpu_max_s", "speedup",
+                    "bus_utilization", "alarms", "wall_s"):
+            assert key in r
+        assert set(r["phases"]) == {"projection_s", "combine_s", "traversal_s"}
+    assert json.loads(tl.read_text())["traceEvents"]
+    assert gantt.read_bytes()[:4] == b"\x89PNG"
+    assert main(["simulate", "hipip", "--machine", "cray"]) == 2
