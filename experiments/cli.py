@@ -144,6 +144,12 @@ def cmd_render(a) -> int:
 def cmd_bench(a) -> int:
     from experiments.bench import run_bench
 
+    if a.host:
+        from experiments.host_check import format_host, host_check
+
+        r = host_check(a.dataset, repeat=a.repeat)
+        print(json.dumps(r) if a.json else format_host(r))
+        return 0
     if a.sim:
         from experiments.fidelity import fidelity_study, format_fidelity
 
@@ -234,6 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--sim", action="store_true", help="the simulator instead: each fidelity "
                    "level's wall time and deviation from the finest (brain, 1-64 CPUs)")
+    b.add_argument("--host", action="store_true", help="measure the paper's partitions in "
+                   "threads on this machine against the simulator's host-model prediction")
     b.set_defaults(func=cmd_bench)
 
     sm = sub.add_parser("simulate", help="a frame on the simulated multiprocessor",
