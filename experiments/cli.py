@@ -255,7 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--cpus", default="1,4,8,12,16", help="CPU counts, comma-separated")
     sm.add_argument("--policy", default="paper", help="comma-separated: paper, interleaved, "
                     "shared-buffers, stealing")
-    sm.add_argument("--fidelity", default="unit", choices=["analytic", "unit", "transaction"])
+    sm.add_argument("--fidelity", default="unit",
+                    choices=["analytic", "unit", "transaction", "auto"],
+                    help="analytic: no events; unit: one event per work unit; transaction: "
+                    "one per bus transaction; auto: analytic where the bus is idle enough, "
+                    "transaction elsewhere (the output says which and why)")
     sm.add_argument("--json", action="store_true", help="print one JSON object")
     sm.add_argument("--timeline", help="write the schedule as Chrome trace JSON (Perfetto)")
     sm.add_argument("--gantt", help="draw the schedule to a PNG")

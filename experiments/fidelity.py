@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from experiments.scenes import Scene, threshold_for_fraction, trace_of
 from machine_models import get_machine
+from sim.phases import FIDELITIES
 from sim.simulate import simulate_frame
-from sim.timing.common import LEVELS
 
 
 def fidelity_study(dataset: str = "brain", cpus=(1, 4, 16), image: int = 256,
@@ -23,7 +23,7 @@ def fidelity_study(dataset: str = "brain", cpus=(1, 4, 16), image: int = 256,
     m = get_machine("power_challenge")
     rows = []
     for p in cpus:
-        runs = {lv: simulate_frame(trace, m, p, "paper", lv) for lv in LEVELS}
+        runs = {lv: simulate_frame(trace, m, p, "paper", lv) for lv in FIDELITIES}
         fine = runs["transaction"]
         for lv, r in runs.items():
             dev = {k: (r["phases"][k] - fine["phases"][k]) / fine["phases"][k]

@@ -17,6 +17,12 @@ from sim import cache as cc
 from sim.timing import CpuWork, PhaseResult, simulate_phase
 from sim.timing.common import LEVELS
 
+#: ``auto`` fidelity: a phase whose analytic bus utilisation stays below this needs no event
+#: simulation (queueing is negligible: the analytic level agrees with the transaction level to
+#: about 1% there, see `presence-sim bench --sim`); busier phases get one event per transaction.
+AUTO_BUS_LIMIT = 0.25
+FIDELITIES = (*LEVELS, "auto")
+
 
 @dataclass
 class PhaseRun:
@@ -30,6 +36,8 @@ class PhaseRun:
     counts: np.ndarray  # (P, cache.N_COUNTS) cache events in this phase
     accesses: int
     wall_s: float
+    level: str = ""  # the fidelity level that timed the phase
+    reason: str = ""  # why, when ``auto`` chose it
 
     @property
     def end_s(self) -> float:
@@ -61,8 +69,8 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
     ``cycles[c][i]``: compute cycles of CPU c's i-th unit (L1 hits included);
     ``streams(unit_ids, cpu_of_unit) -> (offsets, addr, write)`` regenerates the accesses.
     """
-    if level not in LEVELS:
-        raise ValueError(f"fidelity must be one of {LEVELS}, got {level!r}")
+    if level not in FIDELITIES:
+        raise ValueError(f"fidelity must be one of {FIDELITIES}, got {level!r}")
     t0 = time.perf_counter()
     P = len(units)
     uid, ucpu, uidx = interleave(units, cycles)
@@ -94,10 +102,22 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
                             + l2_hit * per[cc.L2_HIT][sel],
                             mem_reads=per[cc.MEM_READ][sel], c2c=per[cc.C2C][sel],
                             writebacks=wb[sel], upgrades=per[cc.UPGRADE][sel]))
-    timing = simulate_phase(machine, work, start_s, level)
+    reason = ""
+    if level == "auto":
+        timing = simulate_phase(machine, work, start_s, "analytic")
+        util = max(timing.bus.data_utilization or 0.0, timing.bus.address_utilization or 0.0)
+        if util < AUTO_BUS_LIMIT:
+            used, reason = "analytic", f"bus at {100 * util:.0f}% < {100 * AUTO_BUS_LIMIT:.0f}%: " \
+                "no queueing to simulate"
+        else:
+            used, reason = "transaction", f"bus at {100 * util:.0f}%: events per transaction"
+            timing = simulate_phase(machine, work, start_s, used)
+    else:
+        used = level
+        timing = simulate_phase(machine, work, start_s, level)
     starts = []
     for c in range(P):
         f = timing.finish_s[c]
         starts.append(np.concatenate([[timing.start_s[c]], f[:-1]]) if f.size else f)
     return PhaseRun(name, units, starts, list(timing.finish_s), timing, counts, int(addr.size),
-                    time.perf_counter() - t0)
+                    time.perf_counter() - t0, used, reason)

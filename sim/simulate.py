@@ -329,6 +329,7 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
                   "mem_reads": int(counts[:, MEM_READ].sum()),
                   "c2c": int(counts[:, C2C].sum()), "upgrades": int(counts[:, UPGRADE].sum()),
                   "writebacks": int(counts[:, WRITEBACK].sum())},
+        "phase_levels": {p.name: {"level": p.level, "reason": p.reason} for p in phases},
         "alarms": alarms, "steals": int(steals), "events": int(events), "wall_s": wall,
         "sim_cycles_per_wall_s": total * machine.cpu_clock_hz * P / wall if wall > 0 else 0.0,
         "timeline": [{"phase": p.name, "start_s": [s.tolist() for s in p.start_s],
