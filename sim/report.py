@@ -104,6 +104,11 @@ def format_table(result: dict) -> str:
     lines.append("-" * len(lines[-1]))
     lines += [_row(f(r) for _, _, f in _COLUMNS) for r in runs]
     for r in runs:
+        chosen = [f"{k}: {v['level']} ({v['reason']})"
+                  for k, v in r.get("phase_levels", {}).items() if v.get("reason")]
+        if chosen:
+            lines.append(f"P={r['cpus']} {r['policy']} auto fidelity: " + "; ".join(chosen))
+    for r in runs:
         if r["cpus"] <= 1:
             continue
         lines += [
