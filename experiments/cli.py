@@ -274,6 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="128 x 128 images, tables only")
     rp.add_argument("--table", type=int, help="reproduce one table (1-6) only")
     rp.set_defaults(func=cmd_reproduce)
+
+    from experiments import whatif
+
+    whatif.add_parser(sub)
     return p
 
 

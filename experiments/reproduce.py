@@ -18,7 +18,9 @@ from experiments.bench import format_bench, run_bench
 from experiments.calibration import GROUPS, calibrate
 from experiments.figures import FIGURES, render_figure
 from experiments.output import save_json
+from experiments.partition_picture import partition_picture
 from experiments.tables import TABLES, figure5
+from experiments.whatif import plot_whatif, run_whatif, whatif_md
 from machine_models import get_machine
 from renderer.atomic import atomic_write_bytes
 
@@ -74,7 +76,8 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
     if table is not None and f"table{table}" not in TABLES:
         raise ValueError(f"--table takes 1 to 6, got {table}")
     figs = [] if (quick or table is not None) else list(FIGURES)
-    prog = Progress(1 + len(names) + len(figs) + (1 if table is None else 0))
+    full = table is None
+    prog = Progress(1 + len(names) + len(figs) + (3 if full else 0))
     prog.step("calibration")
     machine, calib = calibrate(get_machine("power_challenge"), image=image)
     records = []
@@ -88,8 +91,14 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
     for fig in figs:
         prog.step(fig.name)
         render_figure(fig, out / "figures", image=image)
-    bench = None
-    if table is None:
+    bench = whatif = None
+    if full:
+        prog.step("what-if studies")
+        whatif = run_whatif(machine=machine, image=image, quick=quick)
+        save_json(out / "whatif.json", whatif)
+        plot_whatif(whatif, out / "whatif_scaling.png")
+        prog.step("figure 2 partition")
+        partition_picture(out / "figure2_partition.png", "brain", cpus=4, image=image)
         prog.step("benchmark")
         bench = run_bench(repeat=3 if quick else 7, image=256)
         save_json(out / "bench.json", bench)
@@ -98,8 +107,11 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
         pr.figure5_png(out / "figure5.png", records)
     save_json(out / "results.json", {"machine": machine.to_dict(), "calibration": calib,
                                      "summary": summ, "image": image, "records": records})
-    atomic_write_bytes(out / "report.md",
-                       pr.report_md(records, summ, calib, _notes(records, calib)).encode())
+    md = pr.report_md(records, summ, calib, _notes(records, calib))
+    if whatif is not None:
+        md += "\n" + whatif_md(whatif) + "\n\n## Figure 2: the image partition (brain, 4 CPUs)" \
+            "\n\n![Figure 2](figure2_partition.png)\n"
+    atomic_write_bytes(out / "report.md", md.encode())
     print(f"{len(records)} cells ({summ['predicted_cells']} predicted): median |error| "
           f"{pr._pct(summ['median_abs_rel_error'])}, worst {pr._pct(summ['worst_abs_rel_error'])}"
           f" ({summ['worst_cell']})")

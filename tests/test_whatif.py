@@ -1,0 +1,207 @@
+"""What-if studies: every study is there and finite, the bus is monotone, the alarm scan is
+consistent with the runs it made, and the Figure 2 picture is a PNG."""
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+from experiments import whatif
+from experiments.partition_picture import partition_picture
+from machine_models import get_machine
+from renderer.render import RenderSettings, render
+from renderer.volume import Volume
+from sim.simulate import simulate_frame
+
+PC = get_machine("power_challenge")
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def sphere_volume(n=28):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n]
+    d = np.sqrt((x - n / 2) ** 2 + (y - n / 2) ** 2 + (z - n / 2) ** 2)
+    return Volume((250 * np.exp(-((d / (n / 4)) ** 2))).astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def traces():
+    vol, out = sphere_volume(), {}
+    for kind in whatif.KINDS:
+        s = RenderSettings(
+            image=24, rotate=(20, 30, 0), threshold=60.0, adaptive=kind == "adaptive"
+        )
+        out[kind] = render(vol, s, trace=True).trace
+    return out
+
+
+@pytest.fixture(scope="module")
+def result(traces):
+    mp = pytest.MonkeyPatch()
+    mp.setattr(whatif, "_traces", lambda dataset, image: (traces, 60.0))
+    try:
+        yield whatif.run_whatif(machine=PC, quick=True)
+    finally:
+        mp.undo()
+
+
+def _finite(obj):
+    if isinstance(obj, dict):
+        return all(_finite(v) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return all(_finite(v) for v in obj)
+    return not isinstance(obj, float) or math.isfinite(obj)
+
+
+def test_every_study_has_its_counts_and_finite_numbers(result, tmp_path):
+    assert result["counts"] == list(whatif.QUICK_COUNTS)
+    for kind in whatif.KINDS:
+        rows = result["scaling"][kind]
+        assert [r["cpus"] for r in rows] == list(whatif.QUICK_COUNTS)
+        for r in rows:
+            if "skipped" in r:
+                assert r["cpus"] > 64 and "sim.cache" in r["skipped"]
+                continue
+            assert r["total_s"] > 0 and r["speedup"] > 0 and 0 <= r["bus_utilization"] <= 1
+            assert set(r["phases"]) == {"projection_s", "combine_s", "traversal_s"}
+        assert rows[0]["speedup"] == pytest.approx(1.0)
+    cases = [r["case"] for r in result["sensitivity"]["rows"]]
+    assert cases == ["baseline"] + [c for c, _, _ in whatif.SENSITIVITY]
+    assert result["sensitivity"]["cpus"] == 16
+    assert [r["cpus"] for r in result["buffers"]] == [4, 8, 16]
+    assert [r["cpus"] for r in result["interleaved"]] == [4, 8, 16]
+    for r in result["buffers"]:
+        assert r["private"]["combine_s"] > 0 and r["shared"]["combine_s"] == 0
+        assert r["shared_over_private"] > 0
+    for r in result["interleaved"]:
+        assert r["interleaved_over_contiguous"] > 0
+    for pol in whatif.POLS:
+        assert result["alarm_scan"][pol]["range"] == [2, 128]
+    assert _finite(result)
+    json.dumps(result)  # JSON-able
+    text, md = whatif.format_whatif(result), whatif.whatif_md(result)
+    assert "Bus and L2" in text and "whatif_scaling.png" in md and md.startswith("## ")
+    out = whatif.plot_whatif(result, tmp_path / "s.png")
+    assert out.read_bytes()[:8] == PNG
+
+
+def test_doubling_the_bus_never_slows_the_16_cpu_frame(result):
+    rows = {r["case"]: r for r in result["sensitivity"]["rows"]}
+    for kind in whatif.KINDS:
+        fast, slow = rows["bus clock x2"][kind], rows["bus clock x0.5"][kind]
+        assert fast["total_s"] <= slow["total_s"]
+        assert fast["bus_utilization"] <= slow["bus_utilization"]
+
+
+def _consistent(scan):
+    first = scan["first_alarm_cpus"]
+    sim = {s["cpus"]: s["alarms"] for s in scan["simulated"] if "alarms" in s}
+    assert all(n == 0 for p, n in sim.items() if first is None or p < first)
+    if first is not None:
+        assert sim[first] > 0
+        assert scan["last_silent_cpus"] == first - 1
+        assert first - 1 == 1 or sim[first - 1] == 0
+
+
+def test_alarm_scan_finds_the_first_sounding_count(traces):
+    """24 x 24 image, 8 tile rows: at 16 CPUs blocks are one tile row or empty."""
+    scan = whatif.alarm_scan(lambda p: simulate_frame(traces["adaptive"], PC, p), 16)
+    _consistent(scan)
+    assert scan["first_alarm_cpus"] is not None and scan["first_event"] is not None
+    assert simulate_frame(traces["adaptive"], PC, scan["first_alarm_cpus"])["alarms"]
+
+
+def test_alarm_scan_silent_without_shared_pixels(traces):
+    scan = whatif.alarm_scan(lambda p: simulate_frame(traces["nonadaptive"], PC, p), 16)
+    _consistent(scan)
+    assert scan["first_alarm_cpus"] is None and scan["last_silent_cpus"] == 16
+    assert [s["cpus"] for s in scan["simulated"]] == [2, 4, 8, 16]
+
+
+def _fake(p, alarms):
+    return {
+        "cpus": p,
+        "total_s": 1.0 / p,
+        "alarms": [{"read_time_s": 0.0}] * alarms,
+        "phases": {"projection_s": 0.0, "combine_s": 0.0, "traversal_s": 1.0 / p},
+        "bus_utilization": 0.0,
+        "steals": 0,
+        "cache": {"l2_miss_rate": 0.0},
+    }
+
+
+@pytest.mark.parametrize("threshold", [2, 3, 11, 64, 65, 100])
+def test_alarm_scan_bisects(threshold):
+    calls = []
+
+    def run(p):
+        calls.append(p)
+        return _fake(p, int(p >= threshold))
+
+    scan = whatif.alarm_scan(run, 128)
+    _consistent(scan)
+    assert scan["first_alarm_cpus"] == threshold
+    assert len(calls) == len(set(calls)) <= 7 + 7
+
+
+def test_skipped_counts_stop_neither_scan_nor_study(traces, monkeypatch):
+    from sim.cache import CacheLevel, CacheSystem
+
+    def run(p):
+        if p > 64:
+            CacheSystem(0, CacheLevel(32768, 2, 32), CacheLevel(1 << 21, 2, 128))
+        return _fake(p, 0)
+
+    scan = whatif.alarm_scan(lambda p: whatif.guarded(p, run, p), 128)
+    assert scan["first_alarm_cpus"] is None and scan["skipped"] == [128]
+    assert "sim.cache" in scan["simulated"][-1]["skipped"]
+
+    def broken(*a, **k):
+        raise ValueError("not the cache")
+
+    monkeypatch.setattr(whatif, "simulate_frame", broken)
+    with pytest.raises(ValueError, match="not the cache"):
+        whatif.Runner(traces, PC)("adaptive", 4)
+
+
+def test_partition_picture_writes_a_png(tmp_path):
+    info = partition_picture(tmp_path / "fig2.png", dataset="hipip", cpus=4, image=64)
+    assert (tmp_path / "fig2.png").read_bytes()[:8] == PNG
+    b = info["row_bounds"]
+    assert len(b) == 5 and b[0] == 0 and b[-1] == info["tile_rows"]
+    assert info["classes"][0]["top_rows"] == [] and info["classes"][-1]["bottom_rows"] == []
+    with pytest.raises(ValueError, match=r"\.png"):
+        partition_picture(tmp_path / "fig2.jpg", dataset="hipip", cpus=4, image=64)
+    assert not (tmp_path / "fig2.jpg").exists()
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="presence-sim")
+    whatif.add_parser(p.add_subparsers(dest="cmd", required=True))
+    return p
+
+
+def test_cli_handler_writes_json_md_png(result, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(whatif, "run_whatif", lambda **k: result)
+    a = _parser().parse_args(["whatif", "--quick", "--out", str(tmp_path / "w")])
+    assert a.func(a) == 0
+    for name in ("whatif.json", "whatif.md", "whatif_scaling.png"):
+        assert (tmp_path / "w" / name).stat().st_size > 0
+    assert json.loads((tmp_path / "w" / "whatif.json").read_text())["counts"] == result["counts"]
+    assert "What-if studies" in capsys.readouterr().out
+    pic = tmp_path / "p.png"
+    a = _parser().parse_args(
+        [
+            "whatif",
+            "--partition-picture",
+            str(pic),
+            "--cpus",
+            "3",
+            "--dataset",
+            "hipip",
+            "--image",
+            "64",
+        ]
+    )
+    assert a.func(a) == 0 and pic.read_bytes()[:8] == PNG
