@@ -276,8 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(func=cmd_reproduce)
 
     from experiments import whatif
+    from experiments.peers import compare as peers
 
     whatif.add_parser(sub)
+    peers.add_parser(sub)
     return p
 
 

@@ -1,0 +1,444 @@
+"""Our renderer beside its peers: time per frame and image error against a fine reference.
+
+``run_peers`` renders, for each data set, the same view, image size and classification with
+
+* ``presence``: our presence-accelerated ray caster (``renderer.render.render``),
+* ``brute``: our brute-force ray caster (``reference=True``, the same sampling),
+* ``volpack``: Lacroute's VolPack shear-warp on its classified (run-length encoded) volume,
+* ``vtk``: VTK's vtkFixedPointVolumeRayCastMapper, off-screen,
+
+each timed as the median of ``repeat`` frames on one core after a warm-up frame (our
+encoding, VolPack's classification and VTK's gradients are built before and not timed),
+and compares every image with a fine reference: brute force in float64 with samples every
+1/8 voxel and no early ray termination.  A peer that is not installed is reported as
+skipped, with the reason; ``experiments/peers/setup.sh`` installs them.
+
+    presence-sim peers [--datasets head,hipip] [--out DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from renderer import datasets
+from renderer.render import RayCaster, RenderSettings, camera_for, gradients, render
+
+from . import PeerError, PeerUnavailable
+
+PEERS = ("volpack", "vtk")
+METHODS = ("presence", "brute", "volpack", "vtk")
+LABELS = {
+    "presence": "presence-accelerated (ours)",
+    "brute": "brute force (ours)",
+    "volpack": "VolPack shear-warp",
+    "vtk": "VTK FixedPointRayCast",
+}
+FINE_STEP = 1.0 / 8.0
+GOAL = (
+    "presence-accelerated frame at least as fast as VolPack's classified-volume frame, "
+    "with higher PSNR"
+)
+
+
+def view() -> tuple[float, float, float]:
+    from experiments.scenes import VIEW
+
+    return VIEW
+
+
+def dataset_threshold(name: str) -> float:
+    """The comparison's opacity threshold: head at a 3.2% boundary-cell fraction (Table 2),
+    HiPIP at the paper's 10, any other data set at its registry default."""
+    if name == "head":
+        from experiments.scenes import threshold_for_fraction
+
+        return float(threshold_for_fraction("head", 0.032))
+    if name == "hipip":
+        return 10.0
+    return float(datasets.default_threshold(name))
+
+
+def psnr(img: np.ndarray, ref: np.ndarray) -> float:
+    """Peak signal-to-noise ratio in dB over the RGB channels, peak 1."""
+    mse = float(np.mean((np.asarray(img, np.float64) - np.asarray(ref, np.float64)) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def max_error(img: np.ndarray, ref: np.ndarray) -> float:
+    """Largest absolute difference of any pixel's channel (the images are in [0, 1])."""
+    return float(np.max(np.abs(np.asarray(img, np.float64) - np.asarray(ref, np.float64))))
+
+
+def shift_image(img: np.ndarray, dy: float, dx: float) -> np.ndarray:
+    """``img`` moved by (dy, dx) pixels with bilinear interpolation (black enters)."""
+    n0, n1 = img.shape[:2]
+    yy, xx = np.indices((n0, n1), dtype=np.float64)
+    sy, sx = yy - dy, xx - dx
+    y0, x0 = np.floor(sy).astype(np.int64), np.floor(sx).astype(np.int64)
+    fy, fx = (sy - y0)[..., None], (sx - x0)[..., None]
+    a = np.asarray(img, np.float64)
+
+    def at(y, x):
+        inside = ((y >= 0) & (y < n0) & (x >= 0) & (x < n1))[..., None]
+        return np.where(inside, a[np.clip(y, 0, n0 - 1), np.clip(x, 0, n1 - 1)], 0.0)
+
+    return (
+        at(y0, x0) * (1 - fy) * (1 - fx)
+        + at(y0, x0 + 1) * (1 - fy) * fx
+        + at(y0 + 1, x0) * fy * (1 - fx)
+        + at(y0 + 1, x0 + 1) * fy * fx
+    )
+
+
+def best_shift(img: np.ndarray, ref: np.ndarray, reach: float = 2.0) -> tuple[float, float]:
+    """The sub-pixel translation (dy, dx) of ``img`` that best matches ``ref`` (least squares,
+    coarse to fine to 0.05 px): a check of registration, ~(0, 0) when the views agree."""
+    best = (float(np.mean((img - ref) ** 2)), 0.0, 0.0)
+    for step, span in ((0.5, reach), (0.1, 0.5), (0.05, 0.1)):
+        cy, cx = best[1], best[2]
+        offs = np.arange(-span, span + 1e-9, step)
+        for dy in offs:
+            for dx in offs:
+                if dy == 0 and dx == 0:
+                    continue
+                e = float(np.mean((shift_image(img, cy + dy, cx + dx) - ref) ** 2))
+                if e < best[0] - 1e-15:
+                    best = (e, cy + dy, cx + dx)
+    return round(float(best[1]), 3), round(float(best[2]), 3)
+
+
+def fine_reference(vol, tf, s: RenderSettings) -> tuple[np.ndarray, str]:
+    """Brute force in float64, samples every 1/8 voxel, no early ray termination.
+
+    Uses ``experiments.study_renderer.fine_reference`` when that module provides it, else
+    casts the same rays here: float64 copies of the voxels, gradients and table handed to
+    ``renderer.render.RayCaster``.
+    """
+    try:
+        from experiments.study_renderer import fine_reference as shared
+
+        img = np.asarray(shared(vol, tf, s, step=FINE_STEP), np.float64)
+        return img, "experiments.study_renderer.fine_reference"
+    except Exception:  # absent, or being changed under us: cast the same rays here
+        pass
+    rs = replace(s, step=FINE_STEP, ert=1.0, adaptive=False)
+    cam = camera_for(vol, rs)
+    caster = RayCaster(vol, tf, cam, rs)
+    caster.vol = np.ascontiguousarray(vol.data, np.float64)
+    caster.grad = np.ascontiguousarray(gradients(vol), np.float64)
+    caster.lut = np.ascontiguousarray(caster.lut, np.float64)
+    n = cam.image
+    rgb, st = np.zeros((n * n, 3)), np.zeros((n * n, 4), np.int64)
+    caster.cast(np.arange(n * n), None, None, rgb, st)
+    return np.clip(rgb.reshape(n, n, 3), 0.0, 1.0), "experiments.peers.compare.fine_reference"
+
+
+def _ours(vol, tf, s: RenderSettings, reference: bool, repeat: int) -> dict:
+    render(vol, s, tf=tf, reference=reference)  # warm-up: compilation, encoding, gradients
+    times, inner = [], []
+    frame = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        frame = render(vol, s, tf=tf, reference=reference)
+        times.append(time.perf_counter() - t0)
+        inner.append(frame.timings["total_s"])
+    info = {
+        "projection_plus_traversal_s": statistics.median(inner),
+        "rays": frame.stats["rays"],
+        "samples": frame.stats["samples"],
+        "timed": "wall time of renderer.render.render() (projection + traversal + "
+        "set-up; the encoding and gradients are cached, as VolPack's "
+        "classification)",
+    }
+    if not reference:
+        info["preprocess_s"] = frame.timings["preprocess_s"]
+        info["boundary_cells"] = frame.stats.get("boundary_cells")
+    return {
+        "status": "ok",
+        "frame_s": statistics.median(times),
+        "times_s": times,
+        "image": frame.image,
+        "info": info,
+    }
+
+
+def peer_status() -> dict:
+    """Whether each peer can run here: {name: {"available": bool, "reason": str}}."""
+    from . import volpack, vtk_peer
+
+    out = {}
+    for name, mod in (("volpack", volpack), ("vtk", vtk_peer)):
+        ok, why = mod.availability()
+        out[name] = {"available": ok, "reason": why}
+    if out["vtk"]["available"]:
+        out["vtk"]["window"] = vtk_peer.backend()[0]
+    return out
+
+
+def _run_peer(name: str, vol, tf, rot, image: int, repeat: int) -> dict:
+    from . import volpack, vtk_peer
+
+    try:
+        if name == "volpack":
+            f = volpack.render_volpack(vol, tf, rot, image, repeat)
+        else:
+            f = vtk_peer.render_vtk(vol, tf, rot, image, repeat)
+    except PeerUnavailable as exc:
+        return {"status": "skipped", "reason": str(exc)}
+    except (PeerError, OSError, RuntimeError) as exc:
+        return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
+    return {
+        "status": "ok",
+        "frame_s": f.frame_s,
+        "times_s": f.times_s,
+        "image": f.image,
+        "info": f.info,
+    }
+
+
+def run_peers(
+    datasets: tuple[str, ...] | list[str] = ("head", "hipip"),
+    image: int = 256,
+    repeat: int = 5,
+    peers: tuple[str, ...] = PEERS,
+    out_dir: str | None = None,
+    align: bool = True,
+    progress=None,
+) -> dict:
+    """Render every method on every data set, measure, compare; see the module docstring.
+
+    Returns a JSON-ready dict (images are written to ``out_dir`` when given, never returned):
+    ``{"datasets": {name: {"methods": {method: {...}}, ...}}, "peers": ..., "goal": ...}``.
+    """
+    from renderer import datasets as ds
+
+    say = progress or (lambda msg: None)
+    rot = view()
+    status = peer_status()
+    out = Path(out_dir) if out_dir else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+    result = {
+        "image": image,
+        "repeat": repeat,
+        "view": list(rot),
+        "fine_step": FINE_STEP,
+        "peers": status,
+        "datasets": {},
+        "machine": _machine(),
+    }
+    for name in datasets:
+        vol = ds.load_dataset(name)
+        thr = dataset_threshold(name)
+        tf = ds.transfer_function(vol, thr)
+        s = RenderSettings(image=image, rotate=rot, threshold=thr)
+        say(f"{name}: fine reference (float64, step 1/8, no early termination)")
+        t0 = time.perf_counter()
+        ref, ref_src = fine_reference(vol, tf, s)
+        entry = {
+            "threshold": thr,
+            "dims": list(vol.dims),
+            "spacing": list(vol.spacing),
+            "source": vol.source,
+            "reference": {"seconds": time.perf_counter() - t0, "by": ref_src},
+            "methods": {},
+        }
+        runs = {}
+        say(f"{name}: presence-accelerated")
+        runs["presence"] = _ours(vol, tf, s, False, repeat)
+        say(f"{name}: brute force")
+        runs["brute"] = _ours(vol, tf, s, True, repeat)
+        for peer in PEERS:
+            if peer not in peers:
+                runs[peer] = {"status": "skipped", "reason": "not requested"}
+            elif not status[peer]["available"]:
+                runs[peer] = {"status": "skipped", "reason": status[peer]["reason"]}
+            else:
+                say(f"{name}: {peer}")
+                runs[peer] = _run_peer(peer, vol, tf, rot, image, repeat)
+        for m, r in runs.items():
+            img = r.pop("image", None)
+            if img is not None:
+                r["psnr_db"] = psnr(img, ref)
+                r["max_error"] = max_error(img, ref)
+                if align and m in PEERS:
+                    dy, dx = best_shift(img.astype(np.float64), ref)
+                    r["best_shift_px"] = [dy, dx]
+                    r["aligned_psnr_db"] = psnr(shift_image(img, dy, dx), ref)
+                if out:
+                    _save_png(out / f"{name}_{m}.png", img)
+            entry["methods"][m] = r
+        if out:
+            _save_png(out / f"{name}_reference.png", ref)
+        result["datasets"][name] = entry
+    result["machine"] = _machine()  # the load average after the runs
+    result["goal"] = goal_check(result)
+    if out:
+        (out / "peers.json").write_text(json.dumps(result, indent=2) + "\n")
+        (out / "peers.txt").write_text(format_table(result) + "\n")
+    return result
+
+
+def goal_check(result: dict) -> dict:
+    """Per data set and overall: ours at least as fast as VolPack's frame and higher PSNR."""
+    per = {}
+    for name, e in result["datasets"].items():
+        ours, vp = e["methods"]["presence"], e["methods"].get("volpack", {})
+        if vp.get("status") != "ok":
+            per[name] = {
+                "measured": False,
+                "met": None,
+                "why": f"VolPack {vp.get('status', 'absent')}: {vp.get('reason', '')}",
+            }
+            continue
+        faster = ours["frame_s"] <= vp["frame_s"]
+        sharper = ours["psnr_db"] > vp["psnr_db"]
+        per[name] = {
+            "measured": True,
+            "met": bool(faster and sharper),
+            "as_fast": bool(faster),
+            "higher_psnr": bool(sharper),
+            "time_ratio_ours_over_volpack": ours["frame_s"] / vp["frame_s"],
+            "psnr_gain_db": ours["psnr_db"] - vp["psnr_db"],
+        }
+    measured = [v for v in per.values() if v["measured"]]
+    met = None if not measured else all(v["met"] for v in measured)
+    return {
+        "statement": GOAL,
+        "per_dataset": per,
+        "met": met,
+        "answer": "not measured" if met is None else ("yes" if met else "no"),
+    }
+
+
+def format_table(result: dict) -> str:
+    """The measured table, one row per data set and method, and the goal check."""
+    lines = [
+        f"image {result['image']}x{result['image']}, view rotate={tuple(result['view'])}, "
+        f"median of {result['repeat']} frames, one core; error against brute force in "
+        f"float64 at step 1/8 without early termination"
+    ]
+    load = result.get("machine", {}).get("load_average_1_5_15")
+    if load:
+        lines[0] += f" (load average at the end {load[0]:.2f})"
+    head = (
+        f"{'data set':<8} {'method':<28} {'ms/frame':>9} {'min ms':>8} {'PSNR dB':>8} "
+        f"{'max err':>8}  note"
+    )
+    lines += [head, "-" * len(head)]
+    for name, e in result["datasets"].items():
+        for m in METHODS:
+            r = e["methods"].get(m)
+            if r is None:
+                continue
+            if r["status"] != "ok":
+                lines.append(
+                    f"{name:<8} {LABELS[m]:<28} {'-':>9} {'-':>8} {'-':>8} {'-':>8}  "
+                    f"{r['status']}: {r.get('reason', '')}"
+                )
+                continue
+            note = ""
+            if "best_shift_px" in r:
+                note = f"best-fit shift {r['best_shift_px']} px"
+            if m == "volpack":
+                note += f"; +{1e3 * r['info']['shade_s']:.2f} ms shade table per view"
+            lines.append(
+                f"{name:<8} {LABELS[m]:<28} {1e3 * r['frame_s']:9.2f} "
+                f"{1e3 * min(r.get('times_s') or [r['frame_s']]):8.2f} "
+                f"{r['psnr_db']:8.2f} {r['max_error']:8.3f}  {note}".rstrip()
+            )
+        lines.append(
+            f"{'':<8} threshold {e['threshold']:g}, dims {'x'.join(map(str, e['dims']))}"
+            f", reference {e['reference']['seconds']:.1f} s"
+        )
+    g = result["goal"]
+    lines.append("")
+    lines.append(f"goal: {g['statement']}: {g['answer']}")
+    for name, v in g["per_dataset"].items():
+        if not v["measured"]:
+            lines.append(f"  {name}: not measured ({v['why']})")
+        else:
+            lines.append(
+                f"  {name}: {'yes' if v['met'] else 'no'} -- our frame takes "
+                f"{v['time_ratio_ours_over_volpack']:.2f}x VolPack's "
+                f"({'as fast' if v['as_fast'] else 'slower'}), PSNR "
+                f"{v['psnr_gain_db']:+.2f} dB ({'higher' if v['higher_psnr'] else 'not higher'})"
+            )
+    return "\n".join(lines)
+
+
+def _save_png(path: Path, img: np.ndarray) -> None:
+    from experiments.output import save_image
+
+    save_image(path, np.clip(np.asarray(img, np.float32), 0.0, 1.0))
+
+
+def _machine() -> dict:
+    import os
+
+    return {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+
+
+def add_parser(subparsers) -> None:
+    """Register ``presence-sim peers``."""
+    p = subparsers.add_parser(
+        "peers",
+        help="our renderer beside VolPack and VTK: speed and image error",
+        description="Time per frame and PSNR / max error against a fine float64 reference "
+        "for our presence-accelerated and brute-force frames, Lacroute's VolPack shear-warp "
+        "and VTK's vtkFixedPointVolumeRayCastMapper, on the same volume, view, image size and "
+        "classification; a peer that is not installed is skipped (install them with "
+        "experiments/peers/setup.sh).",
+    )
+    p.add_argument("--datasets", default="head,hipip", help="comma-separated data set names")
+    p.add_argument("--out", help="folder for peers.json, peers.txt and the images")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--image", type=int, default=256, help="image size N")
+    p.add_argument("--repeat", type=int, default=5, help="timed frames per method (median)")
+    p.add_argument("--peers", default="volpack,vtk", help="comma-separated peers to run")
+    p.set_defaults(func=cmd_peers)
+
+
+def cmd_peers(a) -> int:
+    names = [n for n in a.datasets.split(",") if n]
+    peers = tuple(n for n in a.peers.split(",") if n)
+    bad = [n for n in peers if n not in PEERS]
+    if bad:
+        raise SystemExit(f"unknown peer(s) {bad}; choose from {', '.join(PEERS)}")
+    progress = None if a.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    res = run_peers(
+        names, image=a.image, repeat=a.repeat, peers=peers, out_dir=a.out, progress=progress
+    )
+    if a.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(format_table(res))
+        if a.out:
+            print(f"wrote {Path(a.out) / 'peers.json'}, peers.txt and the images")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.peers.compare")
+    add_parser(p.add_subparsers(dest="cmd", required=True))
+    a = p.parse_args(["peers", *(sys.argv[1:] if argv is None else argv)])
+    return a.func(a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

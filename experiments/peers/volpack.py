@@ -1,0 +1,286 @@
+"""Lacroute's VolPack shear-warp renderer as a peer (Debian: libvolpack1, libvolpack1-dev).
+
+``volpack_driver.c`` (beside this file) is compiled with gcc into a temporary directory the
+first time it is needed (never committed) and run as a subprocess on a raw float32 volume
+and a parameter file.  The driver builds VolPack's voxels (a 13-bit encoded normal from
+central differences and the quantized scalar), classifies them with *our* transfer function
+exported as a table (``vpClassifyVolume``: the run-length encoded, preclassified volume),
+shades through VolPack's lookup shader (``vpShadeTable``: one light, our Phong coefficients,
+one material per distinct transfer-function colour, mixed by the scalar) and renders with
+``vpRenderClassifiedVolume`` into an RGB image.  Classification is timed but is not part of
+a frame.
+
+Registration: VolPack maps voxel index q to object space by (q - len/2)/maxdim; the model
+matrix built here maps object space onto our parallel camera's eye space (pixel size
+2r/N, the bounding sphere filling the image), flipped to VolPack's eye convention (y up,
+viewer looking down -z), so VolPack's image registers with ours pixel for pixel.
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes.util
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from renderer.camera import rotation
+from renderer.classify import TransferFunction
+from renderer.render import LIGHT_EYE, PHONG
+from renderer.volume import Volume
+
+from . import PeerError, PeerFrame, PeerUnavailable, rgb_from_bytes
+
+DRIVER_SOURCE = Path(__file__).with_name("volpack_driver.c")
+MAX_MATERIALS = 6
+#: our eye space (x right, y down, z away from the viewer) -> VolPack's world = eye space, where
+#: image column and row indices grow with X and Y and compositing runs from small Z to large Z:
+#: a half turn about z (a rotation, so VolPack's shading sees orthonormal transforms)
+FLIP = np.diag([-1.0, -1.0, 1.0])
+#: where VolPack puts voxel i in its voxel coordinates (measured: see tests/test_peers.py)
+VOXEL_OFFSET = 0.0
+_INCLUDE_DIRS = ("/usr/include", "/usr/local/include")
+_BUILT: dict[str, Path] = {}
+
+
+def availability() -> tuple[bool, str]:
+    """(True, '') when gcc, volpack.h and libvolpack are all here, else (False, what is not)."""
+    missing = []
+    if shutil.which("gcc") is None:
+        missing.append("gcc (apt-get install gcc)")
+    if not any((Path(d) / "volpack.h").is_file() for d in _INCLUDE_DIRS):
+        missing.append("volpack.h (apt-get install libvolpack1-dev)")
+    if ctypes.util.find_library("volpack") is None:
+        missing.append("libvolpack (apt-get install libvolpack1 libvolpack1-dev)")
+    if missing:
+        return False, "missing " + ", ".join(missing) + "; or run experiments/peers/setup.sh"
+    return True, ""
+
+
+def build_driver(build_dir: str | os.PathLike | None = None) -> Path:
+    """Compile the driver (once per process and directory) and return the executable's path."""
+    ok, why = availability()
+    if not ok:
+        raise PeerUnavailable(f"VolPack: {why}")
+    key = str(build_dir or "")
+    exe = _BUILT.get(key)
+    if exe is not None and exe.is_file():
+        return exe
+    if build_dir:
+        out_dir = Path(build_dir)
+    else:
+        out_dir = Path(tempfile.mkdtemp(prefix="volpack_driver_"))
+        atexit.register(shutil.rmtree, out_dir, True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    exe = out_dir / "volpack_driver"
+    cmd = ["gcc", "-O2", "-o", str(exe), str(DRIVER_SOURCE), "-lvolpack", "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise PeerError(
+            f"compiling the VolPack driver failed ({' '.join(cmd)}):\n{res.stderr.strip()}"
+        )
+    _BUILT[key] = exe
+    return exe
+
+
+def run_driver(
+    params_file: str | os.PathLike, exe: Path | None = None, timeout: float = 600.0
+) -> dict:
+    """Run the driver on a parameter file; its report as a dict (lists for repeated keys).
+
+    Raises PeerError carrying the driver's own message when it fails.
+    """
+    exe = exe or build_driver()
+    res = subprocess.run(
+        [str(exe), str(params_file)], capture_output=True, text=True, timeout=timeout
+    )
+    if res.returncode != 0:
+        msg = res.stderr.strip() or f"exit status {res.returncode}"
+        raise PeerError(f"VolPack driver failed: {msg}")
+    report: dict = {}
+    for line in res.stdout.splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        vals = []
+        for t in parts[1:]:
+            try:
+                vals.append(float(t))
+            except ValueError:
+                vals.append(t)
+        report[parts[0]] = vals
+    if "ok" not in report:
+        raise PeerError(f"VolPack driver gave no 'ok' line; output:\n{res.stdout}")
+    return report
+
+
+def quantization(data: np.ndarray) -> tuple[float, float, int]:
+    """(lo, scale, n): index = round((v - lo) * scale) in [0, n-1] loses nothing when the
+    voxels are integers or halves (the head's midpoint slices); else 65536 levels."""
+    lo = float(np.floor(data.min()))
+    span = float(data.max()) - lo
+    for scale in (1.0, 2.0, 4.0):
+        n = int(round(span * scale)) + 1
+        if n <= 65536 and np.array_equal(data * scale, np.round(data * scale)):
+            return lo, scale, max(n, 2)
+    return lo, 65535.0 / max(span, 1e-12), 65536
+
+
+def material_tables(tf: TransferFunction, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct colours of the transfer function's points (M, 3) and each value's weights
+    (len(values), M): the piecewise-linear colour as a mix of materials (VolPack's model)."""
+    pts = np.asarray(tf.points, np.float64)
+    colours: list[tuple] = []
+    which = []
+    for c in map(tuple, pts[:, 1:4]):
+        if c not in colours:
+            colours.append(c)
+        which.append(colours.index(c))
+    if len(colours) > MAX_MATERIALS:
+        raise PeerError(
+            f"the transfer function has {len(colours)} distinct colours; "
+            f"VolPack mixes at most {MAX_MATERIALS} materials"
+        )
+    w = np.zeros((len(values), len(colours)))
+    for k, m in enumerate(which):
+        hat = np.zeros(len(pts))
+        hat[k] = 1.0
+        w[:, m] += np.interp(values, pts[:, 0], hat)
+    w /= np.maximum(w.sum(1, keepdims=True), 1e-12)
+    return np.asarray(colours), w
+
+
+def material_codes(tf: TransferFunction, values: np.ndarray):
+    """VolPack's weight field is one byte: 256 codes spread over [threshold, vmax], each a row
+    of material weights (the mix at that value).  Returns (code of each value (uint8),
+    colours (M, 3), weights (256, M))."""
+    lo, hi = float(tf.threshold), float(tf.vmax)
+    code_values = lo + (hi - lo) * np.arange(256) / 255.0
+    colours, weights = material_tables(tf, code_values)
+    codes = np.clip(np.round((np.asarray(values) - lo) / (hi - lo) * 255.0), 0, 255)
+    return codes.astype(np.uint8), colours, weights
+
+
+def geometry(
+    dims: tuple[int, int, int], spacing, rotate, image: int, voxel_offset: float | None = None
+) -> dict:
+    """VolPack's model matrix, window and light for our parallel camera (module docstring).
+
+    VolPack places voxel i at q = i + ``voxel_offset`` in its voxel coordinates, maps q to
+    object space by (q - len/2)/maxdim, and shades with the light and the viewpoint taken
+    back to object space through the model matrix alone.  So the model matrix is our
+    view rotation (flipped to VolPack's eye axes) times the voxel spacing over its largest
+    component -- a pure rotation for isotropic voxels, which keeps the shading exact -- and
+    all scaling and centring goes into the parallel window.
+    """
+    voxel_offset = VOXEL_OFFSET if voxel_offset is None else float(voxel_offset)
+    dims = np.asarray(dims, np.float64)
+    sp = np.asarray(spacing, np.float64)
+    ext = (dims - 1.0) * sp
+    radius = max(float(np.linalg.norm(ext)) / 2.0, 1e-6)
+    s_n = float(sp.max())
+    lin = FLIP @ rotation(rotate) @ np.diag(sp / s_n)
+    k = s_n * float(dims.max())  # one object unit in our world units
+    # our centred eye coords e = R diag(sp) (q - (len-1)/2) with q = maxdim*o + len/2 - offset
+    t = FLIP @ rotation(rotate) @ (sp * (0.5 - voxel_offset))
+    zr = radius + 2.0 * s_n
+    # VolPack's pixel p sits at window coordinate p (ours at p + 1/2): shift half a pixel
+    h = radius / image
+    window = (
+        (-radius + h - t[0]) / k,
+        (radius + h - t[0]) / k,
+        (-radius + h - t[1]) / k,
+        (radius + h - t[1]) / k,
+        (-zr - t[2]) / k,
+        (zr - t[2]) / k,
+    )
+    model = np.eye(4)
+    model[:3, :3] = lin
+    light_eye = np.asarray(LIGHT_EYE, np.float64)
+    # VolPack's shade table takes the viewer at +Z (its highlight is normalize(L + (0,0,1)))
+    # while it composites for a viewer at -Z; with two-sided lighting (|N.L|, |N.H|) giving
+    # it -L makes both terms exactly ours
+    light = -(FLIP @ (light_eye / np.linalg.norm(light_eye)))
+    return {
+        "model": model,
+        "window": window,
+        "light": light,
+        "radius": radius,
+        "flat_normal": np.linalg.solve(lin, light),
+    }
+
+
+def _nums(values) -> str:
+    return " ".join(f"{float(v):.17g}" for v in np.ravel(values))
+
+
+def render_volpack(
+    volume: Volume,
+    tf: TransferFunction,
+    rotate=(0.0, 0.0, 0.0),
+    image: int = 256,
+    repeat: int = 5,
+    ert: float = 0.95,
+    phong=PHONG,
+    workdir: str | os.PathLike | None = None,
+) -> PeerFrame:
+    """One view through VolPack; ``frame_s`` is the median vpRenderClassifiedVolume time."""
+    exe = build_driver()
+    data = np.asarray(volume.data, np.float32)
+    lo, scale, n = quantization(data)
+    values = lo + np.arange(n) / scale
+    opacity = np.clip(tf.opacity(values), 0.0, 1.0).astype(np.float32)
+    codes, colours, weights = material_codes(tf, values)
+    ka, kd, ks, shin = (float(v) for v in phong)
+    g = geometry(volume.dims, volume.spacing, rotate, image)
+    with tempfile.TemporaryDirectory(prefix="volpack_run_", dir=workdir) as tmp:
+        t = Path(tmp)
+        data.tofile(t / "volume.f32")
+        opacity.tofile(t / "opacity.f32")
+        weights.astype(np.float32).tofile(t / "weights.f32")
+        codes.astype(np.uint8).tofile(t / "codes.u8")
+        lines = [
+            f"dims {' '.join(map(str, volume.dims))}",
+            f"volume {t / 'volume.f32'}",
+            f"quantize {_nums([lo, scale])} {n}",
+            f"opacity {t / 'opacity.f32'}",
+            f"materials {len(colours)}",
+            f"codes {t / 'codes.u8'}",
+            f"weights {t / 'weights.f32'}",
+        ]
+        for m, c in enumerate(colours):
+            lines.append(
+                f"material {m} {_nums(ka * c)} {_nums(kd * c)} {_nums([ks] * 3)} {_nums([shin])}"
+            )
+        lines += [
+            f"light {_nums(g['light'])}",
+            f"flat_normal {_nums(g['flat_normal'])}",
+            f"model {_nums(g['model'].ravel())}",
+            f"window {_nums(g['window'])}",
+            f"image {image}",
+            f"max_ray_opacity {_nums([ert])}",
+            "min_voxel_opacity 0",
+            f"repeat {repeat}",
+            f"output {t / 'image.rgb'}",
+        ]
+        (t / "params.txt").write_text("\n".join(lines) + "\n")
+        rep = run_driver(t / "params.txt", exe)
+        img = rgb_from_bytes((t / "image.rgb").read_bytes(), image)
+    img = img[::-1, ::-1]  # VolPack's row 0, column 0 is our last row, last column (FLIP)
+    render_s = [float(v) for v in rep["render_s"]]
+    info = {
+        "classify_s": rep["classify_s"][0],
+        "shade_s": float(np.median(rep["shade_s"])),
+        "first_frame_s": rep["first_frame_s"][0],
+        "view_axis": "xyz"[int(rep["view_axis"][0])],
+        "intermediate": [int(v) for v in rep["intermediate"]],
+        "classified_bytes": [int(v) for v in rep["classified_bytes"]],
+        "quantize": {"lo": lo, "scale": scale, "levels": n},
+        "materials": len(colours),
+        "timed": "vpRenderClassifiedVolume only (the view's vpShadeTable is shade_s)",
+    }
+    return PeerFrame(img, float(np.median(render_s)), render_s, info)
