@@ -277,9 +277,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     from experiments import whatif
     from experiments.peers import compare as peers
+    from experiments.stability import add_parser as add_stability
 
     whatif.add_parser(sub)
     peers.add_parser(sub)
+    add_stability(sub)
     return p
 
 

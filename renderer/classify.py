@@ -18,6 +18,11 @@ ALPHA_FLOOR = 1.0 / 1024.0
 LUT_SIZE = 4096
 
 
+def _above(threshold: float, vmax: float) -> float:
+    """A maximum strictly above the threshold, padded relatively (1e-3 is lost above 2**44)."""
+    return float(max(vmax, threshold + max(1e-3, abs(threshold) * 1e-6)))
+
+
 @dataclass(frozen=True)
 class TransferFunction:
     """Piecewise-linear opacity and colour over the scalar value, zero below ``threshold``.
@@ -55,7 +60,7 @@ class TransferFunction:
         colors: tuple[tuple[float, float, float], ...] = ((0.95, 0.75, 0.6), (1.0, 1.0, 0.95)),
     ) -> TransferFunction:
         """Opacity rising linearly from the threshold to ``alpha_max`` over ``width`` values."""
-        vmax = float(max(vmax, threshold + 1e-3))
+        vmax = _above(threshold, vmax)
         width = float(width if width is not None else max((vmax - threshold) * 0.25, 1e-3))
         c0, c1 = colors
         top = min(threshold + width, vmax)
@@ -65,7 +70,7 @@ class TransferFunction:
     @staticmethod
     def binary(threshold: float, vmax: float, color=(0.8, 0.82, 0.9)) -> TransferFunction:
         """Opaque at and above the threshold: the F15 aircraft's binary classification."""
-        vmax = float(max(vmax, threshold + 1e-3))
+        vmax = _above(threshold, vmax)
         return TransferFunction(float(threshold), ((threshold, *color, 1.0), (vmax, *color, 1.0)),
                                 vmax)
 
@@ -73,7 +78,7 @@ class TransferFunction:
         """Same shape moved to a new threshold (interactive classification, section 2.4)."""
         shift = float(threshold) - self.threshold
         pts = tuple((p[0] + shift, *p[1:]) for p in self.points)
-        return TransferFunction(float(threshold), pts, max(self.vmax + shift, threshold + 1e-3))
+        return TransferFunction(float(threshold), pts, _above(threshold, self.vmax + shift))
 
     def lut(self) -> tuple[np.ndarray, float, float]:
         """The cached :attr:`table`."""

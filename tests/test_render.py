@@ -155,3 +155,11 @@ def test_low_lod_boundaries_measured():
     bad = render(full, s, low_lod=thin)
     v = presence_violations(full.data, 128.0, camera_for(full, s), bad.zn, bad.zf, 1.0)
     assert v["violations"] > 0 and np.abs(bad.image - ref.image).max() > 0.1
+
+
+def test_huge_thresholds_are_classified():
+    """A relative pad keeps vmax above the threshold where 1e-3 is lost to rounding."""
+    vol = Volume(np.full((4, 4, 4), 1e30, np.float32))
+    f = render(vol, RenderSettings(16, threshold=float(np.float32(1e30))))
+    assert f.image.max() > 0
+    assert TransferFunction.binary(1e30, 1e30).vmax > 1e30
