@@ -9,6 +9,7 @@ corners.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 
@@ -37,39 +38,90 @@ def corner_pixels(n: int, lx: np.ndarray, ly: np.ndarray) -> np.ndarray:
     return (ly[:, None] * n + lx[None, :]).ravel()
 
 
+@nb.njit(cache=True, nogil=True)
+def _refine(img, n, lx, ly, color_diff):
+    nty, ntx = ly.size - 1, lx.size - 1
+    out = np.zeros((nty, ntx), np.bool_)
+    lim = color_diff * color_diff
+    c = np.empty((4, 3))
+    for ty in range(nty):
+        for tx in range(ntx):
+            k = 0
+            for yy in (ly[ty], ly[ty + 1]):
+                for xx in (lx[tx], lx[tx + 1]):
+                    for q in range(3):
+                        c[k, q] = img[yy * n + xx, q] * 255.0
+                    k += 1
+            worst = 0.0
+            for a in range(4):
+                for b in range(a + 1, 4):
+                    d = 0.0
+                    for q in range(3):
+                        d += (c[a, q] - c[b, q]) ** 2
+                    worst = max(worst, d)
+            out[ty, tx] = worst > lim if color_diff >= 0 else True
+    return out
+
+
 def refine_mask(corner_rgb: np.ndarray, color_diff: float) -> np.ndarray:
-    """(nty, ntx) tiles whose 4 corner colours differ by more than ``color_diff`` (RGB 0-255)."""
-    c = np.asarray(corner_rgb, np.float64) * 255.0
-    corners = [c[:-1, :-1], c[:-1, 1:], c[1:, :-1], c[1:, 1:]]
-    worst = np.zeros(c.shape[:2], np.float64)[:-1, :-1]
-    for a in range(4):
-        for b in range(a + 1, 4):
-            worst = np.maximum(worst, np.sqrt(((corners[a] - corners[b]) ** 2).sum(-1)))
-    return worst > color_diff
+    """(nty, ntx) tiles whose 4 corner colours differ by more than ``color_diff`` (RGB 0-255).
+
+    ``corner_rgb`` is the (nly, nlx, 3) image at the tile corners."""
+    c = np.ascontiguousarray(corner_rgb, np.float64)
+    nly, nlx = c.shape[:2]
+    lat_x = np.arange(nlx, dtype=np.int64)
+    lat_y = np.arange(nly, dtype=np.int64)
+    return _refine(c.reshape(-1, 3), nlx, lat_x, lat_y, float(color_diff))
+
+
+@nb.njit(cache=True, nogil=True)
+def _refined(n, lx, ly, refine, cast):
+    want = np.zeros(n * n, np.bool_)
+    for ty in range(ly.size - 1):
+        for tx in range(lx.size - 1):
+            if refine[ty, tx]:
+                for y in range(ly[ty], ly[ty + 1] + 1):
+                    for x in range(lx[tx], lx[tx + 1] + 1):
+                        if not cast[y * n + x]:
+                            want[y * n + x] = True
+    return np.flatnonzero(want)
 
 
 def refined_pixels(n: int, lx: np.ndarray, ly: np.ndarray, refine: np.ndarray,
                    cast: np.ndarray) -> np.ndarray:
     """Flat indices of pixels of refined tiles not cast yet (scanline order, no repeats)."""
-    want = np.zeros((n, n), bool)
-    for ty, tx in zip(*np.nonzero(refine), strict=True):
-        want[ly[ty] : ly[ty + 1] + 1, lx[tx] : lx[tx + 1] + 1] = True
-    want &= ~cast.reshape(n, n)
-    return np.flatnonzero(want)
+    return _refined(n, lx.astype(np.int64), ly.astype(np.int64), refine, cast.ravel())
+
+
+@nb.njit(cache=True, nogil=True)
+def _fill(img, cast, n, lx, ly):
+    nty, ntx = ly.size - 1, lx.size - 1
+    for ty in range(nty):
+        y0, y1 = ly[ty], ly[ty + 1]
+        ye = y1 if ty == nty - 1 else y1 - 1
+        for tx in range(ntx):
+            x0, x1 = lx[tx], lx[tx + 1]
+            xe = x1 if tx == ntx - 1 else x1 - 1
+            for y in range(y0, ye + 1):
+                fy = (y - y0) / (y1 - y0)
+                for x in range(x0, xe + 1):
+                    p = y * n + x
+                    if cast[p]:
+                        continue
+                    fx = (x - x0) / (x1 - x0)
+                    for q in range(3):
+                        top = img[y0 * n + x0, q] * (1 - fx) + img[y0 * n + x1, q] * fx
+                        bot = img[y1 * n + x0, q] * (1 - fx) + img[y1 * n + x1, q] * fx
+                        img[p, q] = top * (1 - fy) + bot * fy
 
 
 def bilinear_fill(image: np.ndarray, cast: np.ndarray, lx: np.ndarray, ly: np.ndarray) -> None:
     """Fill every pixel not cast from its owner tile's 4 corners, in place."""
     n = image.shape[0]
-    ox, oy = owner_tiles(n, lx), owner_tiles(n, ly)
-    ys, xs = np.nonzero(~cast.reshape(n, n))
-    tx, ty = ox[xs], oy[ys]
-    x0, x1, y0, y1 = lx[tx], lx[tx + 1], ly[ty], ly[ty + 1]
-    fx = ((xs - x0) / (x1 - x0))[:, None]
-    fy = ((ys - y0) / (y1 - y0))[:, None]
-    top = image[y0, x0] * (1 - fx) + image[y0, x1] * fx
-    bot = image[y1, x0] * (1 - fx) + image[y1, x1] * fx
-    image[ys, xs] = top * (1 - fy) + bot * fy
+    flat = image.reshape(n * n, 3)
+    if not np.shares_memory(flat, image):
+        raise ValueError("bilinear_fill needs a contiguous (N, N, 3) image")
+    _fill(flat, cast.ravel(), n, lx.astype(np.int64), ly.astype(np.int64))
 
 
 def tile_counts(n: int, lx: np.ndarray, ly: np.ndarray, cast: np.ndarray) -> tuple:

@@ -196,7 +196,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         first = ad.corner_pixels(n, lx, ly)
         caster.cast(first, zn, zf, image, pstats)
         cast[first] = True
-        refine = ad.refine_mask(image.reshape(n, n, 3)[np.ix_(ly, lx)], s.color_diff)
+        refine = ad._refine(image, n, lx, ly, float(s.color_diff))
         more = ad.refined_pixels(n, lx, ly, refine, cast)
         caster.cast(more, zn, zf, image, pstats)
         cast[more] = True
