@@ -282,6 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     whatif.add_parser(sub)
     peers.add_parser(sub)
     add_stability(sub)
+    from experiments.study import add_parser as add_study
+
+    add_study(sub)
     return p
 
 

@@ -1,0 +1,16 @@
+"""The study command's simulator part: the fidelity table and plot from real rows."""
+
+from experiments.fidelity import fidelity_study
+from experiments.study import fidelity_md, plot_fidelity
+
+
+def test_fidelity_rows_table_and_plot(tmp_path):
+    rows = fidelity_study("hipip", cpus=(1, 4), image=48)
+    levels = {r["fidelity"] for r in rows}
+    assert levels == {"analytic", "unit", "transaction", "auto"}
+    fine = [r for r in rows if r["fidelity"] == "transaction"]
+    assert all(r["total_dev"] == 0.0 for r in fine)
+    assert all(abs(r["total_dev"]) < 0.5 for r in rows)
+    md = fidelity_md(rows)
+    assert md.count("| hipip |") == len(rows)
+    assert plot_fidelity(rows, tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
