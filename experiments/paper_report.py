@@ -16,6 +16,14 @@ def score(rec: dict, role: str) -> dict:
     """Relative error of one cell; cells the paper's timer could not resolve (reported as
     0.00 or 0.01 s) count as matched when the simulated value is within half a tick."""
     paper, sim = rec["paper"], rec["simulated"]
+    if rec.get("paper_bound") == "upper":
+        ok = sim <= paper
+        return {**rec, "role": role, "rel_error": 0.0 if ok else (sim - paper) / paper,
+                "at_timer_resolution": True, "within_resolution": bool(ok)}
+    if "paper_range" in rec:
+        lo, hi = rec["paper_range"]
+        return {**rec, "role": role, "rel_error": (sim - paper) / paper,
+                "at_timer_resolution": False, "within_resolution": bool(lo <= sim <= hi)}
     timed = rec["row"].endswith(("projection", "traversal", "_s", "ray", "_low", "_high",
                                  "_min", "_max", "_variation")) and "over" not in rec["row"]
     near_tick = timed and paper <= RESOLUTION_S + 1e-12
@@ -38,6 +46,8 @@ def summary(records: list[dict]) -> dict:
             "worst_cell": max(pred, key=lambda r: abs(r["rel_error"]))["row"] if pred else None,
             "figure5_speedup_error_16cpu": at16,
             "figure5_within_10pct_all": bool(all(abs(r["rel_error"]) <= 0.10 for r in fig5)),
+            "figure5_within_timer_resolution_all": bool(all(r["within_resolution"]
+                                                            for r in fig5)),
             "median_within_15pct": bool(errs.size and np.median(errs) <= 0.15)}
 
 
@@ -58,7 +68,11 @@ def _table_md(records: list[dict], table: str) -> str:
             mark = "*" if r["role"] == "calibration" else ""
             err = "ok" if r["within_resolution"] and r["at_timer_resolution"] else \
                 f"{100 * r['rel_error']:+.0f}%"
-            out.append(f"{r['paper']:g} / {r['simulated']:.3g}{mark} ({err})")
+            lt = "< " if r.get("paper_bound") == "upper" else ""
+            if "paper_range" in r:
+                inside = "inside" if r["within_resolution"] else "outside"
+                err += f"; {inside} {r['paper_range'][0]:.1f}-{r['paper_range'][1]:.1f}"
+            out.append(f"{lt}{r['paper']:g} / {r['simulated']:.3g}{mark} ({err})")
         lines.append(f"| {row} | " + " | ".join(out) + " |")
     return "\n".join(lines)
 
@@ -107,7 +121,11 @@ def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str]) ->
              f"{_pct(summ['median_abs_rel_error'])}, worst {_pct(summ['worst_abs_rel_error'])} "
              f"({summ['worst_cell']}). Figure 5 speedup error at 16 CPUs: "
              + ", ".join(f"{k} {_pct(v)}" for k, v in summ["figure5_speedup_error_16cpu"].items())
+             + (" (all Figure 5 points lie inside the range the paper's 0.01 s timer allows)"
+                if summ.get("figure5_within_timer_resolution_all") else "")
              + ".", "",
+             "Figure 5 cells also show the range of speedups the paper's rounded table cells "
+             "allow (each of its two 0.01 s cells can be off by half a tick).", "",
              f"**Calibration:** fitted on {calib['calibration_set']}; group scales "
              + ", ".join(f"{k} x{v:.2f}" for k, v in calib["scales"].items()) + ".", ""]
     for t in tables:

@@ -1,8 +1,9 @@
 """Tables 1-6 and Figure 5 of the paper, simulated cell by cell on a machine model.
 
 Each cell is a record ``{table, row, cpus, paper, simulated}``.  A projection cell is the
-projection phase plus the combine of the partial buffers (the paper's timings of the
-parallel program include it; it reports it as negligible).
+projection phase alone: the paper reports the combine of the partial buffers separately, as
+"less than our minimum measurable time (0.01 seconds)" for 256^2 buffers, so Tables 1 and 2
+get a ``combine`` row whose paper value is that upper bound.
 """
 
 from __future__ import annotations
@@ -26,7 +27,11 @@ def sim(machine, scene: Scene, cpus: int, fidelity: str = "unit") -> dict:
 
 
 def proj_s(r: dict) -> float:
-    return r["phases"]["projection_s"] + r["phases"]["combine_s"]
+    return r["phases"]["projection_s"]
+
+
+def combine_s(r: dict) -> float:
+    return r["phases"]["combine_s"]
 
 
 def ray_s(r: dict) -> float:
@@ -40,9 +45,12 @@ def medical_scenes(name: str, fraction: float, image: int = 256) -> dict[str, Sc
             "adaptive": Scene(name, thr, adaptive=True, image=image)}
 
 
-def _rec(table, row, cpus, paper, simulated):
-    return {"table": table, "row": row, "cpus": int(cpus), "paper": float(paper),
-            "simulated": float(simulated)}
+def _rec(table, row, cpus, paper, simulated, bound=None):
+    rec = {"table": table, "row": row, "cpus": int(cpus), "paper": float(paper),
+           "simulated": float(simulated)}
+    if bound:
+        rec["paper_bound"] = bound  # "upper": the paper gives only "less than" this value
+    return rec
 
 
 def table_medical(machine, table: str, image: int = 256, fidelity: str = "unit") -> list[dict]:
@@ -63,6 +71,8 @@ def table_medical(machine, table: str, image: int = 256, fidelity: str = "unit")
                 _rec(table, "adaptive_traversal", p, tg["adaptive_traversal"][i], ray_s(ada)),
                 _rec(table, "best_frame_rate_hz", p, tg["best_frame_rate_hz"][i],
                      1.0 / (proj_s(par) + ray_s(ada)))]
+        if p > 1:
+            out.append(_rec(table, "combine", p, 0.01, combine_s(par), bound="upper"))
     return out
 
 
@@ -131,13 +141,19 @@ def table6(machine, image: int = 256, fidelity: str = "unit") -> list[dict]:
 def figure5(records: list[dict]) -> list[dict]:
     """Speedups of non-adaptive and adaptive rendering of the brain, projection included."""
     tg = targets()["figure5_speedup_mri_brain_parallel"]
+    t1 = targets()["table1_mri_brain"]
     cell = {(r["row"], r["cpus"]): r["simulated"] for r in records if r["table"] == "table1"}
     out = []
     for kind in ("nonadaptive", "adaptive"):
         one = cell[("parallel_projection", 1)] + cell[(f"{kind}_traversal", 1)]
+        p1 = t1["parallel_projection"][0] + t1[f"{kind}_traversal"][0]
         for i, p in enumerate(tg["processors"]):
             t = cell[("parallel_projection", p)] + cell[(f"{kind}_traversal", p)]
-            out.append(_rec("figure5", f"{kind}_speedup", p, tg[f"{kind}_speedup"][i], one / t))
+            rec = _rec("figure5", f"{kind}_speedup", p, tg[f"{kind}_speedup"][i], one / t)
+            # the paper's speedups come from two cells each rounded to 0.01 s
+            tp = t1["parallel_projection"][i] + t1[f"{kind}_traversal"][i]
+            rec["paper_range"] = [(p1 - 0.01) / (tp + 0.01), (p1 + 0.01) / max(tp - 0.01, 1e-3)]
+            out.append(rec)
     return out
 
 
