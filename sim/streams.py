@@ -54,6 +54,24 @@ def _stream(out_a, out_w, pos, fill, a0, nbytes, w, line):
     return pos
 
 
+@nb.njit(cache=True, inline="always")
+def _run_head(out_a, out_w, pos, fill, l_base, t_base, gy, r, j, k):
+    """A run's entry in list L and its scanline's entry in table T."""
+    pos = _emit(out_a, out_w, pos, fill, l_base + 8 * r, False)
+    return _emit(out_a, out_w, pos, fill, t_base + 4 * (k * gy + j), False)
+
+
+@nb.njit(cache=True, inline="always")
+def _footprint(out_a, out_w, pos, fill, zn, zf, n, x0, x1, y0, y1):
+    """Compare-and-write Zn and Zf over a cell's template rectangle."""
+    for py in range(y0, y1 + 1):
+        for px in range(x0, x1 + 1):
+            p = 4 * (py * n + px)
+            pos = _emit(out_a, out_w, pos, fill, zn + p, True)
+            pos = _emit(out_a, out_w, pos, fill, zf + p, True)
+    return pos
+
+
 @nb.njit(cache=True)
 def projection_parallel(units, cpu_of_unit, run_x, run_len, run_j, run_k, vecs, hx, hy, n,
                         l_base, t_base, gy, zn_bases, zf_bases, offsets, out_a, out_w, fill):
@@ -63,8 +81,7 @@ def projection_parallel(units, cpu_of_unit, run_x, run_len, run_j, run_k, vecs, 
         r = units[u]
         c = cpu_of_unit[u]
         offsets[u] = pos
-        pos = _emit(out_a, out_w, pos, fill, l_base + 8 * r, False)
-        pos = _emit(out_a, out_w, pos, fill, t_base + 4 * (run_k[r] * gy + run_j[r]), False)
+        pos = _run_head(out_a, out_w, pos, fill, l_base, t_base, gy, r, run_j[r], run_k[r])
         for i in range(run_x[r], run_x[r] + run_len[r]):
             fx = vecs[0, 0] + i * vecs[1, 0] + run_j[r] * vecs[2, 0] + run_k[r] * vecs[3, 0]
             fy = vecs[0, 1] + i * vecs[1, 1] + run_j[r] * vecs[2, 1] + run_k[r] * vecs[3, 1]
@@ -72,11 +89,8 @@ def projection_parallel(units, cpu_of_unit, run_x, run_len, run_j, run_k, vecs, 
             x1 = min(int(np.floor(fx + hx)), n - 1)
             y0 = max(int(np.ceil(fy - hy)), 0)
             y1 = min(int(np.floor(fy + hy)), n - 1)
-            for py in range(y0, y1 + 1):
-                for px in range(x0, x1 + 1):
-                    p = 4 * (py * n + px)
-                    pos = _emit(out_a, out_w, pos, fill, zn_bases[c] + p, True)
-                    pos = _emit(out_a, out_w, pos, fill, zf_bases[c] + p, True)
+            pos = _footprint(out_a, out_w, pos, fill, zn_bases[c], zf_bases[c], n, x0, x1, y0,
+                             y1)
     offsets[units.shape[0]] = pos
     return pos
 
@@ -92,8 +106,7 @@ def projection_perspective(units, cpu_of_unit, run_x, run_len, run_j, run_k, lin
         r = units[u]
         c = cpu_of_unit[u]
         offsets[u] = pos
-        pos = _emit(out_a, out_w, pos, fill, l_base + 8 * r, False)
-        pos = _emit(out_a, out_w, pos, fill, t_base + 4 * (run_k[r] * gy + run_j[r]), False)
+        pos = _run_head(out_a, out_w, pos, fill, l_base, t_base, gy, r, run_j[r], run_k[r])
         for i in range(run_x[r], run_x[r] + run_len[r]):
             xmin = 1e300
             xmax = -1e300
@@ -123,11 +136,8 @@ def projection_perspective(units, cpu_of_unit, run_x, run_len, run_j, run_k, lin
                 x1 = min(int(np.floor(xmax)), n - 1)
                 y0 = max(int(np.ceil(ymin)), 0)
                 y1 = min(int(np.floor(ymax)), n - 1)
-            for py in range(y0, y1 + 1):
-                for px in range(x0, x1 + 1):
-                    p = 4 * (py * n + px)
-                    pos = _emit(out_a, out_w, pos, fill, zn_bases[c] + p, True)
-                    pos = _emit(out_a, out_w, pos, fill, zf_bases[c] + p, True)
+            pos = _footprint(out_a, out_w, pos, fill, zn_bases[c], zf_bases[c], n, x0, x1, y0,
+                             y1)
     offsets[units.shape[0]] = pos
     return pos
 
