@@ -40,7 +40,12 @@ def summary(records: list[dict]) -> dict:
     errs = np.abs([r["rel_error"] for r in pred])
     fig5 = [r for r in records if r["table"] == "figure5"]
     at16 = {r["row"]: r["rel_error"] for r in fig5 if r["cpus"] == 16}
-    return {"predicted_cells": len(pred),
+    per_table = {}
+    for t in sorted({r["table"] for r in pred}):
+        e = np.abs([r["rel_error"] for r in pred if r["table"] == t])
+        per_table[t] = {"cells": int(e.size), "median_abs_rel_error": float(np.median(e)),
+                        "worst_abs_rel_error": float(e.max())}
+    return {"predicted_cells": len(pred), "per_table": per_table,
             "median_abs_rel_error": float(np.median(errs)) if errs.size else None,
             "worst_abs_rel_error": float(errs.max()) if errs.size else None,
             "worst_cell": max(pred, key=lambda r: abs(r["rel_error"]))["row"] if pred else None,
@@ -123,6 +128,9 @@ def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str]) ->
              + ", ".join(f"{k} {_pct(v)}" for k, v in summ["figure5_speedup_error_16cpu"].items())
              + (" (all Figure 5 points lie inside the range the paper's 0.01 s timer allows)"
                 if summ.get("figure5_within_timer_resolution_all") else "")
+             + ".", "",
+             "Median |error| per table: " + ", ".join(
+                 f"{t} {_pct(v['median_abs_rel_error'])}" for t, v in summ["per_table"].items())
              + ".", "",
              "Figure 5 cells also show the range of speedups the paper's rounded table cells "
              "allow (each of its two 0.01 s cells can be off by half a tick).", "",
