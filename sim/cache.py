@@ -3,11 +3,13 @@
 Each CPU has a private L1 data cache and a private unified L2 that includes it; both are
 set-associative with true LRU, write-back and write-allocate. The bus sees only L2 traffic.
 A directory (L2 line -> bitmask of the CPUs holding it) stands in for the duplicate bus tags, so
-a private hit costs O(assoc) and only a coherence event visits the sharers. It is a two-level
-table over the simulated physical address space (< 2**40, as on the R10000): one top entry per
-4096 L2 lines points into a pool of mask chunks allocated on first touch, so memory follows the
-touched address range (8 bytes per L2 line of it). ``contents()`` and ``directory()`` expose the
-state for checks; ``python -m sim.cache`` prints the kernel's speed.
+a private hit costs O(assoc) and only a coherence event visits the sharers. A line's mask is
+W = ceil(n_cpus / 64) int64 words (CPU c is bit c % 64 of word c // 64), fixed at construction;
+W = 1 up to 64 CPUs. The directory is a two-level table over the simulated physical address
+space (< 2**40, as on the R10000): one top entry per 4096 L2 lines points into a pool of mask
+chunks allocated on first touch, so memory follows the touched address range (8 * W bytes per L2
+line of it). ``contents()`` and ``directory()`` expose the state for checks;
+``python -m sim.cache`` prints the kernel's speed (``sim.cache_bench``).
 
 Rules (``sim.cache_reference.ReferenceCache`` is a slow, plain-Python twin used by the tests):
 
@@ -29,8 +31,6 @@ Rules (``sim.cache_reference.ReferenceCache`` is a slow, plain-Python twin used 
 
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import dataclass
 
 import llvmlite.binding as llvm
@@ -52,7 +52,7 @@ COUNT_NAMES = tuple(
 )
 # Line states (R10000 names for Invalid / Shared / Exclusive / Modified).
 INVALID, SHARED, CLEAN_EXCL, DIRTY_EXCL = 0, 1, 2, 3
-MAX_CPUS = 64  # the directory keeps one int64 bitmask per line
+MAX_CPUS = 1024  # a sanity bound: the directory keeps ceil(n_cpus / 64) int64 words per line
 ADDRESS_BITS = 40  # R10000 physical addresses; bounds the directory's top array
 _CB = 12  # a directory chunk covers 2**_CB L2 lines
 _CMASK = (1 << _CB) - 1
@@ -93,7 +93,7 @@ POWER_CHALLENGE_L2 = CacheLevel(2 * 1024 * 1024, 2, 128)
 # ---------------------------------------------------------------- numba kernel
 # Layout: a level is one int64 array of entries (cpu, set, way); entry e holds the tag-and-state
 # word a[2e] = line * 4 + state (-1 when invalid) and the LRU stamp a[2e + 1], so a 2-way set is
-# 32 contiguous bytes. Directory: mask of line l = pool[top[l >> _CB] * 2**_CB + (l & _CMASK)].
+# 32 contiguous bytes. Directory: word k of line l's mask is pool[_dslot(top, l, W) + k].
 # The kernel allocates nothing, so it runs without NRT (numba's private "_nrt" option): array
 # arguments then cost no atomic reference counting per helper call, which otherwise took most of
 # the time. Small helpers are inlined by numba; the coherence ones are left to LLVM (faster build).
@@ -168,9 +168,10 @@ def _set_state(a, e, state):
 
 
 @nb.njit(**_INL)
-def _dslot(top, l2a):
-    """Directory index of L2 line ``l2a``; its chunk must exist (lines in some L2 do)."""
-    return top[l2a >> _CB] * (_CMASK + 1) + (l2a & _CMASK)
+def _dslot(top, l2a, nw):
+    """Pool index of the first of the ``nw`` mask words of L2 line ``l2a``; its chunk must exist
+    (lines in some L2 do)."""
+    return (top[l2a >> _CB] * (_CMASK + 1) + (l2a & _CMASK)) * nw
 
 
 @nb.njit(**_JIT)
@@ -200,33 +201,39 @@ def _snoop(c, l2a, slot, write, a1, a2, pool, counts, g):
 
     Returns 0 if nobody else held the line, 1 if others held it clean, 2 if one held it dirty.
     """
-    sets2, as2 = g[3], g[4]
-    bit = np.int64(1) << c
-    m = pool[slot] & ~bit
-    found = np.int64(m != 0)
-    while m != 0:
-        q = _ctz(m)
-        m &= m - 1
-        e = _find(a2, (q * sets2 + (l2a & (sets2 - 1))) * as2, as2, l2a)
-        st = a2[2 * e] & 3
-        if st == DIRTY_EXCL:
-            found = 2
-            counts[q, INTERVENTIONS] += 1
+    sets2, as2, nw = g[3], g[4], g[7]
+    cw, bit = c >> 6, np.int64(1) << (c & 63)
+    found = 0
+    for k in range(nw):  # one word up to 64 CPUs
+        m = pool[slot + k] & ~(bit if k == cw else 0)
+        if m != 0 and found == 0:
+            found = 1
+        while m != 0:
+            q = (k << 6) + _ctz(m)
+            m &= m - 1
+            e = _find(a2, (q * sets2 + (l2a & (sets2 - 1))) * as2, as2, l2a)
+            st = a2[2 * e] & 3
+            if st == DIRTY_EXCL:
+                found = 2
+                counts[q, INTERVENTIONS] += 1
+            if write:
+                _drop(a2, e)
+                _l1_subs(q, l2a, INVALID, a1, g)
+                counts[q, INVALIDATIONS_RECEIVED] += 1
+            elif st != SHARED:
+                _set_state(a2, e, SHARED)
+                _l1_subs(q, l2a, SHARED, a1, g)
         if write:
-            _drop(a2, e)
-            _l1_subs(q, l2a, INVALID, a1, g)
-            counts[q, INVALIDATIONS_RECEIVED] += 1
-        elif st != SHARED:
-            _set_state(a2, e, SHARED)
-            _l1_subs(q, l2a, SHARED, a1, g)
-    pool[slot] = bit if write else pool[slot] | bit
+            pool[slot + k] = bit if k == cw else 0
+    if not write:
+        pool[slot + cw] |= bit
     return found
 
 
 @nb.njit(**_JIT)
 def _upgrade(c, l2a, a1, a2, top, pool, counts, g):
     """Write hit on a SHARED line: invalidate the other copies; own L1 sub-lines turn writable."""
-    _snoop(c, l2a, _dslot(top, l2a), True, a1, a2, pool, counts, g)
+    _snoop(c, l2a, _dslot(top, l2a, g[7]), True, a1, a2, pool, counts, g)
     _l1_subs(c, l2a, CLEAN_EXCL, a1, g)
     return UPGRADE
 
@@ -239,7 +246,7 @@ def _evict_l2(c, e, a1, a2, top, pool, counts, g):
     counts[c, L1_WRITEBACK] += _l1_subs(c, v >> 2, INVALID, a1, g)
     if v & 3 == DIRTY_EXCL:
         counts[c, WRITEBACK] += 1
-    pool[_dslot(top, v >> 2)] &= ~(np.int64(1) << c)
+    pool[_dslot(top, v >> 2, g[7]) + (c >> 6)] &= ~(np.int64(1) << (c & 63))
     _drop(a2, e)
 
 
@@ -249,7 +256,7 @@ def _run(cpus, addrs, writes, out, start, a1, a2, top, pool, nchunk, counts, g, 
 
     Returns (accesses done, LRU clock, chunks used); it stops early when the pool is full.
     """
-    rsh, sets1, as1, sets2, as2, sh1 = g[0], g[1], g[2], g[3], g[4], g[6]
+    rsh, sets1, as1, sets2, as2, sh1, nw = g[0], g[1], g[2], g[3], g[4], g[6], g[7]
     for n in range(start, cpus.shape[0]):
         m = n + _AHEAD
         if m < cpus.shape[0]:
@@ -260,21 +267,23 @@ def _run(cpus, addrs, writes, out, start, a1, a2, top, pool, nchunk, counts, g, 
                 bm = (cm * sets2 + (l2m & (sets2 - 1))) * as2
                 _prefetch(a2, 2 * bm)
                 if top[l2m >> _CB] >= 0:
-                    _prefetch(pool, _dslot(top, l2m))
+                    _prefetch(pool, _dslot(top, l2m, nw))
+                    if nw > 1:  # a mask may straddle two host cache lines
+                        _prefetch(pool, _dslot(top, l2m, nw) + nw - 1)
         m = n + _AHEAD // 2  # second stage, on the set prefetched above: the victim's directory
         if m < cpus.shape[0]:
             cm, l1m = np.int64(cpus[m]), addrs[m] >> sh1
             bm = (cm * sets2 + ((l1m >> rsh) & (sets2 - 1))) * as2
             if _find(a2, bm, as2, l1m >> rsh) < 0:
                 v = a2[2 * _victim(a2, bm, as2)] >> 2
-                if v >= 0:
-                    _prefetch(pool, _dslot(top, v))
+                if v >= 0:  # the eviction clears only the evicting CPU's word
+                    _prefetch(pool, _dslot(top, v, nw) + (cm >> 6))
         c = np.int64(cpus[n])
         w = writes[n]
         l1a = addrs[n] >> sh1
         l2a = l1a >> rsh
         if top[l2a >> _CB] < 0:  # first touch of this part of the address space
-            if (nchunk + 1) << _CB > pool.shape[0]:
+            if ((nchunk + 1) << _CB) * nw > pool.shape[0]:
                 return n, clk, nchunk
             top[l2a >> _CB] = nchunk
             nchunk += 1
@@ -305,7 +314,7 @@ def _run(cpus, addrs, writes, out, start, a1, a2, top, pool, nchunk, counts, g, 
         else:
             e2 = _victim(a2, b2, as2)
             _evict_l2(c, e2, a1, a2, top, pool, counts, g)
-            found = _snoop(c, l2a, _dslot(top, l2a), w, a1, a2, pool, counts, g)
+            found = _snoop(c, l2a, _dslot(top, l2a, nw), w, a1, a2, pool, counts, g)
             res = C2C if found == 2 else MEM_READ
             a2[2 * e2] = l2a * 4 + (DIRTY_EXCL if w else (SHARED if found else CLEAN_EXCL))
         a2[2 * e2 + 1] = clk
@@ -339,7 +348,7 @@ class CacheSystem:
 
     def __init__(self, n_cpus: int, l1: CacheLevel, l2: CacheLevel) -> None:
         if not 1 <= n_cpus <= MAX_CPUS:
-            raise ValueError(f"n_cpus={n_cpus} must be in 1..{MAX_CPUS} (one directory bit each)")
+            raise ValueError(f"n_cpus={n_cpus} must be in 1..{MAX_CPUS}")
         if l1.line_bytes > l2.line_bytes:
             raise ValueError(
                 f"l1.line_bytes={l1.line_bytes} > l2.line_bytes={l2.line_bytes}: an L1 line must "
@@ -347,13 +356,14 @@ class CacheSystem:
             )
         self.n_cpus, self.l1, self.l2 = int(n_cpus), l1, l2
         rsh = (l2.line_bytes // l1.line_bytes).bit_length() - 1
+        self._nw = (self.n_cpus + 63) // 64  # directory words per L2 line
         self._g = (rsh, l1.n_sets, l1.assoc, l2.n_sets, l2.assoc, self.n_cpus,
-                   l1.line_bytes.bit_length() - 1)  # fmt: skip
+                   l1.line_bytes.bit_length() - 1, self._nw)  # fmt: skip
         self._sh2 = l2.line_bytes.bit_length() - 1
         self._a1 = np.empty(2 * self.n_cpus * l1.n_lines, np.int64)
         self._a2 = np.empty(2 * self.n_cpus * l2.n_lines, np.int64)
         self._top = np.full(16, -1, np.int64)  # grown to cover the highest address seen
-        self._pool = np.zeros(16 << _CB, np.int64)  # grown (doubled) when the chunks run out
+        self._pool = np.zeros(self._nw * 16 << _CB, np.int64)  # doubled when chunks run out
         self._nchunk = 0
         self.counts = np.zeros((self.n_cpus, N_COUNTS), np.int64)
         self.flush()
@@ -423,41 +433,15 @@ class CacheSystem:
     def directory(self) -> dict[int, int]:
         """``{l2_line: bitmask of CPUs}`` for every line the directory lists (for checks)."""
         res: dict[int, int] = {}
+        masks = self._pool.reshape(-1, 1 << _CB, self._nw)  # [chunk, line, word]
         for i in np.flatnonzero(self._top >= 0).tolist():
-            chunk = self._pool[self._top[i] << _CB : (self._top[i] + 1) << _CB]
-            for off in np.flatnonzero(chunk).tolist():
-                res[(i << _CB) + off] = int(chunk[off]) & ((1 << 64) - 1)
+            chunk = masks[self._top[i]]
+            for off in np.flatnonzero(chunk.any(axis=1)).tolist():
+                res[(i << _CB) + off] = int.from_bytes(chunk[off].astype("<u8").tobytes(), "little")
         return res
 
 
-# ---------------------------------------------------------------- benchmark
-def _bench(n: int = 1 << 24, n_cpus: int = 16, repeats: int = 3) -> None:
-    """Print accesses/s (best of ``repeats``, cold caches) on the Power Challenge geometry."""
-    rng = np.random.default_rng(1)
-    cpu = (np.arange(n) % n_cpus).astype(np.int32)  # CPUs interleaved round-robin
-    own = cpu.astype(np.int64) << 26  # a private 64 MB region per CPU
-    writes = rng.random(n) < 0.1
-    patterns = {
-        "streaming, private, 4-B stride": own + 4 * (np.arange(n, dtype=np.int64) // n_cpus),
-        "random, shared 32 MB": rng.integers(0, 32 << 20, n, dtype=np.int64),
-        "random, private 1 MB each (fits L2)": own + rng.integers(0, 1 << 20, n, dtype=np.int64),
-    }
-    CacheSystem(1, CacheLevel(64, 2, 32), CacheLevel(256, 2, 64)).access(
-        cpu[:8] * 0, cpu[:8] * 40, writes[:8]
-    )  # compile, or load numba's cache, before timing
-    print(f"{n} accesses, {n_cpus} CPUs, L1 {POWER_CHALLENGE_L1}, L2 {POWER_CHALLENGE_L2}")
-    for name, addr in patterns.items():
-        best = np.inf
-        for _ in range(repeats):
-            cs = CacheSystem(n_cpus, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
-            t0 = time.perf_counter()
-            out = cs.access(cpu, addr, writes)
-            best = min(best, time.perf_counter() - t0)
-        frac = np.bincount(out, minlength=5) / n
-        mix = " ".join(f"{COUNT_NAMES[k]}={frac[k]:.3f}" for k in range(5))
-        print(f"  {name:36s} {n / best / 1e6:6.1f} M accesses/s   {mix}")
-    sys.stdout.flush()
+if __name__ == "__main__":  # the benchmark lives in sim.cache_bench
+    from sim.cache_bench import main
 
-
-if __name__ == "__main__":
-    _bench()
+    main()

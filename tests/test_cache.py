@@ -16,6 +16,7 @@ from sim.cache import (
     L1_HIT,
     L1_WRITEBACK,
     L2_HIT,
+    MAX_CPUS,
     MEM_READ,
     N_COUNTS,
     POWER_CHALLENGE_L1,
@@ -43,13 +44,18 @@ def run(cs, trace: list[tuple[int, int, bool]]) -> list[int]:
     return cs.access(cpu.astype(np.int32), addr.astype(np.int64), wr.astype(bool)).tolist()
 
 
-def check_directory(cs: CacheSystem) -> None:
-    """The directory lists exactly the CPUs whose L2 holds each line."""
+def sharers(cs) -> dict[int, int]:
+    """``{l2_line: bitmask of the CPUs whose L2 holds it}`` from ``contents()``."""
     want: dict[int, int] = {}
     for (c, level), lines in cs.contents().items():
         for line in lines if level == 2 else ():
             want[line] = want.get(line, 0) | 1 << c
-    assert cs.directory() == want
+    return want
+
+
+def check_directory(cs: CacheSystem) -> None:
+    """The directory lists exactly the CPUs whose L2 holds each line."""
+    assert cs.directory() == sharers(cs)
 
 
 def check_consistent(cs) -> None:
@@ -72,9 +78,8 @@ def scenario(draw):
     return l1, l2, n_cpus, streams, inval
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(scenario())
-def test_matches_reference_across_calls(case) -> None:
+def compare_with_reference(case) -> None:
+    """Two streams, with an optional invalidation between them, on both implementations."""
     l1, l2, n_cpus, streams, inval = case
     fast, ref = CacheSystem(n_cpus, l1, l2), ReferenceCache(n_cpus, l1, l2)
     for k, stream in enumerate(streams):
@@ -89,6 +94,34 @@ def test_matches_reference_across_calls(case) -> None:
             ref.invalidate_all_copies(lo, lo + size, write_back)
             np.testing.assert_array_equal(fast.counts, ref.counts)
             assert fast.contents() == ref.contents()
+
+
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenario())
+def test_matches_reference_across_calls(case) -> None:
+    compare_with_reference(case)
+
+
+@st.composite
+def wide_scenario(draw):
+    """More than 64 CPUs (directory masks of 2 and 3 words); a few CPUs are active, spread over
+    the words and biased towards word edges, so that lines are shared across words."""
+    l1, l2 = draw(st.sampled_from(GEOMETRIES))
+    n_cpus = draw(st.sampled_from([65, 130]))
+    edges = [c for c in (0, 1, 63, 64, 65, 127, 128, 129) if c < n_cpus]
+    cpu = st.sampled_from(edges) | st.integers(0, n_cpus - 1)
+    active = draw(st.lists(cpu, min_size=2, max_size=5, unique=True))
+    addr = st.tuples(st.sampled_from([0, 0, 0, 3 << 30]), st.integers(0, 2047)).map(sum)
+    acc = st.tuples(st.sampled_from(active), addr, st.booleans())
+    streams = [draw(st.lists(acc, min_size=1, max_size=80)) for _ in range(2)]
+    inval = draw(st.none() | st.tuples(st.integers(0, 2047), st.integers(1, 1024), st.booleans()))
+    return l1, l2, n_cpus, streams, inval
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(wide_scenario())
+def test_matches_reference_beyond_64_cpus(case) -> None:
+    compare_with_reference(case)
 
 
 def test_matches_reference_on_power_challenge_geometry() -> None:
@@ -201,6 +234,59 @@ def test_private_streaming_read_costs_one_memory_read_per_l2_line(impl) -> None:
         assert cs.counts[c, L1_HIT] == len(offs) - n_lines * 128 // 32
 
 
+@pytest.mark.parametrize("impl", IMPLS)
+def test_sharing_across_directory_words(impl) -> None:
+    # CPUs 0, 64 and 129 sit in the three words of a 130-CPU directory mask.
+    cs = impl(130, TINY_L1, TINY_L2)
+    x, line = 4096, 4096 // 128  # L2 set 0; 2048 + x and 4096 + x conflict with it
+    a, b, c = 0, 64, 129
+
+    def holders() -> dict[int, int]:
+        return {q: s[line] for (q, lv), s in cs.contents().items() if lv == 2 and line in s}
+
+    def directory() -> dict[int, int]:
+        check_consistent(cs)  # CacheSystem: its directory() equals sharers(cs)
+        return sharers(cs)
+
+    assert run(cs, [(a, x, False), (b, x + 4, False), (c, x + 40, False)]) == [MEM_READ] * 3
+    assert holders() == {a: SHARED, b: SHARED, c: SHARED}
+    assert directory() == {line: 1 | 1 << 64 | 1 << 129}
+    assert run(cs, [(b, x, True)]) == [UPGRADE]  # invalidates words 0 and 2, keeps word 1
+    assert holders() == {b: DIRTY_EXCL} and directory() == {line: 1 << 64}
+    assert cs.counts[[a, c], INVALIDATIONS_RECEIVED].tolist() == [1, 1]
+    assert run(cs, [(c, x, False)]) == [C2C]  # word 2 reads from the owner in word 1
+    assert holders() == {b: SHARED, c: SHARED} and cs.counts[b, INTERVENTIONS] == 1
+    assert run(cs, [(a, x + 32, True)]) == [MEM_READ]  # write miss, the sharers were clean
+    assert holders() == {a: DIRTY_EXCL} and directory() == {line: 1}
+    assert cs.counts[[a, b, c], INVALIDATIONS_RECEIVED].tolist() == [1, 1, 2]
+    assert run(cs, [(c, x, True)]) == [C2C]  # the dirty line moves from word 0 to word 2
+    assert holders() == {c: DIRTY_EXCL} and cs.counts[a, INTERVENTIONS] == 1
+    assert directory() == {line: 1 << 129} and cs.counts[a, INVALIDATIONS_RECEIVED] == 2
+    assert run(cs, [(c, x + 2048, False), (c, x + 4096, False)]) == [MEM_READ] * 2
+    assert holders() == {} and directory() == {line + 16: 1 << 129, line + 32: 1 << 129}
+    assert cs.counts[c, WRITEBACK] == 1 and cs.counts[c, L1_WRITEBACK] == 1
+    assert cs.counts[:, WRITEBACK].sum() == 1 and cs.counts[:, C2C].sum() == 2
+    check_consistent(cs)
+
+
+@pytest.mark.parametrize("impl", IMPLS)
+def test_256_cpus_share_then_one_writes(impl) -> None:
+    assert MAX_CPUS >= 256
+    cs = impl(256, TINY_L1, TINY_L2)
+    got = run(cs, [(q, q % 128, False) for q in range(256)])  # all read L2 line 0
+    assert got == [MEM_READ] * 256
+    if isinstance(cs, CacheSystem):
+        assert cs.directory() == {0: (1 << 256) - 1}
+    assert run(cs, [(200, 0, True)]) == [UPGRADE]
+    assert cs.counts[:, INVALIDATIONS_RECEIVED].sum() == 255
+    assert cs.counts[200, INVALIDATIONS_RECEIVED] == 0
+    if isinstance(cs, CacheSystem):
+        assert cs.directory() == {0: 1 << 200}
+    cs.invalidate_all_copies(0, 1)
+    assert cs.counts[200, WRITEBACK] == 1 and not any(cs.contents().values())
+    check_consistent(cs)
+
+
 def test_write_stream_larger_than_l2_counts_every_write_back() -> None:
     cs = CacheSystem(1, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
     n_bytes = 4 << 20  # twice the L2
@@ -270,8 +356,9 @@ def test_bad_arguments_name_the_fix() -> None:
         CacheLevel(64, 4, 32)
     with pytest.raises(ValueError, match="smaller L1 line"):
         CacheSystem(2, CacheLevel(1024, 2, 128), CacheLevel(4096, 2, 64))
-    with pytest.raises(ValueError, match="n_cpus"):
-        CacheSystem(65, TINY_L1, TINY_L2)
+    for n_cpus in (0, MAX_CPUS + 1):
+        with pytest.raises(ValueError, match="n_cpus"):
+            CacheSystem(n_cpus, TINY_L1, TINY_L2)
     cs = CacheSystem(2, TINY_L1, TINY_L2)
     with pytest.raises(ValueError, match="cpu ids"):
         cs.access(np.array([2]), np.array([0]), np.array([False]))
