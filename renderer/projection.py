@@ -51,12 +51,6 @@ class Template:
     w: np.ndarray
     h: np.ndarray
 
-    def footprint(self) -> np.ndarray:
-        """Template pixel mask at integer offsets, for a cell centred on a pixel (for display)."""
-        rx, ry = int(np.floor(self.hx)), int(np.floor(self.hy))
-        ys, xs = np.mgrid[-ry : ry + 1, -rx : rx + 1]
-        return np.ones(xs.shape, bool) if xs.size else np.zeros((0, 0), bool)
-
 
 def parallel_setup(camera: Camera, enc: Encoding) -> tuple[Template, np.ndarray]:
     """Template M and the incremental vectors: rows P0, dX, dY, dZ in (px, py, z)."""

@@ -9,7 +9,7 @@ with the same sampling.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -280,7 +280,3 @@ def voxel_bytes(volume: Volume) -> int:
     if np.array_equal(d, np.round(d)) and lo >= 0:
         return 1 if hi <= 255 else (2 if hi <= 65535 else 4)
     return 2 if np.array_equal(d, np.round(d)) and lo >= -32768 and hi <= 32767 else 4
-
-
-def with_settings(s: RenderSettings, **kw) -> RenderSettings:
-    return replace(s, **kw)
