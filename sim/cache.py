@@ -39,7 +39,7 @@ import numpy as np
 from llvmlite import ir
 from numba.core import cgutils, types
 from numba.core.options import DefaultOptions
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 # Outcome codes of ``CacheSystem.access``; they are also the first columns of ``counts``.
 L1_HIT, L2_HIT, MEM_READ, C2C, UPGRADE = 0, 1, 2, 3, 4
@@ -167,6 +167,15 @@ def _set_state(a, e, state):
     a[2 * e] = (a[2 * e] & ~3) | state
 
 
+def _words(g):
+    """Directory words per L2 line: ``g[7]``; a 7-entry ``g`` (<= 64 CPUs) compiles to 1."""
+
+
+@overload(_words, inline="always")
+def _words_impl(g):
+    return (lambda g: g[7]) if g.count > 7 else (lambda g: 1)
+
+
 @nb.njit(**_INL)
 def _dslot(top, l2a, nw):
     """Pool index of the first of the ``nw`` mask words of L2 line ``l2a``; its chunk must exist
@@ -195,34 +204,52 @@ def _l1_subs(c, l2a, state, a1, g):
     return dirty
 
 
+@nb.njit(**_INL)
+def _visit(q, l2a, write, a1, a2, counts, g):
+    """Apply a bus request for ``l2a`` to CPU ``q``, which holds it; True if it held it dirty."""
+    e = _find(a2, (q * g[3] + (l2a & (g[3] - 1))) * g[4], g[4], l2a)
+    st = a2[2 * e] & 3
+    if st == DIRTY_EXCL:
+        counts[q, INTERVENTIONS] += 1
+    if write:
+        _drop(a2, e)
+        _l1_subs(q, l2a, INVALID, a1, g)
+        counts[q, INVALIDATIONS_RECEIVED] += 1
+    elif st != SHARED:
+        _set_state(a2, e, SHARED)
+        _l1_subs(q, l2a, SHARED, a1, g)
+    return st == DIRTY_EXCL
+
+
 @nb.njit(**_JIT)
 def _snoop(c, l2a, slot, write, a1, a2, pool, counts, g):
     """Apply CPU ``c``'s bus request for ``l2a`` to every other holder and record ``c``.
 
     Returns 0 if nobody else held the line, 1 if others held it clean, 2 if one held it dirty.
     """
-    sets2, as2, nw = g[3], g[4], g[7]
+    nw = _words(g)
+    if nw == 1:
+        bit = np.int64(1) << c
+        m = pool[slot] & ~bit
+        found = np.int64(m != 0)
+        while m != 0:
+            q = _ctz(m)
+            m &= m - 1
+            if _visit(q, l2a, write, a1, a2, counts, g):
+                found = 2
+        pool[slot] = bit if write else pool[slot] | bit
+        return found
     cw, bit = c >> 6, np.int64(1) << (c & 63)
     found = 0
-    for k in range(nw):  # one word up to 64 CPUs
+    for k in range(nw):
         m = pool[slot + k] & ~(bit if k == cw else 0)
         if m != 0 and found == 0:
             found = 1
         while m != 0:
             q = (k << 6) + _ctz(m)
             m &= m - 1
-            e = _find(a2, (q * sets2 + (l2a & (sets2 - 1))) * as2, as2, l2a)
-            st = a2[2 * e] & 3
-            if st == DIRTY_EXCL:
+            if _visit(q, l2a, write, a1, a2, counts, g):
                 found = 2
-                counts[q, INTERVENTIONS] += 1
-            if write:
-                _drop(a2, e)
-                _l1_subs(q, l2a, INVALID, a1, g)
-                counts[q, INVALIDATIONS_RECEIVED] += 1
-            elif st != SHARED:
-                _set_state(a2, e, SHARED)
-                _l1_subs(q, l2a, SHARED, a1, g)
         if write:
             pool[slot + k] = bit if k == cw else 0
     if not write:
@@ -233,7 +260,7 @@ def _snoop(c, l2a, slot, write, a1, a2, pool, counts, g):
 @nb.njit(**_JIT)
 def _upgrade(c, l2a, a1, a2, top, pool, counts, g):
     """Write hit on a SHARED line: invalidate the other copies; own L1 sub-lines turn writable."""
-    _snoop(c, l2a, _dslot(top, l2a, g[7]), True, a1, a2, pool, counts, g)
+    _snoop(c, l2a, _dslot(top, l2a, _words(g)), True, a1, a2, pool, counts, g)
     _l1_subs(c, l2a, CLEAN_EXCL, a1, g)
     return UPGRADE
 
@@ -246,7 +273,8 @@ def _evict_l2(c, e, a1, a2, top, pool, counts, g):
     counts[c, L1_WRITEBACK] += _l1_subs(c, v >> 2, INVALID, a1, g)
     if v & 3 == DIRTY_EXCL:
         counts[c, WRITEBACK] += 1
-    pool[_dslot(top, v >> 2, g[7]) + (c >> 6)] &= ~(np.int64(1) << (c & 63))
+    nw = _words(g)
+    pool[_dslot(top, v >> 2, nw) + (c >> 6 if nw > 1 else 0)] &= ~(np.int64(1) << (c & 63))
     _drop(a2, e)
 
 
@@ -256,7 +284,7 @@ def _run(cpus, addrs, writes, out, start, a1, a2, top, pool, nchunk, counts, g, 
 
     Returns (accesses done, LRU clock, chunks used); it stops early when the pool is full.
     """
-    rsh, sets1, as1, sets2, as2, sh1, nw = g[0], g[1], g[2], g[3], g[4], g[6], g[7]
+    rsh, sets1, as1, sets2, as2, sh1, nw = g[0], g[1], g[2], g[3], g[4], g[6], _words(g)
     for n in range(start, cpus.shape[0]):
         m = n + _AHEAD
         if m < cpus.shape[0]:
@@ -277,7 +305,7 @@ def _run(cpus, addrs, writes, out, start, a1, a2, top, pool, nchunk, counts, g, 
             if _find(a2, bm, as2, l1m >> rsh) < 0:
                 v = a2[2 * _victim(a2, bm, as2)] >> 2
                 if v >= 0:  # the eviction clears only the evicting CPU's word
-                    _prefetch(pool, _dslot(top, v, nw) + (cm >> 6))
+                    _prefetch(pool, _dslot(top, v, nw) + (cm >> 6 if nw > 1 else 0))
         c = np.int64(cpus[n])
         w = writes[n]
         l1a = addrs[n] >> sh1
@@ -358,7 +386,9 @@ class CacheSystem:
         rsh = (l2.line_bytes // l1.line_bytes).bit_length() - 1
         self._nw = (self.n_cpus + 63) // 64  # directory words per L2 line
         self._g = (rsh, l1.n_sets, l1.assoc, l2.n_sets, l2.assoc, self.n_cpus,
-                   l1.line_bytes.bit_length() - 1, self._nw)  # fmt: skip
+                   l1.line_bytes.bit_length() - 1)  # fmt: skip
+        if self._nw > 1:  # else the kernels are compiled for one word (see _words)
+            self._g += (self._nw,)
         self._sh2 = l2.line_bytes.bit_length() - 1
         self._a1 = np.empty(2 * self.n_cpus * l1.n_lines, np.int64)
         self._a2 = np.empty(2 * self.n_cpus * l2.n_lines, np.int64)
