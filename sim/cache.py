@@ -93,7 +93,9 @@ POWER_CHALLENGE_L2 = CacheLevel(2 * 1024 * 1024, 2, 128)
 # ---------------------------------------------------------------- numba kernel
 # Layout: a level is one int64 array of entries (cpu, set, way); entry e holds the tag-and-state
 # word a[2e] = line * 4 + state (-1 when invalid) and the LRU stamp a[2e + 1], so a 2-way set is
-# 32 contiguous bytes. Directory: word k of line l's mask is pool[_dslot(top, l, W) + k].
+# 32 contiguous bytes. Directory: word k of line l's mask is pool[_dslot(top, l, W) + k]. W is
+# _words(g): ``g`` gets an 8th entry only beyond 64 CPUs, so the one-word kernels are compiled with
+# W = 1 as a constant and keep the speed of a plain one-mask directory; W > 1 compiles separately.
 # The kernel allocates nothing, so it runs without NRT (numba's private "_nrt" option): array
 # arguments then cost no atomic reference counting per helper call, which otherwise took most of
 # the time. Small helpers are inlined by numba; the coherence ones are left to LLVM (faster build).
@@ -204,21 +206,30 @@ def _l1_subs(c, l2a, state, a1, g):
     return dirty
 
 
-@nb.njit(**_INL)
-def _visit(q, l2a, write, a1, a2, counts, g):
-    """Apply a bus request for ``l2a`` to CPU ``q``, which holds it; True if it held it dirty."""
-    e = _find(a2, (q * g[3] + (l2a & (g[3] - 1))) * g[4], g[4], l2a)
-    st = a2[2 * e] & 3
-    if st == DIRTY_EXCL:
-        counts[q, INTERVENTIONS] += 1
-    if write:
-        _drop(a2, e)
-        _l1_subs(q, l2a, INVALID, a1, g)
-        counts[q, INVALIDATIONS_RECEIVED] += 1
-    elif st != SHARED:
-        _set_state(a2, e, SHARED)
-        _l1_subs(q, l2a, SHARED, a1, g)
-    return st == DIRTY_EXCL
+@nb.njit(**_INL)  # inlined by numba, so that the one-word _snoop compiles as it did before
+def _walk(m, q0, l2a, write, a1, a2, counts, g):
+    """Apply a bus request for ``l2a`` to CPU ``q0 + i`` for every set bit ``i`` of ``m``.
+
+    Returns 0 if ``m`` is empty, 1 if those CPUs held the line clean, 2 if one held it dirty.
+    """
+    sets2, as2 = g[3], g[4]
+    found = np.int64(m != 0)
+    while m != 0:
+        q = q0 + _ctz(m)
+        m &= m - 1
+        e = _find(a2, (q * sets2 + (l2a & (sets2 - 1))) * as2, as2, l2a)
+        st = a2[2 * e] & 3
+        if st == DIRTY_EXCL:
+            found = 2
+            counts[q, INTERVENTIONS] += 1
+        if write:
+            _drop(a2, e)
+            _l1_subs(q, l2a, INVALID, a1, g)
+            counts[q, INVALIDATIONS_RECEIVED] += 1
+        elif st != SHARED:
+            _set_state(a2, e, SHARED)
+            _l1_subs(q, l2a, SHARED, a1, g)
+    return found
 
 
 @nb.njit(**_JIT)
@@ -228,28 +239,16 @@ def _snoop(c, l2a, slot, write, a1, a2, pool, counts, g):
     Returns 0 if nobody else held the line, 1 if others held it clean, 2 if one held it dirty.
     """
     nw = _words(g)
-    if nw == 1:
+    if nw == 1:  # decided at compile time: the plain one-mask walk
         bit = np.int64(1) << c
-        m = pool[slot] & ~bit
-        found = np.int64(m != 0)
-        while m != 0:
-            q = _ctz(m)
-            m &= m - 1
-            if _visit(q, l2a, write, a1, a2, counts, g):
-                found = 2
+        found = _walk(pool[slot] & ~bit, 0, l2a, write, a1, a2, counts, g)
         pool[slot] = bit if write else pool[slot] | bit
         return found
-    cw, bit = c >> 6, np.int64(1) << (c & 63)
+    cw, bit = c >> 6, np.int64(1) << (c & 63)  # c's word and bit
     found = 0
     for k in range(nw):
         m = pool[slot + k] & ~(bit if k == cw else 0)
-        if m != 0 and found == 0:
-            found = 1
-        while m != 0:
-            q = (k << 6) + _ctz(m)
-            m &= m - 1
-            if _visit(q, l2a, write, a1, a2, counts, g):
-                found = 2
+        found = max(found, _walk(m, k << 6, l2a, write, a1, a2, counts, g))
         if write:
             pool[slot + k] = bit if k == cw else 0
     if not write:
