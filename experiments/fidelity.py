@@ -7,7 +7,7 @@ each phase time from the ``transaction`` level.
 
 from __future__ import annotations
 
-from experiments.scenes import Scene, threshold_for_fraction, trace_of
+from experiments.scenes import Scene, rule_threshold, trace_of
 from machine_models import get_machine
 from sim.phases import FIDELITIES
 from sim.simulate import simulate_frame
@@ -15,10 +15,7 @@ from sim.simulate import simulate_frame
 
 def fidelity_study(dataset: str = "brain", cpus=(1, 4, 16), image: int = 256,
                    adaptive: bool = False) -> list[dict]:
-    thr = threshold_for_fraction(dataset, 0.031) if dataset in ("brain", "head") else None
-    from renderer import datasets
-
-    thr = thr if thr is not None else datasets.default_threshold(dataset)
+    thr = rule_threshold(dataset)
     trace, _ = trace_of(Scene(dataset, thr, adaptive=adaptive, image=image))
     m = get_machine("power_challenge")
     rows = []

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import statistics
 
-from experiments.scenes import Scene, threshold_for_fraction, trace_of
+from experiments.scenes import Scene, rule_threshold, trace_of
 from machine_models import get_machine
 from renderer import datasets
 from renderer.encoding import ENCODINGS
@@ -20,7 +20,7 @@ from sim.simulate import simulate_frame
 
 
 def host_check(dataset: str = "head", repeat: int = 5) -> dict:
-    thr = threshold_for_fraction(dataset, 0.032)
+    thr = rule_threshold(dataset)
     scene = Scene(dataset, thr)
     vol = datasets.load_dataset(dataset)
     tf = datasets.transfer_function(vol, thr)

@@ -17,29 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.scenes import FIG_VIEWS, VIEW, Scene, targets, threshold_for_fraction
+from experiments.scenes import FIG_VIEWS, VIEW, Scene, rule_threshold
 from renderer.atomic import atomic_write_bytes
 
 #: Beyond this many tile rows the tile grid is drawn per shaded row band, not per tile.
 GRID_ROWS = 48
-
-
-def rule_threshold(dataset: str) -> float:
-    """The README's threshold rule: brain and head by the paper's boundary-cell fraction,
-    HiPIP and the lobster the paper's (lower) thresholds, the aircraft 128, others the
-    data set's default."""
-    tg = targets()
-    frac = {"brain": "table1_mri_brain", "head": "table2_ct_head"}
-    low = {"hipip": "table4_hipip", "lobster": "table5_lobster"}
-    if dataset in frac:
-        return threshold_for_fraction(dataset, tg[frac[dataset]]["boundary_cell_fraction"])
-    if dataset in low:
-        return float(tg[low[dataset]]["threshold_low"])
-    if dataset in ("f15", "f15-lod"):
-        return 128.0
-    from renderer import datasets
-
-    return float(datasets.default_threshold(dataset))
 
 
 def scene_for(dataset: str, image: int, adaptive: bool) -> Scene:

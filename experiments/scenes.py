@@ -62,6 +62,22 @@ def threshold_for_fraction(name: str, fraction: float) -> float:
     return float(cand[near[0]] if near.size else cand[int(np.argmin(err))])
 
 
+def rule_threshold(dataset: str) -> float:
+    """The README's threshold rule: brain and head by the paper's boundary-cell fraction,
+    HiPIP and the lobster the paper's (lower) thresholds, the aircraft 128, others the
+    data set's default."""
+    tg = targets()
+    frac = {"brain": "table1_mri_brain", "head": "table2_ct_head"}
+    low = {"hipip": "table4_hipip", "lobster": "table5_lobster"}
+    if dataset in frac:
+        return threshold_for_fraction(dataset, tg[frac[dataset]]["boundary_cell_fraction"])
+    if dataset in low:
+        return float(tg[low[dataset]]["threshold_low"])
+    if dataset in ("f15", "f15-lod"):
+        return 128.0
+    return float(datasets.default_threshold(dataset))
+
+
 @dataclass(frozen=True)
 class Scene:
     dataset: str

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.scenes import rule_threshold
 from renderer import datasets
 from renderer.atomic import atomic_write_bytes
 from renderer.encoding import ENCODINGS
@@ -57,16 +58,6 @@ QUICK_DATASETS = ("head", "hipip")
 PAPER = dict(macrocell=2, template="low", step=1.0, ert=0.95, adaptive=False, tile=None)
 PAPER.update(color_diff=None, dtype="float32", lod=None)
 _KNOBS = ("macrocell", "template", "step", "ert", "adaptive", "tile", "color_diff")
-
-
-def study_threshold(name: str) -> float:
-    """Brain and head by the paper's boundary-cell fractions; HiPIP 10; the aircraft 128."""
-    from experiments.scenes import threshold_for_fraction
-
-    fractions = {"head": 0.032, "brain": 0.031}
-    if name in fractions:
-        return threshold_for_fraction(name, fractions[name])
-    return {"hipip": 10.0, "f15": 128.0}.get(name, datasets.default_threshold(name))
 
 
 def _norm(p: dict) -> dict:
@@ -200,7 +191,7 @@ def measure_dataset(
     from experiments.scenes import FIG_VIEWS, VIEW
 
     vol = datasets.load_dataset(name)
-    thr = study_threshold(name)
+    thr = rule_threshold(name)
     tf = datasets.transfer_function(vol, thr)
     rot = FIG_VIEWS.get(name, VIEW)
     base = RenderSettings(image=image, view="parallel", rotate=rot, threshold=thr)
