@@ -5,6 +5,12 @@ w - 1).  Rays are cast from tile corners first; a tile whose corner colours
 differ by more than ``color_diff`` (Euclidean distance in RGB 0-255) casts rays
 from all its pixels; every other pixel is filled bilinearly from its tile's
 corners.
+
+The paper says only "the color difference of corner pixels" (section 3.2), which has two
+readings, both offered (``RULES``): ``pairwise``, the largest distance between any two of
+the four corners, and ``mean``, the largest distance of a corner from the corners' mean.
+For the same limit ``mean`` refines fewer tiles (its distances are at most those of
+``pairwise``).
 """
 
 from __future__ import annotations
@@ -38,11 +44,15 @@ def corner_pixels(n: int, lx: np.ndarray, ly: np.ndarray) -> np.ndarray:
     return (ly[:, None] * n + lx[None, :]).ravel()
 
 
+#: Readings of "the color difference of corner pixels" (see the module docstring).
+RULES = ("pairwise", "mean")
+
+
 @nb.njit(cache=True, nogil=True)
-def _refine(img, n, lx, ly, color_diff):
+def _corner_difference(img, n, lx, ly, mean_rule):
+    """Per tile, the corner colour difference (RGB 0-255) under the chosen reading."""
     nty, ntx = ly.size - 1, lx.size - 1
-    out = np.zeros((nty, ntx), np.bool_)
-    lim = color_diff * color_diff
+    out = np.zeros((nty, ntx))
     c = np.empty((4, 3))
     for ty in range(nty):
         for tx in range(ntx):
@@ -53,25 +63,45 @@ def _refine(img, n, lx, ly, color_diff):
                         c[k, q] = img[yy * n + xx, q] * 255.0
                     k += 1
             worst = 0.0
-            for a in range(4):
-                for b in range(a + 1, 4):
+            if mean_rule:
+                for a in range(4):
                     d = 0.0
                     for q in range(3):
-                        d += (c[a, q] - c[b, q]) ** 2
+                        m = (c[0, q] + c[1, q] + c[2, q] + c[3, q]) / 4.0
+                        d += (c[a, q] - m) ** 2
                     worst = max(worst, d)
-            out[ty, tx] = worst > lim if color_diff >= 0 else True
+            else:
+                for a in range(4):
+                    for b in range(a + 1, 4):
+                        d = 0.0
+                        for q in range(3):
+                            d += (c[a, q] - c[b, q]) ** 2
+                        worst = max(worst, d)
+            out[ty, tx] = np.sqrt(worst)
     return out
 
 
-def refine_mask(corner_rgb: np.ndarray, color_diff: float) -> np.ndarray:
-    """(nty, ntx) tiles whose 4 corner colours differ by more than ``color_diff`` (RGB 0-255).
+def corner_difference(image: np.ndarray, lx: np.ndarray, ly: np.ndarray,
+                      rule: str = "pairwise") -> np.ndarray:
+    """(nty, ntx) corner colour difference of every tile of an (N*N, 3) image in [0, 1].
 
-    ``corner_rgb`` is the (nly, nlx, 3) image at the tile corners."""
-    c = np.ascontiguousarray(corner_rgb, np.float64)
-    nly, nlx = c.shape[:2]
-    lat_x = np.arange(nlx, dtype=np.int64)
-    lat_y = np.arange(nly, dtype=np.int64)
-    return _refine(c.reshape(-1, 3), nlx, lat_x, lat_y, float(color_diff))
+    >>> img = np.zeros((9, 3)); img[8] = 1.0  # a 3x3 image, one white corner
+    >>> float(corner_difference(img, np.array([0, 2]), np.array([0, 2]))[0, 0]).__round__(1)
+    441.7
+    """
+    if rule not in RULES:
+        raise ValueError(f"refine rule must be one of {RULES}, got {rule!r}")
+    n = int(round(np.sqrt(image.shape[0])))
+    return _corner_difference(np.ascontiguousarray(image, np.float64), n,
+                              lx.astype(np.int64), ly.astype(np.int64), rule == "mean")
+
+
+def refine_tiles(image: np.ndarray, lx: np.ndarray, ly: np.ndarray, color_diff: float,
+                 rule: str = "pairwise") -> np.ndarray:
+    """(nty, ntx) tiles whose corner colours differ by more than ``color_diff`` (RGB 0-255);
+    a negative limit refines every tile."""
+    diff = corner_difference(image, lx, ly, rule)
+    return diff > color_diff if color_diff >= 0 else np.ones(diff.shape, bool)
 
 
 @nb.njit(cache=True, nogil=True)

@@ -77,6 +77,10 @@ class Camera:
         return np.stack([eye, np.zeros(3), np.zeros(3), d0, ex * s, ey * s])
 
 
+#: How the camera scale is chosen when no ``pixel_voxels`` is given (see :func:`make_camera`).
+FITS = ("sphere", "box")
+
+
 def make_camera(
     dims: tuple[int, int, int],
     spacing: tuple[float, float, float] = (1.0, 1.0, 1.0),
@@ -87,13 +91,21 @@ def make_camera(
     eye_distance: float = 4.0,
     eye: tuple[float, float, float] | None = None,
     z_near: float = 0.05,
+    pixel_voxels: float | None = None,
+    fit: str = "sphere",
 ) -> Camera:
     """A camera looking at the volume centre.
 
-    Parallel: the image just holds the volume's bounding sphere.  Perspective:
-    the eye sits ``eye_distance`` bounding-sphere radii from the centre (or at
-    ``eye``, given in voxel-index coordinates, which may be inside the volume),
-    with a square field of view of ``fov_deg``.
+    Scale: ``fit="sphere"`` makes the image just hold the volume's bounding sphere (every
+    rotation fits); ``fit="box"`` makes it just hold the volume's projected bounding box,
+    so the face of the volume spans the image: the paper's 256^2 images of volumes about
+    256 wide, about one voxel per pixel.  A number ``pixel_voxels`` overrides both: one
+    pixel spans that many voxels (of the finest spacing).  The scale holds on the plane
+    through the volume centre.
+    Parallel: the image plane sits in front of the volume.  Perspective: the eye sits
+    ``eye_distance`` bounding-sphere radii from the centre, or, with ``pixel_voxels``, at
+    the distance that gives that scale at the centre (or at ``eye``, given in voxel-index
+    coordinates, which may be inside the volume), with a square field of view of ``fov_deg``.
     """
     if view not in ("parallel", "perspective"):
         raise ValueError(f"view must be 'parallel' or 'perspective', got {view!r}")
@@ -103,17 +115,30 @@ def make_camera(
     ext = (np.asarray(dims, np.float64) - 1.0) * sp
     centre = ext / 2.0
     radius = max(float(np.linalg.norm(ext)) / 2.0, 1e-6)
+    if pixel_voxels is not None and not (np.isfinite(pixel_voxels) and pixel_voxels > 0):
+        raise ValueError(f"pixel_voxels must be a positive number, got {pixel_voxels!r}")
+    if fit not in FITS:
+        raise ValueError(f"camera fit must be one of {FITS}, got {fit!r}")
     rot = rotation(rotate)
     lin = rot @ np.diag(sp)
+    width = None
+    if pixel_voxels is not None:
+        width = float(pixel_voxels) * float(sp.min())
+    elif fit == "box":
+        corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * ext
+        e = (corners - centre) @ rot.T
+        width = max(float(np.ptp(e[:, 0])), float(np.ptp(e[:, 1])), 1e-6) / image
     if view == "parallel":
         off = -rot @ centre + np.array([0.0, 0.0, radius + 1.0])
-        return Camera("parallel", image, lin, off, 2.0 * radius / image, tuple(dims), 0.0)
+        pix = 2.0 * radius / image if width is None else width
+        return Camera("parallel", image, lin, off, pix, tuple(dims), 0.0)
     if not 1.0 <= fov_deg <= 170.0:
         raise ValueError(f"field of view must lie in [1, 170] degrees, got {fov_deg}")
+    pix = 2.0 * np.tan(np.radians(fov_deg) / 2.0) / image
     if eye is None:
-        eye_world_rel = rot.T @ np.array([0.0, 0.0, -eye_distance * radius])
+        dist = eye_distance * radius if width is None else width / pix
+        eye_world_rel = rot.T @ np.array([0.0, 0.0, -dist])
     else:
         eye_world_rel = np.asarray(eye, np.float64) * sp - centre
     off = -rot @ (centre + eye_world_rel)
-    pix = 2.0 * np.tan(np.radians(fov_deg) / 2.0) / image
     return Camera("perspective", image, lin, off, pix, tuple(dims), float(z_near))

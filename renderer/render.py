@@ -48,6 +48,9 @@ class RenderSettings:
     eye: tuple[float, float, float] | None = None
     lod_margin: float = 0.0
     proj_dtype: str = "float64"
+    fit: str = "sphere"  # camera scale: "sphere" (any rotation fits) or "box" (the face fills)
+    pixel_voxels: float | None = None  # camera scale in voxels per pixel; overrides ``fit``
+    refine_rule: str = "pairwise"  # adaptive: how corner colours are compared (adaptive.RULES)
 
     def validate(self) -> None:
         if self.macrocell < 1:
@@ -58,6 +61,8 @@ class RenderSettings:
             raise ValueError(f"sample step must be positive, got {self.step}")
         if self.proj_dtype not in ("float32", "float64"):
             raise ValueError("proj_dtype must be 'float32' or 'float64'")
+        if self.refine_rule not in ad.RULES:
+            raise ValueError(f"refine rule must be one of {ad.RULES}, got {self.refine_rule!r}")
 
 
 @dataclass
@@ -89,7 +94,8 @@ def gradients(volume: Volume) -> np.ndarray:
 
 def camera_for(volume: Volume, s: RenderSettings) -> Camera:
     return make_camera(volume.dims, volume.spacing, s.view, s.rotate, s.image, s.fov_deg,
-                       s.eye_distance, s.eye, z_near=0.0 if s.view == "parallel" else 0.05)
+                       s.eye_distance, s.eye, z_near=0.0 if s.view == "parallel" else 0.05,
+                       pixel_voxels=s.pixel_voxels, fit=s.fit)
 
 
 def _light_world(camera: Camera, rotate) -> np.ndarray:
@@ -196,7 +202,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         first = ad.corner_pixels(n, lx, ly)
         caster.cast(first, zn, zf, image, pstats)
         cast[first] = True
-        refine = ad._refine(image, n, lx, ly, float(s.color_diff))
+        refine = ad.refine_tiles(image, lx, ly, float(s.color_diff), s.refine_rule)
         more = ad.refined_pixels(n, lx, ly, refine, cast)
         caster.cast(more, zn, zf, image, pstats)
         cast[more] = True
