@@ -33,7 +33,9 @@ from typing import Any
 OP_KEYS: dict[str, str] = {
     "proj_cell_parallel": "one boundary cell, parallel template projection (eq. 3 vector add "
     "+ template placement)",
-    "proj_pixel": "one template-pixel compare/update of Zn and Zf",
+    "proj_pixel": "one covered image pixel's compare/update of Zn and Zf",
+    "proj_template_pixel": "one template pixel read for a covered image pixel: its near and "
+    "far distances into the min/max over the 2-4 template pixels around it (section 2.2)",
     "proj_cell_perspective": "one boundary cell, perspective: 4 new vertex projections "
     "(4x4 matrix, divides) + bounding box",
     "proj_run": "per-run overhead (eq. 6)",

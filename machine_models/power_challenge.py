@@ -32,7 +32,8 @@ _F = "machine-facts.md"
 R10K_OP_CYCLES: dict[str, float] = {
     "proj_cell_parallel": 12.0,
     "proj_pixel": 5.0,
-    "proj_cell_perspective": 110.0,
+    "proj_template_pixel": 3.0,
+    "proj_cell_perspective": 290.0,
     "proj_run": 20.0,
     "proj_scanline": 8.0,
     "combine_pixel": 4.0,
@@ -52,9 +53,16 @@ R10K_OP_DERIVATION: dict[str, str] = {
     "~4; partly overlapped -> ~12",
     "proj_pixel": "low template: dn=z-d, df=z+d hoisted per cell; per pixel 2 FP loads (3), "
     "2 compares (2), <=2 stores -> ~4 load/store-unit slots + data-dependent branch -> ~5",
-    "proj_cell_perspective": "4 vertices x (4x4 matrix: 12 madd + 4 mul ~16 mul-port "
-    "issues; 1 recip.d, repeat 21) -> divider-bound ~84; bbox: 3 coords x 7 min + 7 max "
-    "compares ~42 on the adder, overlapping; + int conversion/loop -> ~110",
+    "proj_template_pixel": "template pixel (near, far): 2 FP loads (load/store unit, 1 per "
+    "cycle) + min and max against the running pair (c.lt.d + movt, adder repeat 1, "
+    "overlapping the next loads) -> ~3",
+    "proj_cell_perspective": "4 new vertices (4 reused from the previous cell of the run, "
+    "section 2.2.2) x (4x4 matrix: 16 mul + 12 add, on two FP ports ~14; perspective divide "
+    "x/w and y/w: 2 div.d, repeat 21 on the one divider -> 42) = divider-bound ~168; "
+    "bounding box and depth range over 8 vertices: 6 compares each = 48 data-dependent "
+    "compare-and-branch, ~1 in 4 mispredicted at ~4 cycles (facts §1 'Branch mispredict "
+    "cost', sweep 1-6) ~48 + 48 issue ~96 on ALU1, partly overlapping the divides; 4 "
+    "float-to-int conversions with clamps ~20 -> ~290",
     "proj_run": "eq. 6: load L[t] (2), int sub, mtc1 (3) + cvt.d.w (4), 3 madd (4), "
     "run-end branch mispredict ~4 -> ~20",
     "proj_scanline": "load T[j,k] (2), test/branch (predictable), eqs. 4/5: 3 FP adds (2) -> ~8",

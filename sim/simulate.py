@@ -27,6 +27,7 @@ from sim import streams as st
 from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
 from sim.layout import make_layout
 from sim.phases import PhaseRun, run_phase
+from sim.work import template_reads
 
 POLICIES = ("paper", "interleaved", "shared-buffers", "stealing")
 #: Work estimates g for the image partition: ``feedback`` prices each pixel by the work its
@@ -101,8 +102,19 @@ class FrameModel:
             new_line = np.ones(u.size, bool)
             new_line[1:] = line[1:] != line[:-1]
             out.append(oc["proj_run"] + new_line * oc["proj_scanline"]
-                       + t.run_len[u] * per_cell + t.run_pixels[u] * upd)
+                       + t.run_len[u] * per_cell + t.run_pixels[u] * upd
+                       + self.template_reads(u) * oc["proj_template_pixel"])
         return out
+
+    def template_reads(self, u: np.ndarray) -> np.ndarray:
+        """Template-pixel reads of each run in ``u`` (section 2.2; parallel views only: the
+        perspective low template is the cell's own bounding box)."""
+        if self.t.meta["view"] != "parallel":
+            return np.zeros(u.size, np.int64)
+        t = self.t
+        tmpl, vecs = parallel_setup(self.camera, self.enc)
+        return template_reads(np.ascontiguousarray(u, np.int64), t.run_x, t.run_len, t.run_j,
+                              t.run_k, vecs, tmpl.hx, tmpl.hy, self.n)
 
     def projection_streams(self, uid, ucpu):
         t, L = self.t, self.layout

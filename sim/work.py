@@ -1,0 +1,39 @@
+"""Operation counts of the paper's projection that the renderer's trace does not hold.
+
+Section 2.2: the generic template M of a parallel view is the bounding box of a cell's
+projected area, sampled at template pixels placed on the cell's projected centre.  When the
+centre does not fall on an image pixel, each image pixel the template covers lies between
+two to four template pixels, and the nearest of their near and the farthest of their far
+distances are taken.  The renderer evaluates its template at the true offset instead (the
+same conservative bound, found another way), so the count of template-pixel reads the 1999
+program made is recomputed here from the runs and the view.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True)
+def template_reads(units, run_x, run_len, run_j, run_k, vecs, hx, hy, n):
+    """Per run of ``units``: sum over its cells of covered image pixels x surrounding template
+    pixels (1, 2 or 4: 2 along an axis where the centre falls between pixels)."""
+    out = np.zeros(units.shape[0], np.int64)
+    for u in range(units.shape[0]):
+        r = units[u]
+        total = 0
+        for i in range(run_x[r], run_x[r] + run_len[r]):
+            fx = vecs[0, 0] + i * vecs[1, 0] + run_j[r] * vecs[2, 0] + run_k[r] * vecs[3, 0]
+            fy = vecs[0, 1] + i * vecs[1, 1] + run_j[r] * vecs[2, 1] + run_k[r] * vecs[3, 1]
+            x0 = max(int(np.ceil(fx - hx)), 0)
+            x1 = min(int(np.floor(fx + hx)), n - 1)
+            y0 = max(int(np.ceil(fy - hy)), 0)
+            y1 = min(int(np.floor(fy + hy)), n - 1)
+            if x1 < x0 or y1 < y0:
+                continue
+            kx = 1 if abs(fx - np.round(fx)) < 1e-9 else 2
+            ky = 1 if abs(fy - np.round(fy)) < 1e-9 else 2
+            total += (x1 - x0 + 1) * (y1 - y0 + 1) * kx * ky
+        out[u] = total
+    return out
