@@ -7,7 +7,7 @@ each phase time from the ``transaction`` level.
 
 from __future__ import annotations
 
-from experiments.scenes import Scene, rule_threshold, trace_of
+from experiments.scenes import scene_for, trace_of
 from machine_models import get_machine
 from sim.phases import FIDELITIES
 from sim.simulate import simulate_frame
@@ -15,8 +15,7 @@ from sim.simulate import simulate_frame
 
 def fidelity_study(dataset: str = "brain", cpus=(1, 4, 16), image: int = 256,
                    adaptive: bool = False) -> list[dict]:
-    thr = rule_threshold(dataset)
-    trace, _ = trace_of(Scene(dataset, thr, adaptive=adaptive, image=image))
+    trace, _ = trace_of(scene_for(dataset, adaptive=adaptive, image=image))
     m = get_machine("power_challenge")
     rows = []
     for p in cpus:

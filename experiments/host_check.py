@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import statistics
 
-from experiments.scenes import Scene, rule_threshold, trace_of
+from experiments.scenes import scene_for, trace_of
 from machine_models import get_machine
 from renderer import datasets
 from renderer.encoding import ENCODINGS
@@ -20,10 +20,10 @@ from sim.simulate import simulate_frame
 
 
 def host_check(dataset: str = "head", repeat: int = 5) -> dict:
-    thr = rule_threshold(dataset)
-    scene = Scene(dataset, thr)
+    scene = scene_for(dataset)
+    thr = scene.threshold
     vol = datasets.load_dataset(dataset)
-    tf = datasets.transfer_function(vol, thr)
+    tf = scene.transfer_function(vol)
     s = scene.settings()
     cam = camera_for(vol, s)
     enc = ENCODINGS.get(vol, thr, s.macrocell)

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.scenes import FIG_VIEWS, VIEW, Scene, rule_threshold
+from experiments.scenes import Scene
+from experiments.scenes import scene_for as paper_scene_for
 from renderer.atomic import atomic_write_bytes
 
 #: Beyond this many tile rows the tile grid is drawn per shaded row band, not per tile.
@@ -26,13 +27,7 @@ GRID_ROWS = 48
 
 def scene_for(dataset: str, image: int, adaptive: bool) -> Scene:
     """The parallel-view scene of a data set (Table 1's for the brain)."""
-    return Scene(
-        dataset,
-        rule_threshold(dataset),
-        rotate=FIG_VIEWS.get(dataset, VIEW),
-        adaptive=adaptive,
-        image=image,
-    )
+    return paper_scene_for(dataset, adaptive=adaptive, image=image)
 
 
 def _bands(ax, ly, n, rows, **kw):

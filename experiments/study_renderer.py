@@ -40,7 +40,6 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.scenes import rule_threshold
 from renderer import datasets
 from renderer.atomic import atomic_write_bytes
 from renderer.encoding import ENCODINGS
@@ -188,13 +187,13 @@ def measure_dataset(
 ) -> dict:
     """Reference and every setting of one data set: {'info': ..., 'rows': [...]}."""
     say = progress or (lambda _m: None)
-    from experiments.scenes import FIG_VIEWS, VIEW
+    from experiments.scenes import scene_for
 
     vol = datasets.load_dataset(name)
-    thr = rule_threshold(name)
-    tf = datasets.transfer_function(vol, thr)
-    rot = FIG_VIEWS.get(name, VIEW)
-    base = RenderSettings(image=image, view="parallel", rotate=rot, threshold=thr)
+    scene = scene_for(name, image=image)
+    thr = scene.threshold
+    tf = scene.transfer_function(vol)
+    base = scene.settings()
     a64 = arrays64(vol)
     t0 = time.perf_counter()
     ref = fine_reference(vol, tf, base, a64=a64, threads=threads)
@@ -241,7 +240,7 @@ def measure_dataset(
         )
         say(f"{name}: {r['setting']:20s} {r['time_s'] * 1e3:7.2f} ms  {_q(r):6.2f} dB")
     info = dict(dims=list(vol.dims), source=vol.source, threshold=thr, view="parallel")
-    info.update(rotate=list(rot), reference_s=ref_s, reference_step=FINE_STEP)
+    info.update(rotate=list(scene.rotate), reference_s=ref_s, reference_step=FINE_STEP)
     info.update(reference_vs_half_step_db=check, repeats=rounds)
     return {"info": info, "rows": rows}
 

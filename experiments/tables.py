@@ -8,7 +8,7 @@ get a ``combine`` row whose paper value is that upper bound.
 
 from __future__ import annotations
 
-from experiments.scenes import FIG_VIEWS, Scene, targets, threshold_for_fraction, trace_of
+from experiments.scenes import Scene, paper_scene, targets, trace_of
 from sim.simulate import simulate_frame
 
 _SIMS: dict = {}
@@ -38,11 +38,11 @@ def ray_s(r: dict) -> float:
     return r["phases"]["traversal_s"]
 
 
-def medical_scenes(name: str, fraction: float, image: int = 256) -> dict[str, Scene]:
-    thr = threshold_for_fraction(name, fraction)
-    return {"parallel": Scene(name, thr, image=image),
-            "perspective": Scene(name, thr, view="perspective", image=image),
-            "adaptive": Scene(name, thr, adaptive=True, image=image)}
+def medical_scenes(name: str, image: int = 256) -> dict[str, Scene]:
+    """The three scenes of Table 1 (brain) or Table 2 (head)."""
+    return {"parallel": paper_scene(name, image=image),
+            "perspective": paper_scene(name, "perspective", image=image),
+            "adaptive": paper_scene(name, adaptive=True, image=image)}
 
 
 def _rec(table, row, cpus, paper, simulated, bound=None):
@@ -57,7 +57,7 @@ def table_medical(machine, table: str, image: int = 256, fidelity: str = "unit")
     """Table 1 (brain) or Table 2 (head)."""
     key, name = ("table1_mri_brain", "brain") if table == "table1" else ("table2_ct_head", "head")
     tg = targets()[key]
-    sc = medical_scenes(name, tg["boundary_cell_fraction"], image)
+    sc = medical_scenes(name, image)
     out = []
     for i, p in enumerate(tg["processors"]):
         par, per = sim(machine, sc["parallel"], p, fidelity), sim(machine, sc["perspective"], p,
@@ -79,7 +79,7 @@ def table_medical(machine, table: str, image: int = 256, fidelity: str = "unit")
 def table3(machine, image: int = 256, fidelity: str = "unit") -> list[dict]:
     """Per-CPU min, max and variation on 12 CPUs (brain)."""
     tg = targets()["table3_load_balance_mri_brain_12cpu"]
-    sc = medical_scenes("brain", targets()["table1_mri_brain"]["boundary_cell_fraction"], image)
+    sc = medical_scenes("brain", image)
     par, ada = sim(machine, sc["parallel"], 12, fidelity), sim(machine, sc["adaptive"], 12,
                                                                fidelity)
     out = []
@@ -98,11 +98,8 @@ def table_classification(machine, table: str, image: int = 256,
     """Table 4 (hipip) or Table 5 (lobster): interactive against fixed classification."""
     key, name = ("table4_hipip", "hipip") if table == "table4" else ("table5_lobster", "lobster")
     tg = targets()[key]
-    lo, hi = float(tg["threshold_low"]), float(tg["threshold_high"])
-    rot = FIG_VIEWS[name]
-    low = Scene(name, lo, rotate=rot, image=image)
-    inter = Scene(name, hi, rotate=rot, encode_threshold=lo, image=image)
-    fixed = Scene(name, hi, rotate=rot, image=image)
+    low, inter, fixed = (paper_scene(f"{name}-{k}", image=image)
+                         for k in ("low", "interactive", "high"))
     out = []
     for i, p in enumerate(tg["processors"]):
         rl, ri, rf = (sim(machine, s, p, fidelity) for s in (low, inter, fixed))
@@ -121,13 +118,10 @@ def table_classification(machine, table: str, image: int = 256,
 def table6(machine, image: int = 256, fidelity: str = "unit") -> list[dict]:
     """Table 6 (f15): boundaries from the shrunken volume (m=2) against the low-LOD volume."""
     tg = targets()["table6_f15"]
-    rot = FIG_VIEWS["f15"]
-    thr = 128.0
-    scenes = {"shrunken": dict(macrocell=2), "lowlod": dict(macrocell=1, lod="f15-lod")}
     out = []
-    for kind, kw in scenes.items():
-        par = Scene("f15", thr, rotate=rot, image=image, **kw)
-        per = Scene("f15", thr, view="perspective", rotate=rot, image=image, **kw)
+    for kind, key in (("shrunken", "f15"), ("lowlod", "f15-lowlod")):
+        par = paper_scene(key, image=image)
+        per = paper_scene(key, "perspective", image=image)
         for i, p in enumerate(tg["processors"]):
             a, b = sim(machine, par, p, fidelity), sim(machine, per, p, fidelity)
             out += [_rec("table6", f"{kind}_parallel_projection", p,

@@ -161,22 +161,19 @@ def _versus(run, counts, policy: str, key: str, names: tuple[str, str]) -> list[
 
 
 def run_whatif(machine=None, image=256, quick=False, progress=None, dataset="brain", counts=None):
-    """All what-if studies; a JSON-able dict. ``machine=None``: calibrate the Power
-    Challenge on Table 1's one-CPU column at the study's image size. ``quick``: 128 x 128
-    images and fewer CPU counts; ``counts`` overrides the CPU counts (the alarm scan runs
-    up to the largest)."""
+    """All what-if studies; a JSON-able dict. ``machine=None``: the calibrated Power
+    Challenge (the committed calibration, the same machine every command runs).
+    ``quick``: 128 x 128 images and fewer CPU counts; ``counts`` overrides the CPU counts
+    (the alarm scan runs up to the largest)."""
     t0 = time.perf_counter()
     image = 128 if quick else image
     counts = tuple(counts or (QUICK_COUNTS if quick else FULL_COUNTS))
-    calib = None
-    if machine is None:
-        from experiments.calibration import calibrate
-        from machine_models import get_machine
+    from machine_models import get_machine
+    from machine_models.calibrated import load_calibration
 
-        if progress:
-            progress("calibration")
-        machine, rep = calibrate(get_machine("power_challenge"), image=image)
-        calib = {"scales": rep["scales"], "calibration_set": rep["calibration_set"]}
+    machine = machine or get_machine("power_challenge")
+    rep = load_calibration() or {}
+    calib = {"scales": rep.get("scales"), "calibration_set": rep.get("calibration_set")}
     traces, thr = _traces(dataset, image)
     run = Runner(traces, machine, progress)
     one = {k: run(k, 1)["total_s"] for k in KINDS}

@@ -1,7 +1,9 @@
 """Declarative machine descriptions (see ``base.Machine``).
 
 ``MACHINES`` maps a registry name to a factory ``f(**overrides) -> Machine``;
-``get_machine(name, **overrides)`` calls it.
+``get_machine(name, **overrides)`` calls it.  ``power_challenge`` is the calibrated machine
+(the committed fitted op costs, ``calibrated.py``); ``power_challenge_estimates`` the same
+hardware with the first-principles op-cost estimates; ``host`` this machine.
 
 >>> from machine_models import get_machine
 >>> get_machine("power_challenge").n_cpus
@@ -14,12 +16,20 @@ from collections.abc import Callable
 from typing import Any
 
 from .base import OP_KEYS, BusSpec, CacheLevelSpec, FrozenDict, Machine, MachineSpecError
+from .calibrated import calibrated_power_challenge
 from .host import host_machine
 from .power_challenge import POWER_CHALLENGE, R10K_OP_CYCLES, power_challenge
 
 MACHINES: dict[str, Callable[..., Machine]] = {
-    "power_challenge": power_challenge,
+    "power_challenge": calibrated_power_challenge,
+    "power_challenge_estimates": power_challenge,
     "host": host_machine,
+}
+#: One line per registered machine, for ``--machine`` help.
+MACHINE_HELP: dict[str, str] = {
+    "power_challenge": "SGI Power Challenge, 16 R10000, calibrated op costs (the default)",
+    "power_challenge_estimates": "the same hardware, first-principles op-cost estimates",
+    "host": "this machine, read from the OS (for bench --host)",
 }
 
 
@@ -38,10 +48,12 @@ __all__ = [
     "CacheLevelSpec",
     "FrozenDict",
     "MACHINES",
+    "MACHINE_HELP",
     "Machine",
     "MachineSpecError",
     "POWER_CHALLENGE",
     "R10K_OP_CYCLES",
+    "calibrated_power_challenge",
     "get_machine",
     "host_machine",
     "power_challenge",

@@ -180,8 +180,11 @@ def test_factory_and_registry():
     assert power_challenge() is PC
     eight = power_challenge(8, l2_size_bytes=2**20)
     assert eight.n_cpus == 8 and eight.l2.size_bytes == 2**20
-    assert set(MACHINES) == {"power_challenge", "host"}
-    assert get_machine("power_challenge") is PC
+    assert set(MACHINES) == {"power_challenge", "power_challenge_estimates", "host"}
+    assert get_machine("power_challenge_estimates") is PC
+    calibrated = get_machine("power_challenge")
+    assert calibrated.with_(op_cycles=PC.op_cycles, sources=PC.sources) == PC.with_(
+        sources=PC.sources)  # the same hardware, only the op costs differ
     assert get_machine("power_challenge", n_cpus=4).n_cpus == 4
     assert isinstance(get_machine("host"), Machine)
     with pytest.raises(KeyError, match="known machines.*host.*power_challenge"):

@@ -50,18 +50,18 @@ GOAL = (
 
 
 def view() -> tuple[float, float, float]:
-    from experiments.scenes import VIEW
+    from experiments.scenes import FRONT
 
-    return VIEW
+    return FRONT
 
 
 def dataset_threshold(name: str) -> float:
     """The comparison's opacity threshold: head at a 3.2% boundary-cell fraction (Table 2),
     HiPIP at the paper's 10, any other data set at its registry default."""
     if name == "head":
-        from experiments.scenes import threshold_for_fraction
+        from experiments.scenes import rule_threshold
 
-        return float(threshold_for_fraction("head", 0.032))
+        return float(rule_threshold("head"))
     if name == "hipip":
         return 10.0
     return float(datasets.default_threshold(name))

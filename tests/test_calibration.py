@@ -1,0 +1,72 @@
+"""The committed calibration is the fit the code makes now, and scenes and machines read it."""
+
+import math
+
+import numpy as np
+import pytest
+
+from experiments.calibration import CALIBRATION_TABLE, GROUP_OF, GROUPS, TOLERANCE
+from experiments.scenes import STAND_INS, paper_scene, targets
+from experiments.tables import proj_s, ray_s, sim
+from machine_models import get_machine
+from machine_models.calibrated import load_calibration
+from machine_models.power_challenge import R10K_OP_CYCLES
+
+
+@pytest.fixture(scope="module")
+def cal():
+    c = load_calibration()
+    assert c is not None, "write it with `presence-sim reproduce --calibrate`"
+    return c
+
+
+def test_file_is_the_estimates_times_the_group_scales(cal):
+    assert cal["first_estimates"] == R10K_OP_CYCLES
+    assert cal["group_of"] == GROUP_OF
+    assert set(GROUP_OF) == set(R10K_OP_CYCLES)  # every cost is in exactly one group
+    assert sum(len(v) for v in GROUPS.values()) == len(GROUP_OF)
+    for k, v in cal["op_cycles"].items():
+        assert v == R10K_OP_CYCLES[k] * cal["scales"][GROUP_OF[k]]
+    assert set(cal["scene_parameters"]) == set(STAND_INS)
+
+
+def test_default_machine_is_the_calibrated_one(cal):
+    m = get_machine("power_challenge")
+    assert dict(m.op_cycles) == cal["op_cycles"]
+    assert m.sources["op_cycles.sample"].startswith("fitted")
+    est = get_machine("power_challenge_estimates")
+    assert dict(est.op_cycles) == R10K_OP_CYCLES
+    assert get_machine("power_challenge", n_cpus=4).op_cycles == m.op_cycles
+
+
+@pytest.mark.slow
+def test_committed_calibration_is_a_fixed_point_of_the_fit(cal):
+    """Re-simulating every fitted cell with the committed costs and scene parameters gives
+    the paper's value: a fresh fit would not move (the fit stops at TOLERANCE)."""
+    m = get_machine("power_challenge")
+    tg = targets()["table2_ct_head"]
+    assert CALIBRATION_TABLE == "table2"
+    cells = {"parallel_projection": (paper_scene("head"), proj_s),
+             "perspective_projection": (paper_scene("head", "perspective"), proj_s),
+             "nonadaptive_traversal": (paper_scene("head"), ray_s)}
+    if cal["scales"]["adaptive_traversal"] > 0:
+        cells["adaptive_traversal"] = (paper_scene("head", adaptive=True), ray_s)
+    want = {g: tg[g][0] for g in cells}
+    for g, (scene, get) in cells.items():
+        got = get(sim(m, scene, 1))
+        assert math.isclose(got, want[g], rel_tol=5 * TOLERANCE), (g, got)
+        assert math.isclose(got, cal["fit"][g]["simulated_s"], rel_tol=1e-9), g
+    for key, (_, (table, row)) in STAND_INS.items():
+        scene = paper_scene({"brain": "brain", "lobster": "lobster-low"}[key])
+        got = ray_s(sim(m, scene, 1))
+        assert math.isclose(got, targets()[table][row][0], rel_tol=0.02), (key, got)
+
+
+def test_scales_are_reported_against_their_estimates(cal):
+    # the report names every group whose scale leaves [0.5, 5]; the record keeps all four
+    assert set(cal["scales"]) == set(GROUPS)
+    assert all(np.isfinite(v) and v >= 0 for v in cal["scales"].values())
+    if cal["scales"]["adaptive_traversal"] == 0.0:
+        assert any("clamped" in n for n in cal["notes"])
+    pred = cal["cross_check"]["predictions"]
+    assert {k.split(".")[0] for k in pred} == {"table1", "table2"}

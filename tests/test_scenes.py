@@ -1,0 +1,103 @@
+"""Scenes are declared once; camera scale, refinement readings and projection counts."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from experiments.cli import build_parser, scene_of_args
+from experiments.scenes import (
+    SCENE_KEYS,
+    paper_scene,
+    scene_for,
+    threshold_for_fraction,
+)
+from renderer import adaptive as ad
+from renderer.camera import make_camera
+from renderer.render import RenderSettings
+from sim.work import template_reads
+
+
+def test_every_scene_is_declared_and_upright():
+    for key in SCENE_KEYS:
+        sc = paper_scene(key)
+        assert sc.fit == "box" and sc.image == 256 and sc.refine_rule == "pairwise"
+    assert paper_scene("head").rotate == (-90.0, 180.0, 0.0)
+    assert paper_scene("brain").rotate == (90.0, 180.0, 0.0)  # the brain volume lies flipped
+    assert paper_scene("hipip-interactive").encode_threshold == 10.0
+    assert paper_scene("hipip-high").encode_threshold is None
+    assert paper_scene("f15").classification == "binary"
+    assert scene_for("brain") == paper_scene("brain")
+    with pytest.raises(ValueError, match="unknown scene"):
+        paper_scene("teapot")
+
+
+def test_fraction_rule_takes_the_first_crossing():
+    assert threshold_for_fraction("head", 0.032) == paper_scene("head").threshold
+    assert 590 <= paper_scene("head").threshold <= 610  # the paper's 3.2%: 3.20% at 603
+    assert paper_scene("brain").threshold < 20  # the outer surface, not an inner layer
+
+
+def test_simulate_brain_with_no_options_is_table1s_scene():
+    p = build_parser()
+    a = p.parse_args(["simulate", "brain"])
+    assert scene_of_args(a) == paper_scene("brain")
+    a = p.parse_args(["simulate", "brain", "--threshold", "50", "--image", "64"])
+    assert scene_of_args(a) == dataclasses.replace(paper_scene("brain"), threshold=50.0,
+                                                   image=64)
+    assert scene_of_args(p.parse_args(["simulate", "brain", "--ert", "0.9"])) is None
+    assert scene_of_args(p.parse_args(["simulate", "x.raw"])) is None
+
+
+@pytest.mark.parametrize("rot", [(0.0, 0.0, 0.0), (-90.0, 180.0, 0.0), (30.0, 30.0, 0.0)])
+def test_box_fit_spans_the_image(rot):
+    dims, sp, n = (64, 40, 20), (1.0, 1.0, 2.0), 128
+    cam = make_camera(dims, sp, "parallel", rot, n, fit="box")
+    corners = np.array([[i, j, k] for i in (0, 63) for j in (0, 39) for k in (0, 19)], float)
+    px = cam.pixel_coords(cam.to_eye(corners))
+    span = max(np.ptp(px[:, 0]), np.ptp(px[:, 1]))
+    assert np.isclose(span, n)
+    one = make_camera(dims, sp, "parallel", rot, n, pixel_voxels=1.0)
+    assert one.pixel_size == 1.0
+
+
+def test_refinement_readings():
+    rng = np.random.default_rng(7)
+    img = rng.random((17 * 17, 3))
+    lat = ad.lattice(17, 3)
+    pair = ad.corner_difference(img, lat, lat, "pairwise")
+    mean = ad.corner_difference(img, lat, lat, "mean")
+    assert np.all(mean <= pair + 1e-9) and np.any(mean < pair)
+    assert np.array_equal(ad.refine_tiles(img, lat, lat, 100.0, "mean"), mean > 100.0)
+    assert ad.refine_tiles(img, lat, lat, -1.0).all()
+    with pytest.raises(ValueError, match="refine rule"):
+        RenderSettings(refine_rule="max").validate()
+
+
+def _reads_by_hand(x, ln, j, k, vecs, hx, hy, n):
+    total = 0
+    for i in range(x, x + ln):
+        fx, fy = (vecs[0, :2] + i * vecs[1, :2] + j * vecs[2, :2] + k * vecs[3, :2])
+        xs = [p for p in range(n) if fx - hx <= p <= fx + hx]
+        ys = [p for p in range(n) if fy - hy <= p <= fy + hy]
+        kx = 1 if abs(fx - round(fx)) < 1e-9 else 2
+        ky = 1 if abs(fy - round(fy)) < 1e-9 else 2
+        total += len(xs) * len(ys) * kx * ky
+    return total
+
+
+def test_template_reads_count_two_to_four_template_pixels():
+    n = 16
+    runs = (np.array([0, 3]), np.array([4, 2]), np.array([1, 5]), np.array([0, 2]))
+    for vecs in (np.array([[2.0, 3.0, 0], [2.0, 0, 0], [0, 2.0, 0], [0, 0, 2.0]]),
+                 np.array([[2.3, 3.6, 0], [1.7, 0.4, 0], [-0.3, 2.1, 0], [0, 0.5, 2.0]])):
+        got = template_reads(np.arange(2), *runs, vecs, 1.2, 1.1, n)
+        want = [_reads_by_hand(runs[0][r], runs[1][r], runs[2][r], runs[3][r], vecs, 1.2,
+                               1.1, n) for r in range(2)]
+        assert list(got) == want
+    # integer centres need 1 template pixel per image pixel, off-grid centres 4
+    aligned = np.array([[2.0, 3.0, 0], [2.0, 0, 0], [0, 2.0, 0], [0, 0, 2.0]])
+    shifted = aligned + np.array([[0.5, 0.5, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]])
+    a = template_reads(np.arange(1), *runs, aligned, 0.9, 0.9, n)[0]
+    b = template_reads(np.arange(1), *runs, shifted, 0.9, 0.9, n)[0]
+    assert a == 4 * 1 and b == 4 * 4 * 4  # 4 cells: 1 px x 1 read; 2x2 px x 4 reads
