@@ -63,6 +63,15 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
                    help="perspective eye distance in bounding-sphere radii")
     p.add_argument("--eye", type=_triple, help="perspective eye position x,y,z in voxel "
                    "indices (may lie inside the volume)")
+    p.add_argument("--fit", choices=["box", "sphere"], default="box",
+                   help="camera scale: box, the volume's projected box fills the image (the "
+                   "paper's 256^2 images, about one voxel per pixel); sphere, its bounding "
+                   "sphere does (any rotation fits; --eye-distance applies)")
+    p.add_argument("--pixel-voxels", type=float, help="camera scale in voxels per pixel "
+                   "(overrides --fit)")
+    p.add_argument("--refine-rule", choices=["pairwise", "mean"], default="pairwise",
+                   help="adaptive: corner colour difference as the largest distance between "
+                   "two corners (pairwise) or from the corners' mean")
 
 
 def volume_from_args(a, which: str | None = None):
@@ -90,7 +99,8 @@ def settings_from_args(a, volume):
         encode_threshold=a.encode_threshold, macrocell=a.macrocell, template=a.template,
         adaptive=a.adaptive, tile=a.tile, color_diff=a.color_diff, ert=a.ert, step=a.step,
         shading=not a.no_shading, fov_deg=a.fov, eye_distance=a.eye_distance,
-        eye=None if a.eye is None else tuple(a.eye))
+        eye=None if a.eye is None else tuple(a.eye), fit=a.fit, pixel_voxels=a.pixel_voxels,
+        refine_rule=a.refine_rule)
 
 
 def transfer_function_for(volume, settings):
@@ -168,7 +178,40 @@ def cmd_bench(a) -> int:
     return 0
 
 
+#: Render options a paper scene takes from the command line (others leave the scene).
+_SCENE_OPTIONS = {"threshold": "threshold", "view": "view", "rotate": "rotate", "image": "image",
+                  "adaptive": "adaptive", "encode_threshold": "encode_threshold",
+                  "macrocell": "macrocell", "refine_rule": "refine_rule", "fit": "fit",
+                  "pixel_voxels": "pixel_voxels"}
+
+
+def _given(a, parser_defaults: dict) -> set[str]:
+    """Render options the user set to something other than their defaults."""
+    return {k for k, v in parser_defaults.items() if hasattr(a, k) and getattr(a, k) != v}
+
+
+def scene_of_args(a):
+    """The paper scene a bare data set name stands for, with the options given applied; None
+    for files, other names, or options no scene carries."""
+    from dataclasses import replace
+
+    from experiments.scenes import DEFAULT_SCENE, scene_for
+
+    if a.volume not in DEFAULT_SCENE or a.native or a.lod:
+        return None
+    probe = argparse.ArgumentParser()
+    add_render_args(probe)
+    given = _given(a, vars(probe.parse_args([])))
+    if given - set(_SCENE_OPTIONS):
+        return None
+    sc = scene_for(a.volume)
+    changes = {_SCENE_OPTIONS[k]: (tuple(getattr(a, k)) if k == "rotate" else getattr(a, k))
+               for k in given}
+    return replace(sc, **changes)
+
+
 def cmd_simulate(a) -> int:
+    from experiments.scenes import trace_of
     from machine_models import get_machine
     from renderer import datasets
     from renderer.render import render
@@ -183,13 +226,22 @@ def cmd_simulate(a) -> int:
         machine = get_machine(a.machine)
     except KeyError as exc:
         raise ValueError(str(exc.args[0] if exc.args else exc)) from exc
+    scene = None
     if a.load_trace:
         trace = Trace.load(a.load_trace)
+        what = f"trace {a.load_trace}"
     else:
-        vol = volume_from_args(a)
-        lod = volume_from_args(a, a.lod) if a.lod else None
-        s = settings_from_args(a, vol)
-        trace = render(vol, s, tf=transfer_function_for(vol, s), trace=True, low_lod=lod).trace
+        scene = scene_of_args(a)
+        if scene is not None:
+            trace = trace_of(scene)[0]
+            what = f"scene {scene.title()}"
+        else:
+            vol = volume_from_args(a)
+            lod = volume_from_args(a, a.lod) if a.lod else None
+            s = settings_from_args(a, vol)
+            trace = render(vol, s, tf=transfer_function_for(vol, s), trace=True,
+                           low_lod=lod).trace
+            what = f"volume {vol.name}, {s.view}, threshold {s.threshold:g} (not a paper scene)"
     cpus = tuple(int(c) for c in a.cpus.split(","))
     if not cpus or min(cpus) < 1:
         raise ValueError(f"--cpus takes positive CPU counts like 1,4,16, got {a.cpus!r}")
@@ -199,19 +251,34 @@ def cmd_simulate(a) -> int:
         report.write_timeline(a.timeline, result)
     if a.gantt:
         report.gantt(a.gantt, result)
+    cal = machine.sources.get("op_cycles.sample", "")
+    header = {"what": what, "machine": machine.name,
+              "op_costs": "fitted (calibrated)" if cal.startswith("fitted") else
+              "first-principles estimates (not calibrated)",
+              "scene": None if scene is None else scene.describe()}
     if a.json:
-        slim = {**result, "runs": [{k: v for k, v in r.items() if k != "timeline"}
-                                   for r in result["runs"]]}
+        slim = {**result, "header": header,
+                "runs": [{k: v for k, v in r.items() if k != "timeline"}
+                         for r in result["runs"]]}
         print(json.dumps(slim))
     else:
+        print(f"{what}; machine {machine.name}, op costs {header['op_costs']}")
         print(report.format_table(result))
     return 0
 
 
 def cmd_reproduce(a) -> int:
-    from experiments.reproduce import run_reproduce
+    from experiments.reproduce import run_calibrate, run_reproduce
 
+    if a.calibrate:
+        return run_calibrate()
     return run_reproduce(out=Path(a.out), quick=a.quick, table=a.table)
+
+
+def _machine_help() -> str:
+    from machine_models import MACHINE_HELP
+
+    return "machine model: " + "; ".join(f"{k}: {v}" for k, v in MACHINE_HELP.items())
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -251,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_volume_args(sm)
     add_render_args(sm)
     sm.add_argument("--load-trace", help="simulate a saved trace (.npz) instead of rendering")
-    sm.add_argument("--machine", default="power_challenge", help="machine model name")
+    sm.add_argument("--machine", default="power_challenge", help=_machine_help())
     sm.add_argument("--cpus", default="1,4,8,12,16", help="CPU counts, comma-separated")
     sm.add_argument("--policy", default="paper", help="comma-separated: paper, interleaved, "
                     "shared-buffers, stealing")
@@ -266,10 +333,14 @@ def build_parser() -> argparse.ArgumentParser:
     sm.set_defaults(func=cmd_simulate)
 
     rp = sub.add_parser("reproduce", help="the main job: reproduce the paper's results",
-                        description="Calibrate on Table 1's one-CPU column, simulate Tables "
-                        "1-6 and Figure 5 on the Power Challenge model beside the paper's "
-                        "numbers, render the figures' images, run the benchmark; results "
-                        "go to --out.")
+                        description="Simulate Tables 1-6 and Figure 5 on the calibrated Power "
+                        "Challenge model beside the paper's numbers, render the figures' "
+                        "images, run the benchmark; results go to --out.  --calibrate "
+                        "refits the calibration (the CT head's one-CPU column, and one "
+                        "parameter per stand-in scene) into the committed calibration file.")
+    rp.add_argument("--calibrate", action="store_true",
+                    help="refit the calibration and write machine_models/"
+                    "power_challenge_calibration.json")
     rp.add_argument("--out", default="out")
     rp.add_argument("--quick", action="store_true", help="128 x 128 images, tables only")
     rp.add_argument("--table", type=int, help="reproduce one table (1-6) only")

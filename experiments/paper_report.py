@@ -10,75 +10,159 @@ import numpy as np
 from renderer.atomic import atomic_write_bytes
 
 RESOLUTION_S = 0.01  # the paper's timer resolution
+HALF_TICK_S = RESOLUTION_S / 2
+SCALING_MIN_S = 0.02  # below this the paper's 0.01 s timer makes ratios meaningless
+LARGE_CELL_S = 0.03  # cells the timer rounds by at most 17%
+
+#: Readable names of the rows, with units.
+ROW_NAMES = {
+    "parallel_projection": "parallel projection (s)",
+    "perspective_projection": "perspective projection (s)",
+    "nonadaptive_traversal": "non-adaptive traversal (s)",
+    "adaptive_traversal": "adaptive traversal (s)",
+    "best_frame_rate_hz": "best frame rate (Hz)",
+    "combine": "combine of partial buffers (s, paper: < 0.01)",
+    "interactive_proj_low": "interactive: projection, low threshold (s)",
+    "interactive_ray_low": "interactive: traversal, low threshold (s)",
+    "interactive_ray_high": "interactive: traversal, high threshold (s)",
+    "fixed_proj_high": "fixed: projection, high threshold (s)",
+    "fixed_ray_high": "fixed: traversal, high threshold (s)",
+    "boundary_cells_high_over_low": "boundary cells high / low (ratio)",
+    "nonadaptive_speedup": "non-adaptive speedup (x)",
+    "adaptive_speedup": "adaptive speedup (x)",
+}
+
+
+def row_name(row: str) -> str:
+    if row in ROW_NAMES:
+        return ROW_NAMES[row]
+    for suffix, unit in (("_min", "min"), ("_max", "max"), ("_variation", "variation")):
+        if row.endswith(suffix):
+            return f"{row[:-len(suffix)].replace('_', ' ')}: {unit} over CPUs (s)"
+    return row.replace("_", " ") + (" (s)" if is_timed(row) else "")
+
+
+def is_timed(row: str) -> bool:
+    """Whether a row holds seconds (as opposed to rates, ratios and speedups)."""
+    return row.endswith(("projection", "traversal", "_ray", "_low", "_high", "_min", "_max",
+                         "_variation", "combine")) and "over" not in row
 
 
 def score(rec: dict, role: str) -> dict:
-    """Relative error of one cell; cells the paper's timer could not resolve (reported as
-    0.00 or 0.01 s) count as matched when the simulated value is within half a tick."""
+    """One cell's raw relative error, and beside it whether it lies within half a timer
+    tick of the paper's (timed cells only).  The raw error is never replaced."""
     paper, sim = rec["paper"], rec["simulated"]
+    timed = is_timed(rec["row"])
+    out = {**rec, "role": role, "timed": timed}
     if rec.get("paper_bound") == "upper":
-        ok = sim <= paper
-        return {**rec, "role": role, "rel_error": 0.0 if ok else (sim - paper) / paper,
-                "at_timer_resolution": True, "within_resolution": bool(ok)}
+        out["rel_error"] = (sim - paper) / paper
+        out["within_half_tick"] = bool(sim <= paper)  # the paper gives "< 0.01 s"
+        return out
+    out["rel_error"] = (sim - paper) / paper if paper > 0 else (
+        0.0 if sim == paper else float("inf"))
+    out["within_half_tick"] = bool(timed and abs(sim - paper) <= HALF_TICK_S + 1e-12)
     if "paper_range" in rec:
         lo, hi = rec["paper_range"]
-        return {**rec, "role": role, "rel_error": (sim - paper) / paper,
-                "at_timer_resolution": False, "within_resolution": bool(lo <= sim <= hi)}
-    timed = rec["row"].endswith(("projection", "traversal", "_s", "ray", "_low", "_high",
-                                 "_min", "_max", "_variation")) and "over" not in rec["row"]
-    near_tick = timed and paper <= RESOLUTION_S + 1e-12
-    within = timed and abs(sim - paper) <= RESOLUTION_S / 2
-    rel = (sim - paper) / paper if paper > 0 else (0.0 if within else float("inf"))
-    if near_tick and within:
-        rel = 0.0
-    return {**rec, "role": role, "rel_error": rel, "at_timer_resolution": bool(near_tick),
-            "within_resolution": bool(within)}
+        out["within_paper_range"] = bool(lo <= sim <= hi)
+    return out
+
+
+def add_scaling(records: list[dict]) -> list[dict]:
+    """Scaling error: each row divided by its own one-CPU cell, against the paper's ratio.
+
+    It tests the machine independently of how much work the data set is.  Only cells whose
+    paper value (and one-CPU value) is at least ``SCALING_MIN_S`` take part (rates: their
+    period)."""
+    one = {(r["table"], r["row"]): r for r in records if r["cpus"] == 1}
+    out = []
+    for r in records:
+        r = dict(r)
+        base = one.get((r["table"], r["row"]))
+        rate = r["row"].endswith("_hz")
+        ok = (base is not None and r["cpus"] > 1 and r["table"] != "figure5"
+              and r.get("paper_bound") is None and (r["timed"] or rate))
+        if ok:
+            p, p1 = (1 / r["paper"], 1 / base["paper"]) if rate else (r["paper"], base["paper"])
+            ok = p >= SCALING_MIN_S and p1 >= SCALING_MIN_S
+        if ok and base["simulated"] > 0 and r["paper"] > 0:
+            r["scaling_error"] = (r["simulated"] / base["simulated"]) / (
+                r["paper"] / base["paper"]) - 1.0
+        out.append(r)
+    return out
+
+
+def _stats(errs: list[float]) -> dict:
+    a = np.asarray(errs, np.float64)
+    if not a.size:
+        return {"cells": 0, "median_abs": None, "median_signed": None, "worst_abs": None}
+    return {"cells": int(a.size), "median_abs": float(np.median(np.abs(a))),
+            "median_signed": float(np.median(a)), "worst_abs": float(np.max(np.abs(a)))}
 
 
 def summary(records: list[dict]) -> dict:
-    pred = [r for r in records if r["role"] == "prediction" and np.isfinite(r["rel_error"])]
-    errs = np.abs([r["rel_error"] for r in pred])
-    fig5 = [r for r in records if r["table"] == "figure5"]
-    at16 = {r["row"]: r["rel_error"] for r in fig5 if r["cpus"] == 16}
+    """Medians with signs, per table and overall; every predicted cell is counted (a paper
+    value of 0 gives an infinite relative error, which counts as one)."""
+    pred = [r for r in records if r["role"] == "prediction"]
+    no_fig5 = [r for r in pred if r["table"] != "figure5"]
+    timed = [r for r in no_fig5 if r["timed"] and r.get("paper_bound") is None]
+    large = [r for r in timed if r["paper"] >= LARGE_CELL_S - 1e-12]
+    small = [r for r in timed if r["paper"] <= 0.02 + 1e-12]
+    scal = [r["scaling_error"] for r in no_fig5 if "scaling_error" in r]
     per_table = {}
     for t in sorted({r["table"] for r in pred}):
-        e = np.abs([r["rel_error"] for r in pred if r["table"] == t])
-        per_table[t] = {"cells": int(e.size), "median_abs_rel_error": float(np.median(e)),
-                        "worst_abs_rel_error": float(e.max())}
-    return {"predicted_cells": len(pred), "per_table": per_table,
-            "median_abs_rel_error": float(np.median(errs)) if errs.size else None,
-            "worst_abs_rel_error": float(errs.max()) if errs.size else None,
-            "worst_cell": max(pred, key=lambda r: abs(r["rel_error"]))["row"] if pred else None,
-            "figure5_speedup_error_16cpu": at16,
-            "figure5_within_10pct_all": bool(all(abs(r["rel_error"]) <= 0.10 for r in fig5)),
-            "figure5_within_timer_resolution_all": bool(all(r["within_resolution"]
-                                                            for r in fig5)),
-            "median_within_15pct": bool(errs.size and np.median(errs) <= 0.15)}
+        rs = [r for r in pred if r["table"] == t]
+        per_table[t] = {"absolute": _stats([r["rel_error"] for r in rs]),
+                        "absolute_cells_ge_0.03s": _stats([r["rel_error"] for r in rs
+                                                           if r in large]),
+                        "scaling": _stats([r["scaling_error"] for r in rs
+                                           if "scaling_error" in r]),
+                        "within_half_tick": sum(r["within_half_tick"] for r in rs
+                                                if r["timed"])}
+    fig5 = {f"{r['row']}@{r['cpus']}": r["rel_error"] for r in records
+            if r["table"] == "figure5" and r["cpus"] > 1}
+    roles = {}
+    for r in records:
+        roles[r["role"]] = roles.get(r["role"], 0) + 1
+    return {
+        "cells": len(records), "roles": roles, "predicted_cells": len(pred),
+        "absolute": _stats([r["rel_error"] for r in no_fig5]),
+        "absolute_cells_ge_0.03s": _stats([r["rel_error"] for r in large]),
+        "small_cells_le_0.02s": {"cells": len(small),
+                                 "within_half_tick": sum(r["within_half_tick"]
+                                                         for r in small)},
+        "scaling": _stats(scal),
+        "figure5": fig5,
+        "figure5_worst_abs": max((abs(v) for v in fig5.values()), default=None),
+        "per_table": per_table,
+    }
+
+
+def _cell_md(r: dict) -> str:
+    mark = {"calibration": "*", "derived": "°", "definition": ""}.get(r["role"], "")
+    lt = "< " if r.get("paper_bound") == "upper" else ""
+    err = f"{100 * r['rel_error']:+.0f}%" if np.isfinite(r["rel_error"]) else "inf"
+    extra = []
+    if r["timed"]:
+        extra.append("ok" if r["within_half_tick"] else "off")
+    if "scaling_error" in r:
+        extra.append(f"scal {100 * r['scaling_error']:+.0f}%")
+    if "paper_range" in r:
+        extra.append(("inside " if r["within_paper_range"] else "outside ")
+                     + f"{r['paper_range'][0]:.1f}-{r['paper_range'][1]:.1f}")
+    return f"{lt}{r['paper']:g} / {r['simulated']:.3g}{mark} ({err}" + (
+        "; " + "; ".join(extra) if extra else "") + ")"
 
 
 def _table_md(records: list[dict], table: str) -> str:
-    rows = sorted({r["row"] for r in records if r["table"] == table},
-                  key=[r["row"] for r in records if r["table"] == table].index)
-    cpus = sorted({r["cpus"] for r in records if r["table"] == table})
-    cell = {(r["row"], r["cpus"]): r for r in records if r["table"] == table}
+    rs = [r for r in records if r["table"] == table]
+    rows = list(dict.fromkeys(r["row"] for r in rs))
+    cpus = sorted({r["cpus"] for r in rs})
+    cell = {(r["row"], r["cpus"]): r for r in rs}
     head = "| | " + " | ".join(f"{p} CPU" for p in cpus) + " |\n|---|" + "---|" * len(cpus)
     lines = [head]
     for row in rows:
-        out = []
-        for p in cpus:
-            r = cell.get((row, p))
-            if r is None:
-                out.append("")
-                continue
-            mark = "*" if r["role"] == "calibration" else ""
-            err = "ok" if r["within_resolution"] and r["at_timer_resolution"] else \
-                f"{100 * r['rel_error']:+.0f}%"
-            lt = "< " if r.get("paper_bound") == "upper" else ""
-            if "paper_range" in r:
-                inside = "inside" if r["within_resolution"] else "outside"
-                err += f"; {inside} {r['paper_range'][0]:.1f}-{r['paper_range'][1]:.1f}"
-            out.append(f"{lt}{r['paper']:g} / {r['simulated']:.3g}{mark} ({err})")
-        lines.append(f"| {row} | " + " | ".join(out) + " |")
+        out = [_cell_md(cell[(row, p)]) if (row, p) in cell else "" for p in cpus]
+        lines.append(f"| {row_name(row)} | " + " | ".join(out) + " |")
     return "\n".join(lines)
 
 
@@ -116,34 +200,77 @@ TITLES = {"table1": "Table 1: MRI brain (256x256x124)", "table2": "Table 2: CT h
           "figure5": "Figure 5: speedups, brain, parallel projection"}
 
 
-def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str]) -> str:
+def _line(name: str, st: dict) -> str:
+    if not st["cells"]:
+        return f"{name}: no cells"
+    return (f"{name}: median |error| {_pct(st['median_abs'])} (signed {_spct(st['median_signed'])}"
+            f"), worst {_pct(st['worst_abs'])}, over {st['cells']} cells")
+
+
+def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str],
+              scenes_md: str = "") -> str:
     tables = [t for t in TITLES if any(r["table"] == t for r in records)]
+    sm = summ["small_cells_le_0.02s"]
     parts = ["# presence-sim: the paper's tables on the simulated Power Challenge", "",
-             "Each cell: paper / simulated (relative error). `*` marks the calibration cells; "
-             "every other cell is a prediction. Cells the paper reports at its 0.01 s timer "
-             "resolution read `ok` when the simulated value is within half a tick.", "",
-             f"**Predicted cells:** {summ['predicted_cells']}; median |relative error| "
-             f"{_pct(summ['median_abs_rel_error'])}, worst {_pct(summ['worst_abs_rel_error'])} "
-             f"({summ['worst_cell']}). Figure 5 speedup error at 16 CPUs: "
-             + ", ".join(f"{k} {_pct(v)}" for k, v in summ["figure5_speedup_error_16cpu"].items())
-             + (" (all Figure 5 points lie inside the range the paper's 0.01 s timer allows)"
-                if summ.get("figure5_within_timer_resolution_all") else "")
-             + ".", "",
-             "Median |error| per table: " + ", ".join(
-                 f"{t} {_pct(v['median_abs_rel_error'])}" for t, v in summ["per_table"].items())
-             + ".", "",
-             "Figure 5 cells also show the range of speedups the paper's rounded table cells "
-             "allow (each of its two 0.01 s cells can be off by half a tick).", "",
-             f"**Calibration:** fitted on {calib['calibration_set']}; group scales "
-             + ", ".join(f"{k} x{v:.2f}" for k, v in calib["scales"].items()) + ".", ""]
+             "Each cell: paper / simulated (raw relative error; `ok`/`off`: within half a "
+             "0.01 s timer tick of the paper or not, shown beside the raw error, never instead "
+             "of it; `scal`: scaling error, the row divided by its own one-CPU cell against the "
+             "paper's ratio, for cells the paper gives as >= 0.02 s).  `*` marks a fitted "
+             "(calibration) cell, `°` a cell derived only from fitted cells; every other cell "
+             "is a prediction.", "",
+             f"**Cells:** {summ['cells']} in all, by role: "
+             + ", ".join(f"{k} {v}" for k, v in sorted(summ["roles"].items())) + ".", "",
+             "- " + _line("Absolute error, every predicted table cell", summ["absolute"]),
+             "- " + _line("Absolute error, predicted cells the paper gives as >= 0.03 s",
+                          summ["absolute_cells_ge_0.03s"]),
+             f"- Predicted cells the paper gives as <= 0.02 s: {sm['within_half_tick']} of "
+             f"{sm['cells']} within half a tick",
+             "- " + _line("Scaling error", summ["scaling"]),
+             "- Figure 5 speedup error: " + ", ".join(
+                 f"{k} {_spct(v)}" for k, v in summ["figure5"].items()), "",
+             "| table | absolute: median (signed) / cells | >= 0.03 s: median / cells | "
+             "scaling: median (signed) / cells | within half a tick |", "|---|---|---|---|---|"]
+    for t, v in summ["per_table"].items():
+        a, big, sc = v["absolute"], v["absolute_cells_ge_0.03s"], v["scaling"]
+        parts.append(f"| {t} | {_pct(a['median_abs'])} ({_spct(a['median_signed'])}) / "
+                     f"{a['cells']} | {_pct(big['median_abs'])} / {big['cells']} | "
+                     f"{_pct(sc['median_abs'])} ({_spct(sc['median_signed'])}) / {sc['cells']} "
+                     f"| {v['within_half_tick']} |")
+    parts += ["", "## Calibration", "", f"Fitted on {calib['calibration_set']}.", "",
+              "| group | scale of the first estimate | in [0.5, 5] |", "|---|---|---|"]
+    for g, v in calib["scales"].items():
+        parts.append(f"| {g} | x{v:.2f} | {'yes' if 0.5 <= v <= 5 else 'NO'} |")
+    parts += [""] + [f"- {n}" for n in calib.get("notes", [])]
+    cc = calib.get("cross_check")
+    if cc:
+        parts += ["", f"**Cross-check** (transfer error): the machine fitted on "
+                  f"{cc['fitted_on']} instead has scales "
+                  + ", ".join(f"{g} x{v:.2f}" for g, v in cc["scales"].items())
+                  + "; each fit predicting the other data set's one-CPU column:", "",
+                  "| cell | paper s | simulated s | error |", "|---|---|---|---|"]
+        for k, v in cc["predictions"].items():
+            parts.append(f"| {k} | {v['paper_s']:g} | {v['simulated_s']:.3f} | "
+                         f"{_spct(v['rel_error'])} |")
+    if calib.get("scene_parameters"):
+        parts += ["", "**Stand-in scene parameters** (one per stand-in, fitted on the cell "
+                  "named): " + ", ".join(
+                      f"{k} {calib['scene_parameter_cells'][k]['parameter']} = {v:g} "
+                      f"({calib['scene_parameter_cells'][k]['fitted_on']})"
+                      for k, v in calib["scene_parameters"].items()) + "."]
+    if scenes_md:
+        parts += ["", scenes_md]
     for t in tables:
-        parts += [f"## {TITLES[t]}", "", _table_md(records, t), ""]
+        parts += ["", f"## {TITLES[t]}", "", _table_md(records, t)]
         if t == "figure5":
-            parts += ["![Figure 5](figure5.png)", ""]
+            parts += ["", "![Figure 5](figure5.png)"]
     if notes:
-        parts += ["## Where cells miss, and why", ""] + [f"- {n}" for n in notes] + [""]
-    return "\n".join(parts)
+        parts += ["", "## Where cells miss, and why", ""] + [f"- {n}" for n in notes]
+    return "\n".join(parts) + "\n"
 
 
 def _pct(v) -> str:
-    return "n/a" if v is None else f"{100 * abs(v):.0f}%"
+    return "n/a" if v is None else ("inf" if not np.isfinite(v) else f"{100 * abs(v):.0f}%")
+
+
+def _spct(v) -> str:
+    return "n/a" if v is None else ("inf" if not np.isfinite(v) else f"{100 * v:+.0f}%")

@@ -15,16 +15,19 @@ from pathlib import Path
 
 from experiments import paper_report as pr
 from experiments.bench import format_bench, run_bench
-from experiments.calibration import GROUPS, calibrate
+from experiments.calibration import CALIBRATION_TABLE, calibrate, write_calibration
 from experiments.figures import FIGURES, render_figure
 from experiments.output import save_json
 from experiments.partition_picture import partition_picture
+from experiments.scenes import STAND_INS, paper_scene, targets, work_of
 from experiments.tables import TABLES, figure5
 from experiments.whatif import plot_whatif, run_whatif, whatif_md
 from machine_models import get_machine
+from machine_models.calibrated import CALIBRATION_FILE, load_calibration
 from renderer.atomic import atomic_write_bytes
 
-CALIBRATION_ROWS = set(GROUPS) | {"best_frame_rate_hz"}
+_TABLE_OF = {"table1_mri_brain": "table1", "table2_ct_head": "table2",
+             "table5_lobster": "table5"}
 
 
 class Progress:
@@ -45,31 +48,190 @@ class Progress:
         sys.stderr.write("\n")
 
 
-def role_of(rec: dict) -> str:
-    if rec["table"] == "table1" and rec["cpus"] == 1 and rec["row"] in CALIBRATION_ROWS:
+def fitted_cells(calib: dict) -> set[tuple[str, str, int]]:
+    """(table, row, cpus) of every cell a fit matched: the machine's calibration cells (the
+    adaptive one only if its group was not clamped) and each stand-in's cell."""
+    out = set()
+    for g in calib["fit"]:
+        if g == "adaptive_traversal" and calib["scales"][g] == 0.0:
+            continue
+        out.add((CALIBRATION_TABLE, g, 1))
+    for _, (table, row) in STAND_INS.values():
+        out.add((_TABLE_OF[table], row, 1))
+    return out
+
+
+def role_of(rec: dict, fitted: set) -> str:
+    key = (rec["table"], rec["row"], rec["cpus"])
+    if key in fitted:
         return "calibration"
     if rec["table"] == "figure5" and rec["cpus"] == 1:
-        return "calibration"  # 1.0 by definition
+        return "definition"  # 1.0 by definition
+    if rec["row"] == "best_frame_rate_hz" and {(rec["table"], r, rec["cpus"]) for r in
+                                               ("parallel_projection",
+                                                "adaptive_traversal")} <= fitted:
+        return "derived"
     return "prediction"
 
 
-def _notes(records: list[dict], calib: dict) -> list[str]:
+SCENE_ROWS = (("brain", "table1"), ("head", "table2"), ("hipip-low", "table4"),
+              ("hipip-high", "table4"), ("lobster-low", "table5"), ("lobster-high", "table5"),
+              ("f15", "table6"), ("f15-lowlod", "table6"))
+
+
+def scenes_report(image: int) -> tuple[str, list[dict]]:
+    """Each timed scene's work beside what the paper states of it."""
+    tg = targets()
+    rows = []
+    for key, table in SCENE_ROWS:
+        sc = paper_scene(key, image=image)
+        w = work_of(sc)
+        ada = work_of(paper_scene(key, adaptive=True, image=image)) if table in (
+            "table1", "table2") else None
+        paper_frac = {"table1": tg["table1_mri_brain"]["boundary_cell_fraction"],
+                      "table2": tg["table2_ct_head"]["boundary_cell_fraction"]}.get(table)
+        rows.append({"scene": key, "title": sc.title(), **w,
+                     "paper_boundary_fraction": paper_frac,
+                     "adaptive_sample_saving": None if ada is None else
+                     1 - ada["samples"] / max(w["samples"], 1)})
+    md = ["## The timed scenes", "",
+          "Each table's scene (experiments/scenes.py), the work it asks for, and what the paper "
+          "states: the boundary-cell fraction (Tables 1-2), and the adaptive saving its times "
+          "imply (brain 60%, head 47% of traversal time).", "",
+          "| scene | boundary cells (paper) | rays | samples/ray | shaded share | early "
+          "termination | adaptive: samples saved |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        bf = f"{100 * r['boundary_fraction']:.2f}%" + (
+            f" ({100 * r['paper_boundary_fraction']:.1f}%)" if r["paper_boundary_fraction"]
+            else "")
+        ad = "" if r["adaptive_sample_saving"] is None else \
+            f"{100 * r['adaptive_sample_saving']:.0f}%"
+        md.append(f"| {r['title']} | {bf} | {r['rays']} | {r['samples_per_ray']:.1f} | "
+                  f"{100 * r['shaded_share']:.0f}% | {100 * r['early_share']:.0f}% | {ad} |")
+    return "\n".join(md), rows
+
+
+def adaptive_report(machine, image: int) -> tuple[str, list[dict]]:
+    """Adaptive sampling on the head and brain under both readings of the refinement test:
+    the share of the object's tiles that refine, the samples saved, the corner-colour
+    differences, and the simulated one-CPU saving against the paper's."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from experiments.scenes import trace_of
+    from experiments.tables import ray_s, sim
+    from renderer.adaptive import RULES, owner_tiles
+
+    tg = targets()
+    rows = []
+    for key, table in (("brain", "table1_mri_brain"), ("head", "table2_ct_head")):
+        plain = paper_scene(key, image=image)
+        t_plain = ray_s(sim(machine, plain, 1))
+        paper_saving = 1 - tg[table]["adaptive_traversal"][0] / tg[table][
+            "nonadaptive_traversal"][0]
+        for rule in RULES:
+            sc = replace(paper_scene(key, adaptive=True, image=image), refine_rule=rule)
+            tr, st = trace_of(sc)
+            n = tr.image
+            lx, ly = tr.lattice_x.astype(np.int64), tr.lattice_y.astype(np.int64)
+            ox, oy = owner_tiles(n, lx), owner_tiles(n, ly)
+            tid = (oy[:, None] * (lx.size - 1) + ox[None, :]).ravel()
+            viable = tr.zf >= tr.zn
+            obj = np.bincount(tid[viable], minlength=tr.tile_refined.size) > 0
+            refined = tr.tile_refined.ravel().astype(bool)
+            rows.append({"scene": key, "rule": rule,
+                         "object_tiles": int(obj.sum()),
+                         "object_tiles_refined": float(refined[obj].mean()),
+                         "samples_saved": 1 - st["samples"] / trace_of(plain)[1]["samples"],
+                         "simulated_saving": 1 - ray_s(sim(machine, sc, 1)) / t_plain,
+                         "paper_saving": paper_saving,
+                         "used_by_tables": rule == paper_scene(key).refine_rule})
+    md = ["## Adaptive sampling: the two readings of the refinement test", "",
+          "The paper refines a tile when \"the color difference of corner pixels\" exceeds "
+          "25 (RGB 0-255).  `pairwise` (the tables' reading: a difference between two "
+          "pixels, as the words say) takes the largest distance between two of the four "
+          "corners; `mean` the largest distance of a corner from the corners' mean.  Neither "
+          "is tuned to the paper's savings.", "",
+          "| scene | reading | object tiles | refined | samples saved | simulated traversal "
+          "saved (1 CPU) | paper saved |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['scene']} | {r['rule']}{' (tables)' if r['used_by_tables'] else ''} "
+                  f"| {r['object_tiles']} | {100 * r['object_tiles_refined']:.0f}% | "
+                  f"{100 * r['samples_saved']:.0f}% | {100 * r['simulated_saving']:.0f}% | "
+                  f"{100 * r['paper_saving']:.0f}% |")
+    return "\n".join(md), rows
+
+
+def _notes(records: list[dict], calib: dict, scene_rows: list[dict]) -> list[str]:
+    """One sentence per table on why its cells miss, with the measured evidence."""
+    by = {r["scene"]: r for r in scene_rows}
+    summ = pr.summary(records)["per_table"]
     notes = []
-    fit = calib["fit"]["adaptive_traversal"]
-    if abs(fit["simulated_s"] - fit["paper_s"]) > 0.1 * fit["paper_s"]:
+
+    def med(t):
+        v = summ.get(t, {}).get("absolute", {})
+        return pr._spct(v.get("median_signed"))
+
+    if "table1" in summ:
+        b = by["brain"]
         notes.append(
-            f"Adaptive traversal could not be fitted ({fit['simulated_s']:.2f} s against "
-            f"{fit['paper_s']} s, brain, 1 CPU): on the substitute brain most ray work lies in "
-            "tiles that refine (long, mostly transparent rays along the silhouette), so "
-            "adaptive sampling saves little; the paper's ETL brain saved 60%. A data set "
-            "difference, not a fitted gap.")
-    notes.append("The substitute data sets differ from the paper's (see README, Data): their "
-                 "boundary cells, silhouettes and opacities set the work, so cells of Tables "
-                 "2 and 4-6 test the model's transfer to other data, not a fit.")
+            f"Table 1 (median signed {med('table1')}): the brain is a stand-in (MNI Colin 27, "
+            f"not the paper's ETL scan), with {100 * b['boundary_fraction']:.2f}% boundary "
+            f"cells against the paper's 3.1%, {b['samples_per_ray']:.0f} samples per ray and "
+            f"{100 * b['shaded_share']:.0f}% shaded; its opacity is fitted on the one-CPU "
+            f"non-adaptive traversal, so projection and adaptive cells test the transfer.")
+    if "table2" in summ:
+        h = by["head"]
+        notes.append(
+            f"Table 2 (median signed {med('table2')}): the paper's own CT head, "
+            f"{100 * h['boundary_fraction']:.2f}% boundary cells (paper 3.2%); its one-CPU "
+            "column is the calibration, so its other cells test how the machine scales.")
+    if "table4" in summ:
+        lo, hi = by["hipip-low"], by["hipip-high"]
+        notes.append(
+            f"Table 4 (median signed {med('table4')}): HiPIP, the paper's protein; "
+            f"{lo['rays']} rays x {lo['samples_per_ray']:.1f} samples at threshold 10, "
+            f"{hi['rays']} x {hi['samples_per_ray']:.1f} at 120; no parameter is fitted.")
+    if "table5" in summ:
+        lo = by["lobster-low"]
+        notes.append(
+            f"Table 5 (median signed {med('table5')}): the lobster is another scan (VolVis "
+            f"301x324x56, resampled) than the paper's; its opacity is fitted on Ray(L) at one "
+            f"CPU ({lo['rays']} rays x {lo['samples_per_ray']:.1f} samples).")
+    if "table6" in summ:
+        f = by["f15"]
+        notes.append(
+            f"Table 6 (median signed {med('table6')}): the aircraft is a voxelized airplane "
+            f"mesh, not the paper's F15: {100 * f['boundary_fraction']:.1f}% boundary cells "
+            f"({f['boundary_cells']} macrocells, where the paper's projection times imply "
+            f"about ten times more) and binary classification leaves {f['rays']} rays of "
+            f"{f['samples_per_ray']:.1f} samples; nothing is fitted, so it runs far under.")
+    for g, v in calib["scales"].items():
+        if not 0.5 <= v <= 5:
+            notes.append(f"The {g} group's scale x{v:.2f} lies outside [0.5, 5] of its first "
+                         "estimate: the model lacks a cost there (see the calibration notes).")
     return notes
 
 
+def run_calibrate(out: Path | None = None) -> int:
+    """Fit the calibration and write it to the committed calibration file."""
+    t0 = time.perf_counter()
+    rec = calibrate()
+    path = write_calibration(rec) if out is None else write_calibration(rec, out)
+    print(f"calibration written to {path} in {time.perf_counter() - t0:.0f} s: scales "
+          + ", ".join(f"{g} x{v:.2f}" for g, v in rec["scales"].items())
+          + "; stand-ins " + ", ".join(f"{k} {v:g}" for k, v in rec["scene_parameters"].items()))
+    for n in rec["notes"]:
+        print(f"note: {n}")
+    return 0
+
+
 def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> int:
+    calib = load_calibration()
+    if calib is None:
+        raise ValueError(f"no calibration file at {CALIBRATION_FILE}; write it with "
+                         "`presence-sim reproduce --calibrate`")
     out.mkdir(parents=True, exist_ok=True)
     image = 128 if quick else 256
     names = list(TABLES) if table is None else [f"table{table}"]
@@ -78,15 +240,18 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
     figs = [] if (quick or table is not None) else list(FIGURES)
     full = table is None
     prog = Progress(1 + len(names) + len(figs) + (3 if full else 0))
-    prog.step("calibration")
-    machine, calib = calibrate(get_machine("power_challenge"), image=image)
+    prog.step("scenes")
+    machine = get_machine("power_challenge")
+    scenes_md, scene_rows = scenes_report(image)
+    adaptive_md, adaptive_rows = adaptive_report(machine, image)
     records = []
     for name in names:
         prog.step(name)
         records += TABLES[name](machine, image=image)
     if "table1" in names:
         records += figure5(records)
-    records = [pr.score(r, role_of(r)) for r in records]
+    fitted = fitted_cells(calib)
+    records = pr.add_scaling([pr.score(r, role_of(r, fitted)) for r in records])
     summ = pr.summary(records)
     for fig in figs:
         prog.step(fig.name)
@@ -106,18 +271,28 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
     if "table1" in names:
         pr.figure5_png(out / "figure5.png", records)
     save_json(out / "results.json", {"machine": machine.to_dict(), "calibration": calib,
-                                     "summary": summ, "image": image, "records": records})
-    md = pr.report_md(records, summ, calib, _notes(records, calib))
+                                     "summary": summ, "image": image, "scenes": scene_rows,
+                                     "adaptive_readings": adaptive_rows,
+                                     "records": records})
+    md = pr.report_md(records, summ, calib, _notes(records, calib, scene_rows),
+                      scenes_md + "\n\n" + adaptive_md)
     if whatif is not None:
         md += "\n" + whatif_md(whatif) + "\n\n## Figure 2: the image partition (brain, 4 CPUs)" \
             "\n\n![Figure 2](figure2_partition.png)\n"
     atomic_write_bytes(out / "report.md", md.encode())
-    print(f"{len(records)} cells ({summ['predicted_cells']} predicted): median |error| "
-          f"{pr._pct(summ['median_abs_rel_error'])}, worst {pr._pct(summ['worst_abs_rel_error'])}"
-          f" ({summ['worst_cell']})")
-    if summ["figure5_speedup_error_16cpu"]:
-        print("Figure 5 speedup error at 16 CPUs: " + json.dumps(
-            {k: round(v, 3) for k, v in summ["figure5_speedup_error_16cpu"].items()}))
+    a, big, sc = summ["absolute"], summ["absolute_cells_ge_0.03s"], summ["scaling"]
+    sm = summ["small_cells_le_0.02s"]
+    print(f"{summ['cells']} cells ({summ['predicted_cells']} predicted) on {machine.name} "
+          f"(calibrated on {calib['calibration_set']})")
+    print(f"absolute error: median |e| {pr._pct(a['median_abs'])} (signed "
+          f"{pr._spct(a['median_signed'])}) over {a['cells']} cells; cells >= 0.03 s: "
+          f"{pr._pct(big['median_abs'])} over {big['cells']}; cells <= 0.02 s within half a "
+          f"tick: {sm['within_half_tick']} of {sm['cells']}")
+    print(f"scaling error: median |e| {pr._pct(sc['median_abs'])} (signed "
+          f"{pr._spct(sc['median_signed'])}) over {sc['cells']} cells")
+    if summ["figure5"]:
+        print("Figure 5 speedup error: " + json.dumps(
+            {k: round(v, 3) for k, v in summ["figure5"].items()}))
     if bench:
         print(format_bench(bench))
     print(f"results in {out}/ (report.md, results.json)")

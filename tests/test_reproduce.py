@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 from experiments.cli import main
 from experiments.scenes import boundary_fraction_curve, threshold_for_fraction
 from renderer import datasets
@@ -13,13 +15,19 @@ def test_reproduce_one_table(tmp_path, capsys):
     res = json.loads((tmp_path / "results.json").read_text())
     recs = res["records"]
     assert {r["table"] for r in recs} == {"table4"}
-    assert all(r["role"] == "prediction" for r in recs)
+    assert all(r["role"] == "prediction" for r in recs)  # HiPIP fits nothing
+    assert len(recs) == 4 * 5 + 1 == res["summary"]["predicted_cells"]
     for r in recs:
-        for key in ("table", "row", "cpus", "paper", "simulated", "rel_error", "role"):
-            assert key in r
-        assert r["simulated"] > 0
-    assert res["calibration"]["fit"]["parallel_projection"]["simulated_s"] > 0
-    assert "Table 4" in (tmp_path / "report.md").read_text()
+        assert r["simulated"] > 0 and np.isfinite(r["rel_error"])
+        assert r["rel_error"] == (r["simulated"] - r["paper"]) / r["paper"]
+    one = {r["row"]: r for r in recs if r["cpus"] == 1}
+    # fixed classification projects fewer cells than the interactive encoding at t0 = 10
+    assert one["fixed_proj_high"]["simulated"] < one["interactive_proj_low"]["simulated"]
+    assert 0.3 < next(r for r in recs if r["row"] == "boundary_cells_high_over_low")[
+        "simulated"] < 1.0
+    assert res["calibration"]["calibration_set"].startswith("table2")
+    md = (tmp_path / "report.md").read_text()
+    assert "Table 4" in md and "hipip (table4, low)" in md
 
 
 def test_threshold_rule_matches_encoding():
@@ -28,7 +36,9 @@ def test_threshold_rule_matches_encoding():
         enc = encode(vol, t, macrocell=1)
         frac = boundary_fraction_curve(vol.data, [t])[0]
         assert abs(frac - enc.boundary_cells_found / enc.volume_cells) < 1e-12
-    assert threshold_for_fraction("head", 0.032) >= datasets.default_threshold("head")
+    frac = boundary_fraction_curve(datasets.load_dataset("head").data,
+                                   [threshold_for_fraction("head", 0.032)])[0]
+    assert abs(frac - 0.032) < 0.0005
 
 
 def test_simulate_cli(tmp_path, capsys):
