@@ -23,9 +23,10 @@ from .render import RayCaster
 
 
 def _timed(fn, *args):
-    t = time.perf_counter()
+    """(wall s, this thread's CPU s) of one call: CPU time excludes time the OS ran others."""
+    t, c = time.perf_counter(), time.thread_time()
     fn(*args)
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.thread_time() - c
 
 
 def parallel_frame(caster: RayCaster, camera: Camera, enc: Encoding, template: str,
@@ -49,7 +50,7 @@ def parallel_frame(caster: RayCaster, camera: Camera, enc: Encoding, template: s
                 np.minimum(zn[sl], pzn[sl], out=zn[sl])
                 np.maximum(zf[sl], pzf[sl], out=zf[sl])
 
-        list(pool.map(combine, range(threads)))
+        comb = list(pool.map(lambda k: _timed(combine, k), range(threads)))
         t2 = time.perf_counter()
         work = pixel_work if pixel_work is not None else pt.g_of_d(zn.ravel(), zf.ravel())
         pix_bounds = pt.image_partition(work, n, threads)
@@ -65,5 +66,8 @@ def parallel_frame(caster: RayCaster, camera: Camera, enc: Encoding, template: s
         t3 = time.perf_counter()
     return {"image": np.clip(image.reshape(n, n, 3), 0, 1).astype(np.float32), "zn": zn,
             "zf": zf, "projection_s": t1 - t0, "combine_s": t2 - t1, "traversal_s": t3 - t2,
-            "total_s": t3 - t0, "per_thread_projection_s": per,
-            "per_thread_traversal_s": trav}
+            "total_s": t3 - t0, "per_thread_projection_s": [w for w, _ in per],
+            "per_thread_traversal_s": [w for w, _ in trav],
+            "per_thread_cpu_s": {"projection": [c for _, c in per],
+                                 "combine": [c for _, c in comb],
+                                 "traversal": [c for _, c in trav]}}
