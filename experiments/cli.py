@@ -145,9 +145,11 @@ def cmd_bench(a) -> int:
     from experiments.bench import run_bench
 
     if a.host:
-        from experiments.host_check import format_host, host_check
+        from experiments.host_check import SCENES, format_host, host_check, parse_threads
+        from machine_models.topology import allowed_cpus
 
-        r = host_check(a.dataset, repeat=a.repeat)
+        names = tuple(a.scenes.split(",")) if a.scenes else SCENES
+        r = host_check(names, parse_threads(a.threads, len(allowed_cpus())), repeat=a.repeat)
         print(json.dumps(r) if a.json else format_host(r))
         return 0
     if a.sim:
@@ -242,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "level's wall time and deviation from the finest (brain, 1-64 CPUs)")
     b.add_argument("--host", action="store_true", help="measure the paper's partitions in "
                    "threads on this machine against the simulator's host-model prediction")
+    b.add_argument("--threads", help="with --host: thread counts, e.g. 1..8 or 1,2,4 "
+                   "(default 1 and every CPU this process may use)")
+    b.add_argument("--scenes", help="with --host: comma-separated data sets "
+                   "(default head,brain,hipip)")
     b.set_defaults(func=cmd_bench)
 
     sm = sub.add_parser("simulate", help="a frame on the simulated multiprocessor",

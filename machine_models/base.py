@@ -28,6 +28,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 #: Keys of ``Machine.op_cycles``: one CPU's cost, in cycles, of one operation of a kernel of
 #: the 1999 renderer, all accesses hitting in L1/L2.
 OP_KEYS: dict[str, str] = {
@@ -186,7 +188,7 @@ class BusSpec:
 
 @dataclass(frozen=True)
 class Machine:
-    """A shared-memory multiprocessor: identical CPUs, private L1 D and L2, one shared bus.
+    """A shared-memory multiprocessor: identical CPUs, L1 D and L2 per core, one shared bus.
 
     Parameters
     ----------
@@ -200,6 +202,11 @@ class Machine:
     mshr_per_cpu : misses (bus requests) one CPU may have outstanding.
     op_cycles : cycles per kernel operation, keys ``OP_KEYS``.
     sources : field path -> one-line citation ("facts §3 ...", "estimate: ...", "fitted: ...").
+    cpu_core : physical core of each CPU, in the order threads fill CPUs; ``()`` (and any CPU
+        beyond the tuple) means a core of its own. CPUs on one core are SMT siblings.
+    smt_throughput : combined compute throughput of one core running two or more hardware
+        threads, in units of one thread alone (1 = no gain, 2 = two full cores).
+    core_shared : which of ``"l1d"``, ``"l2"`` the hardware threads of one core share.
     """
 
     name: str
@@ -212,10 +219,15 @@ class Machine:
     mshr_per_cpu: int
     op_cycles: Mapping[str, float]
     sources: Mapping[str, str] = field(default_factory=dict)
+    cpu_core: tuple[int, ...] = ()
+    smt_throughput: float = 1.0
+    core_shared: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "op_cycles", FrozenDict(self.op_cycles))
         object.__setattr__(self, "sources", FrozenDict(self.sources))
+        object.__setattr__(self, "cpu_core", tuple(self.cpu_core))
+        object.__setattr__(self, "core_shared", tuple(self.core_shared))
         self.validate()
 
     # ---------------------------------------------------------------- validation
@@ -255,6 +267,12 @@ class Machine:
         )
         for k, v in self.op_cycles.items():
             _require(_is_real(v) and v >= 0, f"op_cycles[{k!r}] must be finite and >= 0, got {v!r}")
+        _require(all(_is_pos_int(c + 1) for c in self.cpu_core),
+                 f"Machine.cpu_core must hold ints >= 0, got {self.cpu_core!r}")
+        _require(_is_real(self.smt_throughput) and 1.0 <= self.smt_throughput <= 2.0,
+                 f"Machine.smt_throughput must lie in [1, 2], got {self.smt_throughput!r}")
+        _require(set(self.core_shared) <= {"l1d", "l2"},
+                 f"Machine.core_shared may name only 'l1d', 'l2', got {self.core_shared!r}")
         paths = set(_leaf_paths(self.to_dict()))
         bad = sorted(set(self.sources) - paths)
         _require(not bad, f"Machine.sources has keys that are not fields: {bad}")
@@ -300,6 +318,17 @@ class Machine:
     def op_s(self, key: str) -> float:
         """Seconds for one operation ``key`` of ``op_cycles``."""
         return self.op_cycles[key] * self.cycle_s
+
+    def core_sharers(self, n_active: int) -> np.ndarray:
+        """For each of the first ``n_active`` CPUs, how many of them run on its core."""
+        core = [self.cpu_core[c] if c < len(self.cpu_core) else -1 - c for c in range(n_active)]
+        return np.array([core.count(k) for k in core], np.int64)
+
+    def cpu_rates(self, n_active: int) -> np.ndarray:
+        """Compute rate of each of the first ``n_active`` CPUs relative to a thread alone on
+        its core: a core with k > 1 busy threads shares ``smt_throughput`` among them."""
+        k = self.core_sharers(n_active)
+        return np.where(k > 1, self.smt_throughput / np.maximum(k, 1), 1.0)
 
     # ---------------------------------------------------------------- what-if copies
     def with_(self, **changes: Any) -> Machine:
@@ -359,6 +388,8 @@ class Machine:
             d[part] = dataclasses.asdict(d[part])
         d["op_cycles"] = dict(self.op_cycles)
         d["sources"] = dict(self.sources)
+        d["cpu_core"] = list(self.cpu_core)
+        d["core_shared"] = list(self.core_shared)
         return d
 
     @classmethod
@@ -366,7 +397,10 @@ class Machine:
         """Inverse of ``to_dict``; unknown or missing keys are errors."""
         names = [f.name for f in dataclasses.fields(cls)]
         unknown = sorted(set(d) - set(names))
-        missing = sorted(set(names) - set(d) - {"sources"})
+        optional = {f.name for f in dataclasses.fields(cls)
+                    if f.default is not dataclasses.MISSING
+                    or f.default_factory is not dataclasses.MISSING}
+        missing = sorted(set(names) - set(d) - optional)
         _require(not unknown, f"Machine.from_dict: unknown keys {unknown}")
         _require(not missing, f"Machine.from_dict: missing keys {missing}")
         kw = dict(d)

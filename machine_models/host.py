@@ -7,7 +7,11 @@ system is an estimate and is marked so in ``Machine.sources``.
 - cores: ``os.sched_getaffinity(0)`` (the CPUs this process may use), else ``os.cpu_count()``;
 - caches: ``/sys/devices/system/cpu/cpu0/cache/index*/`` files ``level``, ``type``, ``size``,
   ``ways_of_associativity``, ``coherency_line_size``;
-- clock: the first ``cpu MHz`` line of ``/proc/cpuinfo``, else 2.5 GHz (estimate).
+- clock: the first ``cpu MHz`` line of ``/proc/cpuinfo``, else 2.5 GHz (estimate);
+- topology (``machine_models.topology``): SMT siblings from ``thread_siblings_list`` become
+  ``Machine.cpu_core`` in the order threads fill the CPUs (one per core first); L1 D and L2
+  shared within a core per ``shared_cpu_list`` become ``Machine.core_shared``. How much two
+  siblings gain over one (``smt_throughput``) is an estimate, not read.
 
 Example
 -------
@@ -25,6 +29,7 @@ from typing import Any
 
 from .base import BusSpec, CacheLevelSpec, Machine
 from .power_challenge import R10K_OP_CYCLES
+from .topology import SYSFS_CPU, Topology, read_topology
 
 SYSFS_CACHE_DIR = "/sys/devices/system/cpu/cpu0/cache"
 CPUINFO = "/proc/cpuinfo"
@@ -36,6 +41,9 @@ _L2_HIT_CYCLES = 13.0
 _MEM_LATENCY_NS = 90.0
 _MEM_BYTES_PER_S = 20e9
 _MSHR_PER_CPU = 16
+# Intel reports up to ~30% more throughput from two Hyper-Threads on one core (Marr et al.,
+# Intel Technology Journal 6(1), 2002); 1.25 is taken for a latency-bound kernel.
+_SMT_THROUGHPUT = 1.25
 _OP_SCALE = 0.5  # a modern core does a 1999 kernel in about half the R10000's cycles
 _FALLBACK_L1D = {"size_bytes": 32 * 1024, "assoc": 8, "line_bytes": 64}
 _FALLBACK_L2 = {"size_bytes": 1024 * 1024, "assoc": 8, "line_bytes": 64}
@@ -122,6 +130,8 @@ def host_machine(
     *,
     cache_dir: str | os.PathLike = SYSFS_CACHE_DIR,
     cpuinfo: str | os.PathLike = CPUINFO,
+    topology: Topology | None = None,
+    sysfs_root: str | os.PathLike = SYSFS_CPU,
     **overrides: Any,
 ) -> Machine:
     """Build a ``Machine`` for this computer (see the module docstring for what is read).
@@ -131,6 +141,7 @@ def host_machine(
     n_cpus : CPUs to model; default the CPUs available to this process.
     cache_dir, cpuinfo : where to read cache geometry and clock (tests point these at
         fake trees).
+    topology : cores and cache sharing; default ``read_topology(sysfs_root)``.
     overrides : passed to ``Machine.with_``.
     """
     levels = read_cache_levels(cache_dir)
@@ -141,6 +152,22 @@ def host_machine(
         src["n_cpus"] = "os.sched_getaffinity(0) (else os.cpu_count())"
     else:
         src["n_cpus"] = "given by the caller"
+    topo = topology if topology is not None else read_topology(sysfs_root)
+    where = f"{sysfs_root}/cpu*/" if topology is None else "the given topology: "
+    core_of = topo.core_of()
+    cpu_core = tuple(core_of[c] for c in topo.placement())
+    src["cpu_core"] = (f"{where}topology/thread_siblings_list, CPUs in the order threads "
+                       "fill them (one per core first, as Linux places unpinned threads)")
+    groups = {k: topo.caches.get(k, ()) for k in ((1, "Data"), (2, "Unified"))}
+    core_shared = tuple(name for name, key in (("l1d", (1, "Data")), ("l2", (2, "Unified")))
+                        if any(len(set(g) & set(core)) > 1 for g in groups[key]
+                               for core in topo.cores))
+    src["core_shared"] = (f"{where}cache/index*/shared_cpu_list: levels two siblings of one "
+                          f"core share ({', '.join(core_shared) or 'none'})")
+    src["smt_throughput"] = (f"estimate: two threads on one core give {_SMT_THROUGHPUT}x one "
+                             "thread (Intel: up to ~30%, Marr et al., Intel Tech. J. 2002); "
+                             f"used only for SMT siblings ({topo.threads_per_core} per core "
+                             "here)")
 
     mhz = read_cpu_mhz(cpuinfo)
     if mhz is not None:
@@ -163,7 +190,11 @@ def host_machine(
     l2 = spec("l2", _pick(levels, 2, ("Unified", "Data")), _FALLBACK_L2, _L2_HIT_CYCLES, "L2")
     l3 = _pick(levels, 3, ("Unified",))
     if l3 is not None:
-        src["l2.size_bytes"] += f"; L3 of {l3['size_bytes'] // 1024} KB not modelled"
+        shared = [g for g in topo.caches.get((3, "Unified"), ()) if len(g) > 1]
+        src["l2.size_bytes"] += (
+            f"; L3 of {l3['size_bytes'] // 1024} KB "
+            + (f"shared by CPUs {shared} " if shared else "")
+            + "not modelled (the cache model has no shared level; past L2 is memory)")
 
     line = l2.line_bytes
     bus_clock_hz = _MEM_BYTES_PER_S / line  # one line per bus cycle at the estimated bandwidth
@@ -205,5 +236,8 @@ def host_machine(
         mshr_per_cpu=_MSHR_PER_CPU,
         op_cycles=ops,
         sources=src,
+        cpu_core=cpu_core,
+        smt_throughput=_SMT_THROUGHPUT,
+        core_shared=core_shared,
     )
     return m.with_(**overrides) if overrides else m

@@ -111,6 +111,10 @@ def _sources() -> dict[str, str]:
         "(midpoint 275) + ~50 ns in the CPU/L2; with the two 105 ns slots the unloaded "
         "miss is 535 ns ~ '0.5 us, ~100 CPU cycles' (L)",
         "mshr_per_cpu": f"{_F} §2 'Misses outstanding per CPU': 4 (H)",
+        "cpu_core": "one R10000 per CPU, one thread per R10000 (no SMT): every CPU its own core",
+        "smt_throughput": f"{_F} §1 'CPU board': one R10000 (one thread) per CPU, so no two "
+        "CPUs share a core and this figure is unused",
+        "core_shared": "none: L1 D and L2 are private to each R10000",
     }
     for k, why in R10K_OP_DERIVATION.items():
         s[f"op_cycles.{k}"] = f"estimate (to be fitted) from {_F} §1 latency table: {why}"

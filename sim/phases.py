@@ -95,11 +95,12 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
             wb[sel] = np.diff(np.concatenate([[0], cum]))
     work = []
     l2_hit = machine.l2.hit_cycles
+    rate = machine.cpu_rates(P)  # SMT siblings share a core's issue slots (Machine.cpu_core)
     for c in range(P):
         sel = np.flatnonzero(ucpu == c)
         sel = sel[np.argsort(uidx[sel], kind="stable")]  # back to the CPU's own order
-        work.append(CpuWork(compute_cycles=np.asarray(cycles[c], np.float64)
-                            + l2_hit * per[cc.L2_HIT][sel],
+        work.append(CpuWork(compute_cycles=(np.asarray(cycles[c], np.float64)
+                                            + l2_hit * per[cc.L2_HIT][sel]) / rate[c],
                             mem_reads=per[cc.MEM_READ][sel], c2c=per[cc.C2C][sel],
                             writebacks=wb[sel], upgrades=per[cc.UPGRADE][sel]))
     reason = ""

@@ -206,9 +206,19 @@ class FrameModel:
 
 
 def _caches(machine, P: int) -> CacheSystem:
-    l1, l2 = machine.l1d, machine.l2
-    return CacheSystem(P, CacheLevel(l1.size_bytes, l1.assoc, l1.line_bytes),
-                       CacheLevel(l2.size_bytes, l2.assoc, l2.line_bytes))
+    """Private caches per CPU; where a core's threads share a level (``core_shared``), each
+    of k busy siblings gets 1/k of it (rounded down to a power of two): the cache model has
+    no shared level, so this stands for the capacity the siblings take from each other and
+    leaves out the lines they could share."""
+    k = int(machine.core_sharers(P).max()) if P else 1
+
+    def level(spec, name):
+        size = spec.size_bytes
+        if name in machine.core_shared and k > 1:
+            size = max(1 << ((size // k).bit_length() - 1), spec.assoc * spec.line_bytes)
+        return CacheLevel(size, spec.assoc, spec.line_bytes)
+
+    return CacheSystem(P, level(machine.l1d, "l1d"), level(machine.l2, "l2"))
 
 
 def _steal(units, cycles):

@@ -1,0 +1,143 @@
+"""Which logical CPUs share a physical core and which share each cache level, from sysfs.
+
+Two threads on SMT siblings of one core share its execution units and its L1/L2, so they do
+not run twice as fast as one; the host machine model needs to know where that happens. Every
+read is tolerant, and each fallback is recorded in ``Topology.notes``:
+
+- allowed CPUs: ``os.sched_getaffinity(0)`` (else ``os.cpu_count()``), or the caller's list;
+- cores: ``<root>/cpuN/topology/thread_siblings_list``; missing -> CPU N is a core of its own;
+- caches: ``<root>/cpuN/cache/index*/{level,type,size,shared_cpu_list}``; a missing
+  ``shared_cpu_list`` -> the level is private to CPU N.
+
+``root`` is a parameter so tests can point it at a fake tree.
+
+Example
+-------
+>>> parse_cpu_list("0-2,5")
+(0, 1, 2, 5)
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SYSFS_CPU = "/sys/devices/system/cpu"
+
+
+def parse_cpu_list(text: str) -> tuple[int, ...]:
+    """Parse a sysfs CPU list such as ``"0-3,8,10-11"`` (empty text -> ``()``)."""
+    out: list[int] = []
+    for part in text.strip().split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, _, hi = part.partition("-")
+        out.extend(range(int(lo), int(hi or lo) + 1))
+    return tuple(sorted(set(out)))
+
+
+def allowed_cpus() -> tuple[int, ...]:
+    """Logical CPUs this process may run on."""
+    try:
+        return tuple(sorted(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return tuple(range(os.cpu_count() or 1))
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Cores and cache sharing of a set of logical CPUs.
+
+    cpus : the logical CPUs considered (sorted).
+    cores : groups of ``cpus`` on one physical core (SMT siblings), sorted.
+    caches : ``{(level, type): groups of cpus sharing one instance}``.
+    notes : one line per fallback taken.
+    """
+
+    cpus: tuple[int, ...]
+    cores: tuple[tuple[int, ...], ...]
+    caches: dict = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    @property
+    def threads_per_core(self) -> int:
+        return max(len(c) for c in self.cores)
+
+    def placement(self) -> tuple[int, ...]:
+        """Logical CPUs in the order threads fill them: one per core first, then the second
+        siblings (Linux's scheduler prefers idle cores; threads are not pinned, so this is
+        the expected placement, not a guarantee)."""
+        depth = max(len(c) for c in self.cores)
+        return tuple(c[i] for i in range(depth) for c in self.cores if i < len(c))
+
+    def core_of(self) -> dict[int, int]:
+        """Logical CPU -> index of its core in ``cores``."""
+        return {cpu: k for k, core in enumerate(self.cores) for cpu in core}
+
+    def shared_levels(self) -> list[str]:
+        """Cache levels (``"L1 Data"``...) some two of ``cpus`` share."""
+        return [f"L{lv} {ty}" for (lv, ty), groups in sorted(self.caches.items())
+                if any(len(g) > 1 for g in groups)]
+
+    def to_dict(self) -> dict:
+        return {"cpus": list(self.cpus), "cores": [list(c) for c in self.cores],
+                "caches": {f"L{lv} {ty}": [list(g) for g in groups]
+                           for (lv, ty), groups in sorted(self.caches.items())},
+                "placement": list(self.placement()), "notes": list(self.notes)}
+
+
+def _read(path: Path) -> str | None:
+    try:
+        return path.read_text().strip()
+    except OSError:
+        return None
+
+
+def read_topology(root: str | os.PathLike = SYSFS_CPU,
+                  cpus: tuple[int, ...] | None = None) -> Topology:
+    """Read cores and cache sharing of ``cpus`` (default: the allowed CPUs) under ``root``."""
+    base = Path(root)
+    cpus = tuple(sorted(set(cpus))) if cpus else allowed_cpus()
+    notes: list[str] = []
+    cores: set[tuple[int, ...]] = set()
+    caches: dict[tuple[int, str], set[tuple[int, ...]]] = {}
+    for cpu in cpus:
+        d = base / f"cpu{cpu}"
+        text = _read(d / "topology" / "thread_siblings_list")
+        try:
+            sib = parse_cpu_list(text) if text is not None else ()
+        except ValueError:
+            sib = ()
+        sib = tuple(c for c in sib if c in cpus) or (cpu,)
+        if text is None:
+            notes.append(f"cpu{cpu}: no thread_siblings_list, taken as a core of its own")
+        cores.add(tuple(sorted(set(sib) | {cpu})))
+        for idx in sorted(d.glob("cache/index*")):
+            level, ctype = _read(idx / "level"), _read(idx / "type")
+            if level is None or not level.isdigit() or ctype is None:
+                continue
+            shared_text = _read(idx / "shared_cpu_list")
+            try:
+                shared = parse_cpu_list(shared_text) if shared_text is not None else ()
+            except ValueError:
+                shared = ()
+            if shared_text is None:
+                notes.append(f"cpu{cpu} L{level} {ctype}: no shared_cpu_list, taken as private")
+            group = tuple(c for c in shared if c in cpus) or (cpu,)
+            caches.setdefault((int(level), ctype), set()).add(tuple(sorted(set(group) | {cpu})))
+    return Topology(cpus, _merge(cores), {k: _merge(v) for k, v in caches.items()},
+                    tuple(notes))
+
+
+def _merge(groups) -> tuple[tuple[int, ...], ...]:
+    """Union groups that overlap (sysfs files that disagree still give a partition)."""
+    out: list[set[int]] = []
+    for g in groups:
+        g = set(g)
+        for o in [o for o in out if o & g]:
+            g |= o
+            out.remove(o)
+        out.append(g)
+    return tuple(sorted(tuple(sorted(g)) for g in out))

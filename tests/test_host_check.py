@@ -1,0 +1,153 @@
+"""bench --host: sysfs topology on fake trees, what SMT siblings do to a prediction, the report."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import host_check as hc
+from machine_models.host import host_machine
+from machine_models.topology import Topology, parse_cpu_list, read_topology
+from renderer.render import RenderSettings, render
+from sim.simulate import _caches, simulate_frame
+from tests.test_simulate import sphere_volume
+
+
+def _cpu(root: Path, n: int, siblings: str | None, caches: list[tuple[int, str, str | None]]):
+    d = root / f"cpu{n}"
+    (d / "topology").mkdir(parents=True)
+    if siblings is not None:
+        (d / "topology" / "thread_siblings_list").write_text(siblings + "\n")
+    for i, (level, ctype, shared) in enumerate(caches):
+        c = d / "cache" / f"index{i}"
+        c.mkdir(parents=True)
+        (c / "level").write_text(f"{level}\n")
+        (c / "type").write_text(ctype + "\n")
+        if shared is not None:
+            (c / "shared_cpu_list").write_text(shared + "\n")
+
+
+def smt_tree(root: Path) -> Path:
+    """Two cores of two SMT threads each, numbered as Linux often does: core 0 = CPUs 0, 2."""
+    for n in range(4):
+        core = "0,2" if n % 2 == 0 else "1,3"
+        _cpu(root, n, core, [(1, "Data", core), (1, "Instruction", core),
+                             (2, "Unified", core), (3, "Unified", "0-3")])
+    return root
+
+
+def test_parse_cpu_list():
+    assert parse_cpu_list("0-3,8,10-11\n") == (0, 1, 2, 3, 8, 10, 11)
+    assert parse_cpu_list("") == ()
+    with pytest.raises(ValueError):
+        parse_cpu_list("a-b")
+
+
+def test_smt_tree_cores_caches_and_placement(tmp_path):
+    t = read_topology(smt_tree(tmp_path), cpus=(0, 1, 2, 3))
+    assert t.cores == ((0, 2), (1, 3)) and t.threads_per_core == 2
+    assert t.placement() == (0, 1, 2, 3)  # one thread per core before any sibling
+    assert t.caches[(2, "Unified")] == ((0, 2), (1, 3))
+    assert t.caches[(3, "Unified")] == ((0, 1, 2, 3),)
+    assert t.shared_levels() == ["L1 Data", "L1 Instruction", "L2 Unified", "L3 Unified"]
+    assert t.notes == ()
+
+
+def test_only_allowed_cpus_count(tmp_path):
+    t = read_topology(smt_tree(tmp_path), cpus=(0, 2))
+    assert t.cores == ((0, 2),) and t.placement() == (0, 2)
+    t = read_topology(tmp_path, cpus=(0, 1))
+    assert t.cores == ((0,), (1,)) and t.shared_levels() == ["L3 Unified"]
+
+
+def test_missing_files_fall_back_and_say_so(tmp_path):
+    _cpu(tmp_path, 0, None, [(1, "Data", None), (2, "Unified", "0-1")])
+    t = read_topology(tmp_path, cpus=(0, 1))  # cpu1 has no directory at all
+    assert t.cores == ((0,), (1,))
+    assert t.caches[(1, "Data")] == ((0,),)  # no shared_cpu_list: private
+    assert t.caches[(2, "Unified")] == ((0, 1),)
+    assert any("cpu0" in n and "thread_siblings_list" in n for n in t.notes)
+    assert any("shared_cpu_list" in n for n in t.notes)
+    empty = read_topology(tmp_path / "nothing", cpus=(0, 1, 2))
+    assert empty.cores == ((0,), (1,), (2,)) and empty.caches == {}
+
+
+def test_disagreeing_sibling_lists_still_partition(tmp_path):
+    _cpu(tmp_path, 0, "0-1", [])
+    _cpu(tmp_path, 1, "1", [])
+    _cpu(tmp_path, 2, "2,x", [])  # unparsable: a core of its own
+    assert read_topology(tmp_path, cpus=(0, 1, 2)).cores == ((0, 1), (2,))
+
+
+def test_host_machine_carries_the_topology_as_data(tmp_path):
+    topo = read_topology(smt_tree(tmp_path), cpus=(0, 1, 2, 3))
+    m = host_machine(n_cpus=4, topology=topo, cache_dir=tmp_path / "none")
+    assert m.cpu_core == (0, 1, 0, 1) and m.core_shared == ("l1d", "l2")
+    assert m.sources["smt_throughput"].startswith("estimate")
+    assert list(m.core_sharers(2)) == [1, 1] and list(m.core_sharers(3)) == [2, 1, 2]
+    np.testing.assert_allclose(m.cpu_rates(2), [1, 1])
+    np.testing.assert_allclose(m.cpu_rates(4), [m.smt_throughput / 2] * 4)
+    assert type(m).from_json(m.to_json()) == m
+    # a core's shared L1 D and L2 are split between its busy threads
+    c2, c4 = _caches(m, 2), _caches(m, 4)
+    assert c4.l1.size_bytes == c2.l1.size_bytes // 2 and c4.l2.size_bytes == c2.l2.size_bytes // 2
+    flat = host_machine(n_cpus=2, topology=Topology((0, 1), ((0,), (1,))))
+    assert flat.cpu_core == (0, 1) and flat.core_shared == ()
+
+
+@pytest.fixture(scope="module")
+def sphere_trace():
+    s = RenderSettings(image=40, view="parallel", rotate=(20, 30, 0), threshold=60.0)
+    return render(sphere_volume(), s, trace=True).trace
+
+
+def test_two_smt_siblings_predict_less_than_two_cores(sphere_trace):
+    two_cores = host_machine(n_cpus=2, topology=Topology((0, 1), ((0,), (1,))))
+    one_core = host_machine(n_cpus=2, topology=Topology((0, 1), ((0, 1),)))
+    t1 = simulate_frame(sphere_trace, two_cores, 1)["total_s"]
+    assert simulate_frame(sphere_trace, one_core, 1)["total_s"] == pytest.approx(t1)
+    sp_cores = t1 / simulate_frame(sphere_trace, two_cores, 2)["total_s"]
+    sp_smt = t1 / simulate_frame(sphere_trace, one_core, 2)["total_s"]
+    assert 1.0 < sp_smt < sp_cores <= 2.0
+
+
+def test_parse_threads_and_spread():
+    assert hc.parse_threads(None, 4) == [1, 4] and hc.parse_threads(None, 1) == [1]
+    assert hc.parse_threads("2..4", 8) == [1, 2, 3, 4] and hc.parse_threads("1,3-4", 8) == [1, 3, 4]
+    with pytest.raises(ValueError):
+        hc.parse_threads("0..2", 2)
+    s = hc.spread([4.0, 1.0, 3.0, 2.0, 5.0])
+    assert (s["median"], s["min"], s["max"], s["q1"], s["q3"], s["n"]) == (3, 1, 5, 2, 4, 5)
+
+
+def test_busy_cpu_s_is_tolerant(tmp_path):
+    (tmp_path / "stat").write_text("cpu  100 0 50 1000 10 0 0 0 0 0\n")
+    assert hc.busy_cpu_s(tmp_path / "stat") > 0
+    assert hc.busy_cpu_s(tmp_path / "missing") is None
+
+
+def test_report_structure_and_fit_on_one_thread():
+    threads = [1, 2]
+    r = hc.check_scene("hipip", threads, 2, host_machine(n_cpus=2))
+    assert r["dataset"] == "hipip" and r["op_scale_fitted_on_1_thread"] > 0
+    rows = {x["threads"]: x for x in r["rows"]}
+    assert sorted(rows) == threads
+    one = rows[1]
+    # the fit: the simulated 1-thread frame is the measured median
+    assert one["predicted_s"] == pytest.approx(one["measured_s"]["median"], rel=0.01)
+    assert one["measured_speedup"] == pytest.approx(1.0) and one["predicted_speedup"] == 1.0
+    for x in r["rows"]:
+        m = x["measured_s"]
+        assert m["min"] <= m["q1"] <= m["median"] <= m["q3"] <= m["max"] and m["n"] == 2
+        assert x["speedup_error"] == pytest.approx(x["predicted_speedup"]
+                                                   / x["measured_speedup"] - 1)
+        assert set(x["phases"]) == set(hc.PHASES)
+        for ph in x["phases"].values():
+            assert ph["predicted_s"] >= 0 and ph["measured_s"]["n"] == 2
+        assert len(x["frames"]) == 2
+    assert r["within_target"] == all(abs(x["speedup_error"]) <= hc.TARGET for x in r["rows"])
+    text = hc.format_host({"topology": read_topology().to_dict(), "repeat": 2, "fit": "f",
+                           "probe": None, "scenes": [r], "target": hc.TARGET,
+                           "within_target": r["within_target"],
+                           "within_target_vs_cpu": r["within_target_vs_cpu"]})
+    assert "hipip" in text and "projection" in text and "traversal" in text
