@@ -80,6 +80,7 @@ def _timed_frame(args, p: int, pixel_work) -> dict:
     # inside kernel calls but not on a CPU: the OS ran something else on that thread's CPU
     r["descheduled_s"] = sum(max(w - c for w, c in zip(walls[ph], per[ph], strict=True))
                              for ph in walls)
+    r["own_cpus"] = cpu / wall  # this process's CPUs busy: with other_cpus, is the box full?
     r["other_cpus"] = ((b1 - b0 - cpu) / wall) if b0 is not None and b1 is not None else None
     return r
 
@@ -120,7 +121,11 @@ def predict(trace, threads: list[int], t1_s: float, machine) -> tuple[float, dic
     return scale, {p: run(p, scale) for p in threads}
 
 
-def check_scene(dataset: str, threads: list[int], repeat: int, machine) -> dict:
+def check_scene(dataset: str, threads: list[int], repeat: int, machine,
+                cpus: int | None = None) -> dict:
+    """Measure and predict one scene. Thread counts above ``cpus`` (the CPUs this process
+    may use) are flagged ``oversubscribed``: the threads then time-share CPUs, which the
+    model, giving every thread a CPU, does not describe."""
     scene = host_scene(dataset)
     frames = measure(scene, threads, repeat)
     med = {p: {k: statistics.median(f[k] for f in fr) for k in fr[0] if k != "other_cpus"}
@@ -142,12 +147,16 @@ def check_scene(dataset: str, threads: list[int], repeat: int, machine) -> dict:
         for ph in PHASES:
             ps = sim["phases"][f"{ph}_s"]
             m = med[p][f"{ph}_s"]
+            p1, c1, cp = sims[1]["phases"][f"{ph}_s"], med[1][f"{ph}_cpu_s"], med[p][f"{ph}_cpu_s"]
             phases[ph] = {"measured_s": spread([f[f"{ph}_s"] for f in fr]),
                           "thread_cpu_s": spread([f[f"{ph}_cpu_s"] for f in fr]),
-                          "predicted_s": ps, "rel_error": (ps - m) / m if m > 0 else None}
+                          "predicted_s": ps, "rel_error": (ps - m) / m if m > 0 else None,
+                          "predicted_speedup": p1 / ps if ps > 0 else None,
+                          "thread_cpu_speedup": c1 / cp if cp > 0 else None}
         others = [f["other_cpus"] for f in fr if f["other_cpus"] is not None]
+        total = [f["other_cpus"] + f["own_cpus"] for f in fr if f["other_cpus"] is not None]
         rows.append({
-            "threads": p,
+            "threads": p, "oversubscribed": cpus is not None and p > cpus,
             "measured_s": spread([f["total_s"] for f in fr]),
             "kernel_cpu_s": spread([f["kernel_cpu_s"] for f in fr]),
             "predicted_s": sim["total_s"],
@@ -160,11 +169,15 @@ def check_scene(dataset: str, threads: list[int], repeat: int, machine) -> dict:
             "dispatch_s": spread([f["dispatch_s"] for f in fr]),
             "descheduled_s": spread([f["descheduled_s"] for f in fr]),
             "other_cpus": spread(others) if others else None,
+            "own_cpus": spread([f["own_cpus"] for f in fr]),
+            "all_cpus_busy": spread(total) if total else None,
             "phases": phases, "bus_utilization": sim["bus_utilization"], "frames": fr})
     return {"dataset": dataset, "threshold": scene.threshold,
             "op_scale_fitted_on_1_thread": scale, "rows": rows,
-            "within_target": all(abs(r["speedup_error"]) <= TARGET for r in rows),
-            "within_target_vs_cpu": all(abs(r["speedup_error_vs_cpu"]) <= TARGET for r in rows)}
+            "within_target": all(abs(r["speedup_error"]) <= TARGET
+                                 for r in rows if not r["oversubscribed"]),
+            "within_target_vs_cpu": all(abs(r["speedup_error_vs_cpu"]) <= TARGET
+                                        for r in rows if not r["oversubscribed"])}
 
 
 def host_check(datasets_: tuple[str, ...] = SCENES, threads: list[int] | None = None,
@@ -175,7 +188,7 @@ def host_check(datasets_: tuple[str, ...] = SCENES, threads: list[int] | None = 
     topo = read_topology()
     threads = threads or sorted({1, len(allowed_cpus())})
     machine = host_machine(n_cpus=max(threads), topology=topo)
-    scenes = [check_scene(d, threads, repeat, machine) for d in datasets_]
+    scenes = [check_scene(d, threads, repeat, machine, len(topo.cpus)) for d in datasets_]
     return {"cpus_allowed": list(topo.cpus), "topology": topo.to_dict(), "threads": threads,
             "repeat": repeat, "fit": "one op-cost scale per scene, fitted on the median "
             "1-thread wall time; every other thread count predicted",
@@ -220,14 +233,20 @@ def format_host(r: dict) -> str:
                 f"{sr['max']:.2f}] / {x['predicted_speedup']:.2f} {pct['speedup_error']:>5}"
                 f"  {on['median']:.2f} ({pct['speedup_error_vs_on_cpu']})"
                 f"        {x['kernel_cpu_speedup']:.2f} ({pct['speedup_error_vs_cpu']})"
-                f"       {busy}")
+                f"       {busy}" + ("  (more threads than CPUs: not modelled)"
+                                      if x["oversubscribed"] else ""))
             out.append("         " + "; ".join(
                 f"{ph} {_sp(v['measured_s'])} ms, pred {v['predicted_s'] * 1e3:.1f}"
                 + ("" if v["rel_error"] is None else f" ({100 * v['rel_error']:+.0f}%)")
+                + ("" if x["threads"] == 1 or v["predicted_speedup"] is None
+                   or v["thread_cpu_speedup"] is None else
+                   f", CPU speedup {v['thread_cpu_speedup']:.2f} / pred "
+                   f"{v['predicted_speedup']:.2f}")
                 for ph, v in x["phases"].items()))
     out.append("\non-CPU: wall less the time each phase's slowest thread sat descheduled; "
                "kernel-CPU: the threads' own CPU time (critical thread per phase)")
     out.append(f"predicted speedup within {100 * r['target']:.0f}% of measured at every "
-               f"thread count and scene: wall {'yes' if r['within_target'] else 'no'}, "
-               f"kernel-CPU {'yes' if r['within_target_vs_cpu'] else 'no'}")
+               "thread count up to the CPU count and every scene: wall "
+               f"{'yes' if r['within_target'] else 'no'}, kernel-CPU "
+               f"{'yes' if r['within_target_vs_cpu'] else 'no'}")
     return "\n".join(out)

@@ -128,7 +128,7 @@ def test_busy_cpu_s_is_tolerant(tmp_path):
 
 def test_report_structure_and_fit_on_one_thread():
     threads = [1, 2]
-    r = hc.check_scene("hipip", threads, 2, host_machine(n_cpus=2))
+    r = hc.check_scene("hipip", threads, 2, host_machine(n_cpus=2), cpus=1)
     assert r["dataset"] == "hipip" and r["op_scale_fitted_on_1_thread"] > 0
     rows = {x["threads"]: x for x in r["rows"]}
     assert sorted(rows) == threads
@@ -144,10 +144,23 @@ def test_report_structure_and_fit_on_one_thread():
         assert set(x["phases"]) == set(hc.PHASES)
         for ph in x["phases"].values():
             assert ph["predicted_s"] >= 0 and ph["measured_s"]["n"] == 2
-        assert len(x["frames"]) == 2
-    assert r["within_target"] == all(abs(x["speedup_error"]) <= hc.TARGET for x in r["rows"])
+        assert len(x["frames"]) == 2 and x["own_cpus"]["median"] > 0
+        assert x["oversubscribed"] == (x["threads"] > 1)
+        k = x["kernel_cpu_s"]["median"]
+        assert x["kernel_cpu_speedup"] == pytest.approx(one["kernel_cpu_s"]["median"] / k)
+    two = rows[2]["phases"]["traversal"]
+    assert two["predicted_speedup"] == pytest.approx(
+        one["phases"]["traversal"]["predicted_s"] / two["predicted_s"])
+    # an oversubscribed count (2 threads, 1 CPU given) does not decide the verdict
+    assert r["within_target"] == (abs(one["speedup_error"]) <= hc.TARGET)
     text = hc.format_host({"topology": read_topology().to_dict(), "repeat": 2, "fit": "f",
                            "probe": None, "scenes": [r], "target": hc.TARGET,
                            "within_target": r["within_target"],
                            "within_target_vs_cpu": r["within_target_vs_cpu"]})
     assert "hipip" in text and "projection" in text and "traversal" in text
+
+
+def test_docstring_examples():
+    import doctest
+
+    assert doctest.testmod(hc).failed == 0

@@ -263,7 +263,7 @@ def test_host_reads_real_cpuinfo():
     assert host_machine().cpu_clock_hz == pytest.approx(read_cpu_mhz() * 1e6)
 
 
-@pytest.mark.parametrize("module", ["base", "power_challenge", "host", "__init__"])
+@pytest.mark.parametrize("module", ["base", "power_challenge", "host", "topology", "__init__"])
 def test_docstring_examples(module):
     import importlib
 
