@@ -243,6 +243,12 @@ def format_host(r: dict) -> str:
                    f", CPU speedup {v['thread_cpu_speedup']:.2f} / pred "
                    f"{v['predicted_speedup']:.2f}")
                 for ph, v in x["phases"].items()))
+    busy = [x["other_cpus"]["median"] for sc in r["scenes"] for x in sc["rows"]
+            if x["other_cpus"] is not None]
+    if busy and max(busy) > 0.25:
+        out.append(f"\nwarning: other processes kept {min(busy):.2f}-{max(busy):.2f} CPUs busy "
+                   "(median per row) while frames ran; the wall speedups measure the share of "
+                   "the CPUs this process got, not the hardware")
     out.append("\non-CPU: wall less the time each phase's slowest thread sat descheduled; "
                "kernel-CPU: the threads' own CPU time (critical thread per phase)")
     out.append(f"predicted speedup within {100 * r['target']:.0f}% of measured at every "
