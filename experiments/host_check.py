@@ -192,7 +192,7 @@ def host_check(datasets_: tuple[str, ...] = SCENES, threads: list[int] | None = 
     return {"cpus_allowed": list(topo.cpus), "topology": topo.to_dict(), "threads": threads,
             "repeat": repeat, "fit": "one op-cost scale per scene, fitted on the median "
             "1-thread wall time; every other thread count predicted",
-            "machine": {k: v for k, v in machine.to_dict().items() if k != "op_cycles"},
+            "machine": machine.to_dict(),  # op_cycles before each scene's fitted scale
             "probe": compute_probe(threads, repeat) if probe else None,
             "scenes": scenes, "target": TARGET,
             "within_target": all(s["within_target"] for s in scenes),

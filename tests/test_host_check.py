@@ -164,3 +164,19 @@ def test_docstring_examples():
     import doctest
 
     assert doctest.testmod(hc).failed == 0
+
+
+def test_cli_bench_host_json(capsys):
+    import json
+
+    from experiments.cli import main
+
+    code = main(["bench", "--host", "--scenes", "hipip", "--repeat", "1", "--threads", "1",
+                 "--json"])
+    r = json.loads(capsys.readouterr().out)
+    assert code == 0 and r["threads"] == [1] and r["repeat"] == 1
+    assert [s["dataset"] for s in r["scenes"]] == ["hipip"]
+    assert set(r["topology"]) >= {"cpus", "cores", "caches", "placement", "notes"}
+    assert r["machine"]["cpu_core"] and "smt_throughput" in r["machine"]["sources"]
+    assert r["probe"]["1"]["speedup"] == 1.0
+    assert main(["bench", "--host", "--threads", "0..1"]) == 2  # a clear error, not a trace
