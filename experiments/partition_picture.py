@@ -2,9 +2,9 @@
 
 The frame is rendered with adaptive sampling at the data set's threshold rule (see
 :func:`rule_threshold`); the image is cut into blocks of contiguous tile rows of about equal
-work, exactly as the simulator does it (``sim.partition.tile_partition`` over
+work, exactly as the simulator does it (``renderer.partition.tile_partition`` over
 ``FrameModel.tiles``' per-tile work), and each block's tile rows are classified
-(``sim.partition.classify_tiles``). Each CPU's block is tinted; its **top tiles** (which cast
+(``renderer.partition.classify_tiles``). Each CPU's block is tinted; its **top tiles** (which cast
 the pixels it shares with the block above) are shaded dark, its **bottom tiles** (which read
 the shared pixels the block below computes) light, regular tiles are left unshaded.
 """
@@ -59,7 +59,7 @@ def draw_partition(path, image, lx, ly, row_bounds, title: str = "") -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch, Rectangle
 
-    from sim.partition import classify_tiles
+    from renderer.partition import classify_tiles
 
     n = image.shape[0]
     lx, ly = np.asarray(lx), np.asarray(ly)
@@ -153,8 +153,8 @@ def partition_picture(
         raise ValueError(f"--cpus must be a positive integer, got {cpus!r}")
     from machine_models import get_machine
     from renderer import datasets
+    from renderer.partition import classify_tiles
     from renderer.render import render
-    from sim.partition import classify_tiles
     from sim.simulate import FrameModel
 
     scene = scene_for(dataset, image, adaptive=True)

@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from sim import partition as pt
+from renderer import partition as pt
 
 from .camera import Camera
 from .encoding import Encoding

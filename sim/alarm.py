@@ -1,7 +1,7 @@
 """The shared-pixel alarm of section 3.2, in simulated time.
 
 With adaptive sampling, neighbouring image blocks share one lattice row of pixels (see
-:func:`sim.partition.classify_tiles`): the block below computes it in its top tiles, the
+:func:`renderer.partition.classify_tiles`): the block below computes it in its top tiles, the
 block above reads it in its bottom tiles without casting. The paper guards the premise that
 the writer is always done first with an "alarm" flag s per shared pixel: 1 at the start,
 set to 0 once the pixel is evaluated; a reader that finds 1 sounds the alarm. Here the

@@ -18,11 +18,11 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from renderer import partition as pt
 from renderer.camera import Camera
 from renderer.projection import parallel_setup
 from renderer.trace import Trace
 from sim import alarm as al
-from sim import partition as pt
 from sim import streams as st
 from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
 from sim.layout import make_layout

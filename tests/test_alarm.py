@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from renderer.adaptive import lattice, owner_tiles
+from renderer.partition import classify_tiles, tile_partition
 from sim.alarm import (
     AlarmBoard,
     AlarmEvent,
@@ -16,7 +17,6 @@ from sim.alarm import (
     shared_pixels,
     static_tile_times,
 )
-from sim.partition import classify_tiles, tile_partition
 
 N, W = 33, 5  # lattice 0, 4, ..., 32: 8 x 8 tiles
 LX = LY = lattice(N, W)

@@ -1,4 +1,4 @@
-"""Tests of the task partitions of section 3 (sim/partition.py)."""
+"""Tests of the task partitions of section 3 (renderer/partition.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from renderer.adaptive import lattice, owner_tiles
-from sim.partition import (
+from renderer.partition import (
     classify_tiles,
     combine_blocks,
     contiguous_split,

@@ -1,0 +1,389 @@
+"""Task partitioning of section 3: who does which unit of work, as pure functions over arrays.
+
+The paper splits one frame three ways, each a *static contiguous* partition (it keeps the
+serial code's spatial locality and needs no synchronization beyond the phase barriers):
+
+* boundary cell projection (3.1): the unit is a **run** of the run list L; CPU k gets a
+  contiguous range of runs holding about ``total_cells / P`` boundary cells
+  (:func:`object_partition`);
+* combining the P partial buffer pairs (3.1): CPU k merges one block of contiguous buffer
+  scanlines of all partial buffers (:func:`combine_blocks`);
+* ray traversal (3.2): the unit is a **pixel**; CPU k gets a contiguous range of pixels in
+  scanline order with about ``1/P`` of the estimated work ``sum g(d_i)`` of eq. 7
+  (:func:`g_of_d`, :func:`image_partition`); with adaptive sampling the unit is a **tile** and
+  the blocks are contiguous tile rows (:func:`tile_partition`, :func:`classify_tiles`).
+
+The alternatives the paper argues against are here for what-if studies: static interleaving
+(:func:`interleaved_runs`, :func:`interleaved_pixels`) and dynamic task stealing
+(:func:`steal_schedule`).
+
+Every ``*_partition`` returns ``bounds`` (int64, length P + 1, ``bounds[0] = 0``,
+``bounds[P] = n_units``, non-decreasing): CPU k owns units ``bounds[k]:bounds[k + 1]``, so
+every unit belongs to exactly one CPU. A range is empty only when there are fewer units than
+CPUs (then CPUs ``0 .. n_units - 1`` get one unit each).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from renderer.adaptive import owner_tiles
+
+
+def _check_p(P: int) -> int:
+    if isinstance(P, bool) or not isinstance(P, int | np.integer) or P < 1:
+        raise ValueError(f"the number of CPUs P must be an integer >= 1, got {P!r}")
+    return int(P)
+
+
+def _work_1d(work: ArrayLike, name: str) -> np.ndarray:
+    w = np.asarray(work, dtype=np.float64)
+    if w.ndim != 1:
+        raise ValueError(f"{name} must be one-dimensional, got shape {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"{name} must be finite and >= 0")
+    return w
+
+
+def contiguous_split(work: ArrayLike, P: int) -> np.ndarray:
+    """Cut units (in order) into P contiguous ranges of roughly equal total work.
+
+    Boundary k (1 <= k < P) goes to the unit boundary whose cumulative work is nearest to
+    the ideal ``k * total / P`` (ties to the earlier boundary), then boundaries are pushed
+    apart so that no range is empty while there are at least P units. Each range's work
+    differs from ``total / P`` by at most the largest single unit's work. All-zero work is
+    split by unit count.
+
+    Returns
+    -------
+    bounds : int64 array, shape (P + 1,)
+
+    Example
+    -------
+    >>> contiguous_split([1, 1, 1, 1, 4], 2).tolist()
+    [0, 4, 5]
+    """
+    P = _check_p(P)
+    w = _work_1d(work, "work")
+    n = w.size
+    if n < P:
+        return np.minimum(np.arange(P + 1), n).astype(np.int64)
+    cum = np.concatenate(([0.0], np.cumsum(w)))
+    total = cum[-1]
+    k = np.arange(1, P, dtype=np.int64)
+    if total == 0.0:
+        inner = (k * n) // P
+    else:
+        target = k * (total / P)
+        hi = np.clip(np.searchsorted(cum, target, side="left"), 1, n)
+        lo = hi - 1
+        inner = np.where(target - cum[lo] <= cum[hi] - target, lo, hi)
+        # Non-empty ranges: b_k >= b_{k-1} + 1 and b_k <= n - (P - k).
+        inner = np.minimum(np.maximum.accumulate(np.maximum(inner - k, 0)) + k, n - P + k)
+    return np.concatenate(([0], inner, [n])).astype(np.int64)
+
+
+def object_partition(run_cells: ArrayLike, P: int) -> np.ndarray:
+    """Section 3.1: contiguous ranges of the run list L with about equal boundary cells each.
+
+    The run is the unit ("for the convenience of implementation"), so ranges split only at
+    run boundaries; ``run_cells`` is ``trace.run_len`` in run-list order.
+
+    Returns ``bounds`` (int64, P + 1): CPU k projects runs ``bounds[k]:bounds[k + 1]``.
+
+    Example
+    -------
+    >>> object_partition([3, 3, 3, 3], 2).tolist()
+    [0, 2, 4]
+    """
+    cells = np.asarray(run_cells)
+    if cells.size and not np.issubdtype(cells.dtype, np.integer):
+        raise ValueError(f"run_cells must be integer cell counts, got dtype {cells.dtype}")
+    return contiguous_split(cells, P)
+
+
+def interleaved_runs(n_runs: int, P: int, chunk: int = 1) -> list[np.ndarray]:
+    """Static interleaved alternative to 3.1: run r goes to CPU ``(r // chunk) % P``.
+
+    Returns a list of P int64 arrays of run indices (ascending).
+    """
+    P = _check_p(P)
+    if n_runs < 0 or chunk < 1:
+        raise ValueError(f"need n_runs >= 0 and chunk >= 1, got {n_runs}, {chunk}")
+    r = np.arange(n_runs, dtype=np.int64)
+    cpu = (r // chunk) % P
+    return [r[cpu == k] for k in range(P)]
+
+
+def combine_blocks(N: int, P: int) -> np.ndarray:
+    """Section 3.1 combine: scanline blocks of the N x N buffers, sizes differing by <= 1.
+
+    Returns ``bounds`` (int64, P + 1) over buffer rows; with P > N some blocks are empty.
+
+    Example
+    -------
+    >>> combine_blocks(10, 4).tolist()
+    [0, 2, 5, 7, 10]
+    """
+    P = _check_p(P)
+    if N < 1:
+        raise ValueError(f"buffer size N must be >= 1, got {N}")
+    return (np.arange(P + 1, dtype=np.int64) * N) // P
+
+
+def g_of_d(
+    zn: ArrayLike,
+    zf: ArrayLike,
+    samples: ArrayLike | None = None,
+    kind: str = "length",
+    c0: float = 1.0,
+    alpha: float = 1.0,
+    dz: float = 1.0,
+) -> np.ndarray:
+    """Eq. 7's work estimate g(d_i) per pixel, in units of one ray sample.
+
+    A pixel is *viable* when a boundary cell lies behind it (``zf >= zn``); g is 0 otherwise.
+    For a viable pixel:
+
+    ``kind="length"`` (the paper's static estimate, known before any ray is cast)
+        ``g = c0 + alpha * d / dz`` with the bounded ray length ``d = zf - zn``: ``c0`` is the
+        per-ray setup cost, ``d / dz`` the samples a ray would take without early termination
+        (``dz`` = sample spacing, ``trace.meta["dz"]``), and ``alpha`` <= 1 the fraction
+        actually taken for an opaque object ("the more transparent the object ... the larger").
+    ``kind="samples"`` (the paper's "load balancing feedback": measured, e.g. last frame)
+        ``g = c0 + alpha * samples`` with ``samples = trace.pix_samples``.
+
+    Returns float64 of the shape of ``zn``.
+
+    Example
+    -------
+    >>> g_of_d([0.0, 1.0], [4.0, -1.0]).tolist()
+    [5.0, 0.0]
+    """
+    zn = np.asarray(zn, dtype=np.float64)
+    zf = np.asarray(zf, dtype=np.float64)
+    if zn.shape != zf.shape:
+        raise ValueError(f"zn and zf differ in shape: {zn.shape} vs {zf.shape}")
+    if c0 < 0 or alpha < 0 or not dz > 0:
+        raise ValueError(f"need c0 >= 0, alpha >= 0, dz > 0; got {c0}, {alpha}, {dz}")
+    viable = zf >= zn
+    g = np.zeros(zn.shape, dtype=np.float64)
+    if kind == "length":
+        d = zf[viable] - zn[viable]
+        if not np.all(np.isfinite(d)):
+            raise ValueError(
+                "infinite bounded ray length (a brute-force trace has no Zn/Zf "
+                "bounds); use kind='samples'"
+            )
+        g[viable] = c0 + alpha * d / dz
+    elif kind == "samples":
+        if samples is None:
+            raise ValueError("kind='samples' needs the measured samples (trace.pix_samples)")
+        s = np.asarray(samples, dtype=np.float64)
+        if s.shape != zn.shape:
+            raise ValueError(f"samples has shape {s.shape}, zn has {zn.shape}")
+        if np.any(s < 0):
+            raise ValueError("samples must be >= 0")
+        g[viable] = c0 + alpha * s[viable]
+    else:
+        raise ValueError(f"kind must be 'length' or 'samples', got {kind!r}")
+    return g
+
+
+def image_partition(work_per_pixel: ArrayLike, N: int, P: int) -> np.ndarray:
+    """Section 3.2: contiguous pixel ranges (scanline order) with about equal sum g(d_i).
+
+    The pixel is the unit, so a block may start and end inside a scanline. Each block's
+    work is within the largest single pixel's work of ``total / P``.
+
+    Returns ``bounds`` (int64, P + 1) over flat pixel indices ``py * N + px``.
+
+    Example
+    -------
+    >>> image_partition(np.ones(16), 4, 2).tolist()
+    [0, 8, 16]
+    """
+    w = np.asarray(work_per_pixel).reshape(-1)
+    if N < 1 or w.size != N * N:
+        raise ValueError(f"work_per_pixel has {w.size} entries, an N={N} image has {N * N}")
+    return contiguous_split(w, P)
+
+
+def interleaved_pixels(N: int, P: int, chunk_rows: int = 1) -> list[np.ndarray]:
+    """Static interleaved alternative to 3.2: scanline chunk c goes to CPU ``c % P``.
+
+    Returns a list of P int64 arrays of flat pixel indices (ascending).
+    """
+    P = _check_p(P)
+    if N < 1 or chunk_rows < 1:
+        raise ValueError(f"need N >= 1 and chunk_rows >= 1, got {N}, {chunk_rows}")
+    rows = interleaved_runs(N, P, chunk_rows)
+    cols = np.arange(N, dtype=np.int64)
+    return [(r[:, None] * N + cols[None, :]).reshape(-1) for r in rows]
+
+
+def tile_work(
+    work_per_pixel: ArrayLike, lattice_x: ArrayLike, lattice_y: ArrayLike, N: int
+) -> np.ndarray:
+    """Sum per-pixel work into the tile that owns each pixel (``renderer.adaptive``'s rule).
+
+    Returns float64 (nty, ntx).
+    """
+    w = np.asarray(work_per_pixel, dtype=np.float64).reshape(-1)
+    lx, ly = np.asarray(lattice_x), np.asarray(lattice_y)
+    if w.size != N * N:
+        raise ValueError(f"work_per_pixel has {w.size} entries, an N={N} image has {N * N}")
+    ox, oy = owner_tiles(N, lx), owner_tiles(N, ly)
+    tid = (oy[:, None] * (lx.size - 1) + ox[None, :]).reshape(-1)
+    n = (lx.size - 1) * (ly.size - 1)
+    return np.bincount(tid, weights=w, minlength=n).reshape(ly.size - 1, lx.size - 1)
+
+
+def tile_partition(tile_work: ArrayLike, P: int) -> np.ndarray:
+    """Section 3.2 with adaptive sampling: blocks of contiguous tile rows, about equal work.
+
+    The tile is the unit and blocks split only between tile rows (Figure 2), so a block's
+    work is within the heaviest tile row's work of ``total / P``.
+
+    Returns ``row_bounds`` (int64, P + 1): block k holds tile rows
+    ``row_bounds[k]:row_bounds[k + 1]``.
+    """
+    t = np.asarray(tile_work, dtype=np.float64)
+    if t.ndim != 2 or t.shape[0] < 1:
+        raise ValueError(f"tile_work must be (nty, ntx) with nty >= 1, got shape {t.shape}")
+    return contiguous_split(t.sum(axis=1), P)
+
+
+class TileClasses(NamedTuple):
+    """Tile rows of one block by Figure 2's classes (int64 arrays of tile-row indices)."""
+
+    top_rows: np.ndarray
+    regular_rows: np.ndarray
+    bottom_rows: np.ndarray
+
+
+def _check_bounds(bounds: ArrayLike, n: int) -> np.ndarray:
+    b = np.asarray(bounds, dtype=np.int64)
+    if b.ndim != 1 or b.size < 2 or b[0] != 0 or b[-1] != n or np.any(np.diff(b) < 0):
+        raise ValueError(f"bounds must rise from 0 to {n}, got {b.tolist()}")
+    return b
+
+
+def classify_tiles(row_bounds: ArrayLike, nty: int) -> list[TileClasses]:
+    """Figure 2: the top, regular and bottom tile rows of every block.
+
+    Tile row r spans lattice rows ``ly[r] .. ly[r + 1]``; neighbouring tile rows share lattice
+    row ``ly[r + 1]``. Where block a (above) meets the next non-empty block b at tile row
+    ``r = row_bounds[b]``, the pixels on lattice row ``ly[r]`` are shared. They are owned and
+    computed by block b, as the top pixels of its **top tiles** (row r); block a reads them
+    from shared memory as the bottom pixels of its **bottom tiles** (row r - 1) and never casts
+    them. Block 0 has no top tiles, the last non-empty block no bottom tiles, and a one-row
+    block's row is both top and bottom. Regular tiles are the rest.
+
+    Returns one :class:`TileClasses` per block (empty arrays for an empty block).
+    """
+    b = _check_bounds(row_bounds, nty)
+    nonempty = [k for k in range(b.size - 1) if b[k + 1] > b[k]]
+    first, last = (nonempty[0], nonempty[-1]) if nonempty else (-1, -1)
+    out = []
+    for k in range(b.size - 1):
+        rows = np.arange(b[k], b[k + 1], dtype=np.int64)
+        if rows.size == 0:
+            out.append(TileClasses(rows, rows, rows))
+            continue
+        top = rows[:1] if k != first else rows[:0]
+        bottom = rows[-1:] if k != last else rows[:0]
+        shared = np.union1d(top, bottom)
+        out.append(TileClasses(top, np.setdiff1d(rows, shared), bottom))
+    return out
+
+
+@dataclass(frozen=True)
+class StealSchedule:
+    """Result of :func:`steal_schedule`; units numbered by concatenating the CPUs' lists.
+
+    ``cpu``, ``start``, ``finish`` are per unit (int64 / float64, shape (n_units,));
+    ``unit_offsets`` (P + 1) maps CPU k's static units to
+    ``unit_offsets[k]:unit_offsets[k + 1]``;
+    ``steals[k]`` counts the chunks CPU k stole, ``stolen_from[k]`` those taken from it.
+    """
+
+    cpu: np.ndarray
+    start: np.ndarray
+    finish: np.ndarray
+    unit_offsets: np.ndarray
+    steals: np.ndarray
+    stolen_from: np.ndarray
+    cpu_finish: np.ndarray
+    makespan: float
+    static_makespan: float
+
+    @property
+    def n_steals(self) -> int:
+        return int(self.steals.sum())
+
+
+def steal_schedule(
+    unit_costs_per_cpu: Sequence[ArrayLike], chunk: int = 1, steal_cost: float = 0.0
+) -> StealSchedule:
+    """Dynamic task stealing over static contiguous blocks (the paper's fallback of 3.2).
+
+    A deterministic list scheduler in units of cost: each CPU runs its own queue front to
+    back; a CPU whose queue is empty takes the last ``chunk`` units from the END of the
+    queue with the most remaining (not started) cost, pays ``steal_cost`` and runs them in
+    order. The CPU with the earliest clock acts first; ties (clocks, loads) go to the lower
+    CPU index. With ``steal_cost = 0`` the makespan never exceeds the static one (a thief
+    idle at t finishes a stolen chunk by t + victim's remaining work).
+    """
+    if chunk < 1 or not steal_cost >= 0:
+        raise ValueError(f"need chunk >= 1 and steal_cost >= 0, got {chunk}, {steal_cost}")
+    costs = [_work_1d(c, f"unit costs of CPU {k}") for k, c in enumerate(unit_costs_per_cpu)]
+    P = _check_p(len(costs))
+    offsets = np.concatenate(([0], np.cumsum([c.size for c in costs]))).astype(np.int64)
+    flat = np.concatenate(costs) if offsets[-1] else np.zeros(0)
+    prefix = np.concatenate(([0.0], np.cumsum(flat)))
+    # Every queue is one contiguous range of global unit numbers: it only receives units
+    # (a suffix of another queue) when it is empty, and loses units from its end.
+    lo, hi = offsets[:-1].copy(), offsets[1:].copy()
+    cpu = np.full(flat.size, -1, dtype=np.int64)
+    start, finish = np.zeros(flat.size), np.zeros(flat.size)
+    steals, stolen_from = np.zeros(P, np.int64), np.zeros(P, np.int64)
+    cpu_finish = np.zeros(P)
+    clock = [(0.0, k) for k in range(P)]
+    while clock:
+        t, k = heapq.heappop(clock)
+        if lo[k] < hi[k]:
+            u = lo[k]
+            lo[k] += 1
+            cpu[u], start[u], finish[u] = k, t, t + flat[u]
+            heapq.heappush(clock, (t + flat[u], k))
+            continue
+        remaining = np.where(hi > lo, prefix[hi] - prefix[lo], -1.0)
+        v = int(np.argmax(remaining))
+        if remaining[v] < 0:
+            cpu_finish[k] = t
+            continue
+        take = min(chunk, int(hi[v] - lo[v]))
+        lo[k], hi[k] = hi[v] - take, hi[v]
+        hi[v] -= take
+        steals[k] += 1
+        stolen_from[v] += 1
+        heapq.heappush(clock, (t + steal_cost, k))
+    static = max((float(c.sum()) for c in costs), default=0.0)
+    return StealSchedule(
+        cpu,
+        start,
+        finish,
+        offsets,
+        steals,
+        stolen_from,
+        cpu_finish,
+        float(cpu_finish.max()),
+        static,
+    )
