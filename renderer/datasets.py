@@ -1,16 +1,18 @@
 """The paper's named data sets, mapped onto the real stand-in volumes we could obtain.
 
 Each name delivers the paper's grid size.  The voxels come from the first place that has the
-file: ``$PRESENCE_SIM_DATA``, then the project's ``../shared/data``, then the copy bundled in
-``<repo>/data``; failing all three a deterministic phantom of the same size is returned (its
-``source`` is ``'phantom'``), so every name always loads.  See /work/shared/data/SOURCES.md and
-data/README.md for where each file came from and under which terms.
+file: the folder named by ``$PRESENCE_SIM_DATA``, then the copy bundled in ``<repo>/data``.
+Nothing outside the checkout is searched unless the user points there, so a run never depends
+on what happens to lie beside it.  Failing both, a deterministic phantom of the same size is
+returned (its ``source`` is ``'phantom'``) so that every name loads, and each such load says so
+on stderr.  See data/README.md for where each file came from and under which terms.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +23,6 @@ from renderer.phantoms import phantom
 from renderer.volume import Volume, VolumeError
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DIR = REPO.parent / "shared" / "data"
 BUNDLED_DIR = REPO / "data"
 ENV_VAR = "PRESENCE_SIM_DATA"
 _TRILINEAR = (
@@ -122,11 +123,10 @@ def get_info(name: str) -> DatasetInfo:
 
 
 def find_file(info: DatasetInfo) -> tuple[Path | None, str]:
-    """Where the file is, and its origin: 'shared' ($PRESENCE_SIM_DATA or ../shared/data),
-    'bundled' (<repo>/data) or 'phantom' (not found anywhere, path None)."""
-    env = os.environ.get(ENV_VAR)
-    places = [(Path(env), "shared")] if env else []
-    places += [(SHARED_DIR, "shared")]
+    """Where the file is, and its origin: 'env' ($PRESENCE_SIM_DATA), 'bundled'
+    (<repo>/data) or 'phantom' (not found anywhere, path None)."""
+    env = os.environ.get(ENV_VAR, "").strip()
+    places = [(Path(env), "env")] if env else []
     if info.bundled:
         places.append((BUNDLED_DIR, "bundled"))
     for folder, origin in places:
@@ -200,7 +200,21 @@ def load_dataset(name: str, native: bool = False) -> Volume:
     if native and f"{name}-native" in REGISTRY:
         info = REGISTRY[f"{name}-native"]
     path, origin = find_file(info)
+    if path is None:
+        print(f"presence-sim: warning: data set {info.name!r}: {info.file} is not in "
+              f"{_places_text(info)}; rendering a synthetic phantom of the same size instead "
+              f"(set {ENV_VAR} to a folder holding the file)", file=sys.stderr)
     return _cached(info.name, path, origin)
+
+
+def _places_text(info: DatasetInfo) -> str:
+    env = os.environ.get(ENV_VAR, "").strip()
+    places = [f"${ENV_VAR}={env}" if env else f"${ENV_VAR} (unset)"]
+    if info.bundled:
+        places.append(str(BUNDLED_DIR))
+    else:
+        places.append("the bundle (its terms do not allow a copy)")
+    return " or ".join(places)
 
 
 def clear_cache() -> None:
@@ -249,7 +263,7 @@ def transfer_function(volume: Volume, threshold: float | None = None):
 def list_datasets() -> list[dict]:
     """One row per name, without loading any voxels.
 
-    Keys: name, size (X, Y, Z), origin ('shared' | 'bundled' | 'phantom'), file, path,
+    Keys: name, size (X, Y, Z), origin ('env' | 'bundled' | 'phantom'), file, path,
     native_size, dtype, spacing, threshold, stands_in_for, rule.
     """
     rows = []
@@ -296,7 +310,7 @@ def dataset_table() -> str:
         )
     lines.insert(1, "-" * len(lines[0]))
     lines.append(
-        "origin: shared = $PRESENCE_SIM_DATA or ../shared/data, bundled = data/, "
+        "origin: env = $PRESENCE_SIM_DATA, bundled = data/, "
         "phantom = synthetic stand-in (file not found)"
     )
     return "\n".join(lines)

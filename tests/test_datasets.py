@@ -21,16 +21,18 @@ PAPER_SIZES = {
     "f15": (186, 256, 76),
     "f15-lod": (93, 128, 41),
 }
+#: the project's full data folder, when this checkout sits beside one (tests only: the
+#: program itself never looks there unless $PRESENCE_SIM_DATA says so)
+SHARED_DIR = datasets.REPO.parent / "shared" / "data"
 needs_shared = pytest.mark.skipif(
-    not datasets.SHARED_DIR.is_dir(), reason=f"no shared data at {datasets.SHARED_DIR}"
+    not SHARED_DIR.is_dir(), reason=f"no full data folder at {SHARED_DIR}"
 )
 
 
 @pytest.fixture
 def bundled_only(monkeypatch, tmp_path):
-    """Hide $PRESENCE_SIM_DATA and ../shared/data so that only <repo>/data can serve."""
+    """Hide $PRESENCE_SIM_DATA so that only <repo>/data can serve."""
     monkeypatch.delenv(datasets.ENV_VAR, raising=False)
-    monkeypatch.setattr(datasets, "SHARED_DIR", tmp_path / "no-shared")
 
 
 @pytest.fixture
@@ -48,7 +50,7 @@ def _free_cache():
 
 def native_of(name: str):
     info = REGISTRY[name]
-    folder = datasets.BUNDLED_DIR if info.bundled else datasets.SHARED_DIR
+    folder = datasets.BUNDLED_DIR if info.bundled else SHARED_DIR
     return read_raw(folder / info.file, info.native_size, info.native_dtype).data
 
 
@@ -129,7 +131,7 @@ def test_env_var_comes_first(bundled_only, monkeypatch, tmp_path):
     (tmp_path / REGISTRY["hipip"].file).write_bytes(gzip.compress(arr.tobytes()))
     monkeypatch.setenv(datasets.ENV_VAR, str(tmp_path))
     vol = load_dataset("hipip-native")
-    assert vol.source == str(tmp_path / REGISTRY["hipip"].file) and vol.meta["origin"] == "shared"
+    assert vol.source == str(tmp_path / REGISTRY["hipip"].file) and vol.meta["origin"] == "env"
     np.testing.assert_array_equal(vol.data.ravel(), arr)
 
 
@@ -145,13 +147,13 @@ def test_phantom_fallback_for_every_name(nothing):
 
 @needs_shared
 def test_shared_copies_equal_the_bundle_and_lobster_avs_loads(monkeypatch):
-    monkeypatch.delenv(datasets.ENV_VAR, raising=False)
+    monkeypatch.setenv(datasets.ENV_VAR, str(SHARED_DIR))
     for info in REGISTRY.values():
         if info.bundled:
-            shared = (datasets.SHARED_DIR / info.file).read_bytes()
+            shared = (SHARED_DIR / info.file).read_bytes()
             assert shared == (datasets.BUNDLED_DIR / info.file).read_bytes(), info.file
     vol = load_dataset("lobster-avs")
-    assert vol.meta["origin"] == "shared" and vol.dims == (120, 120, 34)
+    assert vol.meta["origin"] == "env" and vol.dims == (120, 120, 34)
 
 
 def test_not_redistributable_files_are_not_bundled():
@@ -173,7 +175,7 @@ def test_list_and_table():
     assert [r["name"] for r in rows] == list(REGISTRY)
     for r in rows:
         assert {"name", "size", "origin", "file", "stands_in_for", "rule"} <= r.keys()
-        assert r["origin"] in ("shared", "bundled", "phantom")
+        assert r["origin"] in ("env", "bundled", "phantom")
     table = dataset_table()
     for name in REGISTRY:
         assert f"\n{name} " in table
@@ -227,3 +229,28 @@ def test_default_threshold_and_transfer_function(bundled_only):
     assert tf.threshold == 10 and tf.vmax == 255
     with pytest.raises(VolumeError, match="unknown data set"):
         datasets.default_threshold("nope")
+
+
+def test_no_folder_beside_the_checkout_is_searched(bundled_only, monkeypatch, tmp_path):
+    """A file in ../shared/data (or anywhere but $PRESENCE_SIM_DATA and data/) is not used."""
+    monkeypatch.setattr(datasets, "REPO", tmp_path / "repo")
+    monkeypatch.setattr(datasets, "BUNDLED_DIR", tmp_path / "repo" / "data")
+    beside = tmp_path / "shared" / "data"
+    beside.mkdir(parents=True)
+    (beside / REGISTRY["hipip"].file).write_bytes(gzip.compress(bytes(68**3)))
+    assert datasets.find_file(REGISTRY["hipip"]) == (None, "phantom")
+
+
+def test_a_phantom_says_so_on_stderr_at_every_use(nothing, capsys):
+    for _ in range(2):
+        load_dataset("hipip")
+        err = capsys.readouterr().err
+        assert "warning: data set 'hipip'" in err and REGISTRY["hipip"].file in err
+        assert "PRESENCE_SIM_DATA" in err and "phantom" in err
+    load_dataset("hipip")  # cached volume: the warning still comes
+    assert "phantom" in capsys.readouterr().err
+
+
+def test_a_found_file_prints_nothing(bundled_only, capsys):
+    load_dataset("hipip")
+    assert capsys.readouterr().err == ""
