@@ -1,27 +1,33 @@
-"""NRRD and NIfTI-1 readers (the self-describing formats of medical imaging).
+"""NRRD and NIfTI readers (the self-describing formats of medical imaging).
 
-Split from :mod:`renderer.io`, whose helpers they share; import them from there.
+Headers are parsed by the field's libraries, pynrrd and nibabel; the data are read here,
+because the guards live on that path: the header is read and checked first (from at most one
+MiB), the memory budget is applied to the sizes it declares, decompression stops at the size
+it declares, ASCII samples must fit the declared type, and a detached NRRD header may only
+name a data file in its own folder.  (pynrrd's own data path decompresses without a bound,
+follows ``data file:`` anywhere and loops on ``line skip``.)  Import them from renderer.io.
 """
 
 from __future__ import annotations
 
-import bz2
-import gzip
+import io
 import math
 import os
 import re
-import struct
-import zlib
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from renderer.budget import Budget
+from renderer.gunzip import inflate
 from renderer.io import (
-    _GZIP_MAGIC,
+    _HEADER_LIMIT,
+    ASCII_BYTES_PER_SAMPLE,
+    ASCII_READ_BYTES,
     _check_budget,
     _dims3,
     _finish,
-    _line,
     _read,
     _require_file,
     _samples,
@@ -36,33 +42,51 @@ _NRRD_TYPES = _table(  # spelled as _nrrd_type() normalises them: spaces to "_",
     "ulonglong:u8 unsigned_long_long:u8 uint64:u8 float:f4 double:f8"
 )
 _NRRD_ENCODINGS = "raw, gzip (gz), bzip2 (bz2), ascii (text, txt)"
+_CODEC = {"gzip": "zlib", "gz": "zlib", "bzip2": "bzip2", "bz2": "bzip2"}
+_TEXT = ("ascii", "text", "txt")
 
 
-def _nrrd_header(buf: bytes, path: Path) -> tuple[dict, int]:
+def _nrrd_header(path: Path) -> tuple[dict, int]:
+    """The header's fields (parsed by pynrrd) and the file offset where inline data start."""
+    with open(path, "rb") as f:
+        buf = f.read(_HEADER_LIMIT + 1)
     if not buf.startswith(b"NRRD000"):
         raise VolumeError(f"{path} is not a NRRD file (line 1 must be NRRD000x)")
-    fields, pos = {}, buf.find(b"\n") + 1
-    while 0 < pos < len(buf):
-        text, pos = _line(buf, pos)
-        if not text.strip():
-            break  # a blank line ends the header; inline data follow
-        if text.startswith("#"):
-            continue
-        key, sep, value = text.partition(": ")
-        if sep and ":=" not in key:
-            fields[key.strip().lower().replace("datafile", "data file")] = value.strip()
-    return fields, (pos if pos > 0 else len(buf))
+    end = buf.find(b"\n\n")
+    end2 = buf.find(b"\n\r\n")
+    ends = [(e, e + k) for e, k in ((end, 2), (end2, 3)) if e >= 0]
+    if ends:
+        stop, pos = min(ends)
+    elif len(buf) <= _HEADER_LIMIT:
+        stop, pos = len(buf), len(buf)  # a detached header: the whole file
+    else:
+        raise VolumeError(f"{path}: NRRD header has no blank line within {_HEADER_LIMIT} bytes")
+    lines = [ln.rstrip("\r") for ln in buf[:stop].decode("latin-1").split("\n")]
+    import nrrd
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            fields = nrrd.read_header(lines)
+    except (nrrd.NRRDError, ValueError, TypeError, RuntimeWarning, IndexError) as e:
+        raise VolumeError(f"{path}: bad NRRD header ({e}); fix the named field") from e
+    return {k.lower(): v for k, v in fields.items()}, pos
+
+
+def _field(fields: dict, *names, default=None):
+    for n in names:
+        if n in fields:
+            return fields[n]
+    return default
 
 
 def _nrrd_spacing(fields: dict, ndim: int, path: Path) -> list[float]:
     if "spacings" in fields:
-        vals = [float(v) for v in fields["spacings"].split()]
+        vals = [float(v) for v in np.ravel(fields["spacings"])]
     elif "space directions" in fields:
-        vecs = re.findall(r"\(([^)]*)\)|none", fields["space directions"])
-        vals = [
-            float(np.linalg.norm([float(c) for c in v.split(",")])) if v else math.nan for v in vecs
-        ]
-        vals = vals if len(vals) == ndim else [math.nan] * (ndim - len(vals)) + vals
+        vecs = np.atleast_2d(np.asarray(fields["space directions"], np.float64))
+        vals = [float(np.linalg.norm(v)) for v in vecs]
+        vals = [math.nan] * (ndim - len(vals)) + vals if len(vals) < ndim else vals
     else:
         vals = [1.0] * ndim
     if len(vals) != ndim:
@@ -70,120 +94,206 @@ def _nrrd_spacing(fields: dict, ndim: int, path: Path) -> list[float]:
     return [v if math.isfinite(v) and v > 0 else 1.0 for v in vals]
 
 
-def read_nrrd(path: str | os.PathLike, max_bytes: int | None = None) -> Volume:
-    """Read a NRRD volume: inline or detached (``data file:``) data, raw/gzip/bzip2/ascii."""
-    path = Path(path)
-    _require_file(path)
-    buf = path.read_bytes()
-    fields, pos = _nrrd_header(buf, path)
-    for need in ("type", "sizes", "encoding"):
-        if need not in fields:
-            raise VolumeError(f"{path}: NRRD header lacks the required '{need}:' field; add it")
-    kind = re.sub(r"(short|long) int$", r"\1", fields["type"].lower().removesuffix("_t"))
+def _nrrd_dtype(fields: dict, enc: str, path: Path) -> np.dtype:
+    kind = re.sub(r"(short|long) int$", r"\1", str(fields["type"]).lower().removesuffix("_t"))
     code = _NRRD_TYPES.get(kind.replace(" ", "_"))
     if code is None:
         raise VolumeError(
             f"{path}: NRRD type {fields['type']!r} is not supported; use one of "
             "int8, uint8, int16, uint16, int32, uint32, int64, uint64, float, double"
         )
-    sizes = [int(s) for s in fields["sizes"].split()]
+    endian = str(fields.get("endian", "")).lower()
+    if endian not in ("", "little", "big"):
+        raise VolumeError(f"{path}: NRRD 'endian: {endian}' is neither little nor big; fix it")
+    if code[1] != "1" and not endian and enc not in _TEXT:
+        raise VolumeError(f"{path}: NRRD {fields['type']} data need an 'endian:' field; add it")
+    return np.dtype((">" if endian == "big" else "<") + code)
+
+
+def _data_file(fields: dict, path: Path, anywhere: bool) -> Path | None:
+    """The detached data file, resolved against the header's folder and kept inside it."""
+    spec = _field(fields, "data file", "datafile")
+    if spec is None:
+        return None
+    spec = str(spec).strip()
+    if spec.upper().startswith("LIST") or len(spec.split()) > 1:
+        raise VolumeError(
+            f"{path}: multi-file NRRD data ({spec!r}) is not supported; concatenate the "
+            "slices into one file and name it in 'data file:'"
+        )
+    home = path.resolve().parent
+    data = (home / spec).resolve()
+    if not anywhere and not data.is_relative_to(home):
+        raise VolumeError(
+            f"{path}: NRRD 'data file: {spec}' lies outside the header's folder {home}; move "
+            "the data beside the header, or pass --allow-outside-data if you trust this header"
+        )
+    _require_file(data)
+    return data
+
+
+def _after_lines(data_path: Path, start: int, lines: int, path: Path) -> int:
+    """The file offset just after ``lines`` newlines from ``start`` (NRRD 'line skip')."""
+    pos, left = start, lines
+    with open(data_path, "rb") as f:
+        f.seek(start)
+        while left:
+            chunk = f.read(1 << 20)
+            if not chunk:
+                raise VolumeError(
+                    f"{path}: NRRD 'line skip: {lines}' but the data have only "
+                    f"{lines - left} lines; fix the line skip"
+                )
+            k = chunk.count(b"\n")
+            if k < left:
+                left, pos = left - k, pos + len(chunk)
+                continue
+            i = -1
+            for _ in range(left):
+                i = chunk.index(b"\n", i + 1)
+            return pos + i + 1
+    return pos
+
+
+def _skip(fields: dict, name: str, lowest: int, path: Path) -> int:
+    val = _field(fields, name, name.replace(" ", ""), default=0)
+    if not isinstance(val, int | np.integer) or val < lowest:
+        raise VolumeError(f"{path}: NRRD '{name}: {val}' must be an integer >= {lowest}")
+    return int(val)
+
+
+def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
+              data_anywhere: bool = False) -> Volume:
+    """Read a NRRD volume: inline or detached (``data file:``) data, raw/gzip/bzip2/ascii."""
+    path = Path(path)
+    _require_file(path)
+    fields, pos = _nrrd_header(path)
+    for need in ("type", "sizes", "encoding"):
+        if need not in fields:
+            raise VolumeError(f"{path}: NRRD header lacks the required '{need}:' field; add it")
+    enc = str(fields["encoding"]).lower()
+    if enc not in ("raw", *_TEXT, *_CODEC):
+        raise VolumeError(f"{path}: NRRD encoding {enc!r} is not supported; use {_NRRD_ENCODINGS}")
+    dt = _nrrd_dtype(fields, enc, path)
+    sizes = [int(s) for s in np.ravel(fields["sizes"])]
     spacing = _nrrd_spacing(fields, len(sizes), path)
     while len(sizes) > 3 and sizes[0] == 1:  # a leading length-1 axis (e.g. a 1-vector)
         sizes, spacing = sizes[1:], spacing[1:]
     if len(sizes) != 3:
-        raise VolumeError(f"{path}: NRRD sizes {fields['sizes']!r} are not a 3-D volume")
-    dims = _dims3(sizes, path)
-    _check_budget(path, dims, max_bytes)
-    enc = fields["encoding"].lower()
-    endian = fields.get("endian", "little").lower()
-    dt = np.dtype(("<" if endian == "little" else ">") + code)
-    if code[1] != "1" and "endian" not in fields and enc not in ("ascii", "text", "txt"):
-        raise VolumeError(f"{path}: NRRD {fields['type']} data need an 'endian:' field; add it")
-    if "data file" in fields:
-        spec = fields["data file"]
-        if spec.upper().startswith("LIST") or len(spec.split()) > 1:
+        raise VolumeError(f"{path}: NRRD sizes {list(sizes)} are not a 3-D volume")
+    dims = _dims3(sizes, path, "NRRD sizes")
+    text = enc in _TEXT
+    need = math.prod(dims) * (ASCII_BYTES_PER_SAMPLE if text else dt.itemsize)
+    _check_budget(path, dims, max_bytes, ASCII_READ_BYTES if text else dt.itemsize)
+    line_skip = _skip(fields, "line skip", 0, path)
+    byte_skip = _skip(fields, "byte skip", -1, path)
+    if byte_skip == -1 and text:
+        raise VolumeError(f"{path}: NRRD 'byte skip: -1' needs binary data, not {enc}; fix it")
+    data_path = _data_file(fields, path, data_anywhere) or path
+    start = 0 if data_path != path else pos
+    start = _after_lines(data_path, start, line_skip, path) if line_skip else start
+    field = f"NRRD {enc} data of {data_path.name}"
+    if enc in _CODEC:
+        slack = _HEADER_LIMIT if byte_skip == -1 else max(byte_skip, 0)
+        data, more = inflate(data_path, slack + need, start, _CODEC[enc])
+        skip = len(data) - need if byte_skip == -1 else byte_skip
+        if more or skip < 0 or len(data) != skip + need:
+            held = f"more than {len(data)}" if more else str(len(data))
             raise VolumeError(
-                f"{path}: multi-file NRRD data ({spec!r}) is not supported; concatenate the "
-                "slices into one file and name it in 'data file:'"
+                f"{path}: {field} hold {held} bytes after decompression, but sizes "
+                f"{' '.join(map(str, dims))} of {dt.name} after a byte skip of {max(skip, 0)} "
+                f"need {max(skip, 0) + need}; fix the header's sizes, type or byte skip"
             )
-        data_path = Path(spec) if Path(spec).is_absolute() else path.parent / spec
-        _require_file(data_path)
-        data = data_path.read_bytes()
+        arr = _samples(data, skip, dims, dt, False, path, field)
     else:
-        data = buf[pos:]
-    for _ in range(int(fields.get("line skip", 0))):
-        data = data[data.find(b"\n") + 1 :]
-    if enc not in ("raw", "ascii", "text", "txt", "gzip", "gz", "bzip2", "bz2"):
-        raise VolumeError(f"{path}: NRRD encoding {enc!r} is not supported; use {_NRRD_ENCODINGS}")
-    try:
-        if enc in ("gzip", "gz"):
-            data = gzip.decompress(data) if data[:2] == _GZIP_MAGIC else zlib.decompress(data)
-        elif enc in ("bzip2", "bz2"):
-            data = bz2.decompress(data)
-    except (OSError, EOFError, ValueError, zlib.error) as e:
-        raise VolumeError(
-            f"{path}: NRRD {enc} data cannot be decompressed ({e}); the data are damaged "
-            "or truncated: write the file again"
-        ) from e
-    text = enc in ("ascii", "text", "txt")
-    skip = int(fields.get("byte skip", 0))
-    if skip == -1 and not text:  # -1: the data are the last bytes of the file
-        skip = max(0, len(data) - math.prod(dims) * dt.itemsize)
-    arr = _samples(data, max(skip, 0), dims, dt, text, path)
+        size = data_path.stat().st_size
+        skip = size - start - need if byte_skip == -1 else byte_skip
+        if not text and (skip < 0 or size - start - skip != need):
+            have = size - start - max(skip, 0)
+            raise VolumeError(
+                f"{path}: {field} {'are truncated: they ' if have < need else ''}hold {have} "
+                "bytes after the skips, but sizes "
+                f"{' '.join(map(str, dims))} of {dt.name} need {need}; fix the header's sizes, "
+                "type or skips, or write the file again"
+            )
+        data, _ = _read(data_path, start + skip + need, gz=False)
+        arr = _samples(data, start + skip, dims, dt, text, path, field)
     return _finish(arr, dims, spacing, path, "nrrd", encoding=enc)
 
 
-# ----------------------------------------------------------------------------- NIfTI-1
-_NIFTI_TYPES = {2: "u1", 4: "i2", 8: "i4", 16: "f4", 64: "f8", 256: "i1", 512: "u2", 768: "u4"}
-_NIFTI_NAMES = "2 uint8, 4 int16, 8 int32, 16 float32, 64 float64, 256 int8, 512 uint16, 768 uint32"
+# ----------------------------------------------------------------------------- NIfTI
+_NIFTI_KINDS = {348: ("Nifti1Header", b"n+1"), 540: ("Nifti2Header", b"n+2")}
+_MAX_VOX_OFFSET = 1 << 30  # header extensions beyond a GiB are damage, not metadata
 
 
-def read_nifti(path: str | os.PathLike, max_bytes: int | None = None) -> Volume:
-    """Read a single-file NIfTI-1 volume (.nii or .nii.gz), either byte order."""
+def _nifti_header(path: Path):
+    """The nibabel header of a one-file NIfTI-1 or NIfTI-2 volume, read from its first bytes."""
+    head, _ = _read(path, 548)
+    sizes = {int.from_bytes(head[:4], o) for o in ("little", "big")} & set(_NIFTI_KINDS)
+    size = min(sizes, default=0)
+    if not size or len(head) < size:
+        if len(head) < 348:
+            raise VolumeError(f"{path} is truncated: a NIfTI header needs 348 bytes, found "
+                              f"{len(head)}")
+        raise VolumeError(
+            f"{path} is not NIfTI-1 or NIfTI-2 (sizeof_hdr is neither 348 nor 540); convert "
+            "ANALYZE files to NIfTI first (e.g. with nibabel or fslchfiletype)"
+        )
+    cls, magic = _NIFTI_KINDS[size]
+    import nibabel
+
+    try:
+        hdr = getattr(nibabel, cls).from_fileobj(io.BytesIO(bytes(head[:size])), check=False)
+    except Exception as e:  # nibabel raises several types for damaged headers
+        raise VolumeError(f"{path}: damaged NIfTI header ({e}); write the file again") from e
+    got = bytes(hdr["magic"]).rstrip(b"\x00")
+    if got != magic:  # 'ni1' / 'ni2' mark a .hdr/.img pair
+        raise VolumeError(
+            f"{path}: NIfTI magic {got!r} is not {magic!r} (one-file .nii); convert .hdr/.img "
+            "pairs to .nii (e.g. with nibabel), or the header is damaged"
+        )
+    return hdr, size
+
+
+def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None) -> Volume:
+    """Read a single-file NIfTI-1 or NIfTI-2 volume (.nii or .nii.gz), either byte order."""
     path = Path(path)
-    head = _read(path, limit=352)
-    if len(head) < 348:
-        raise VolumeError(
-            f"{path} is truncated: a NIfTI-1 header needs 348 bytes, found {len(head)}"
-        )
-    for o in "<>":
-        if struct.unpack_from(o + "i", head, 0)[0] == 348:
-            break
-    else:
-        raise VolumeError(
-            f"{path} is not NIfTI-1 (sizeof_hdr is not 348); NIfTI-2 and ANALYZE files need "
-            "converting to NIfTI-1 first (e.g. with nibabel or fslchfiletype)"
-        )
-    dim = struct.unpack_from(o + "8h", head, 40)
-    datatype = struct.unpack_from(o + "h", head, 70)[0]
-    pixdim = struct.unpack_from(o + "8f", head, 76)
-    vox_offset, slope, inter = struct.unpack_from(o + "3f", head, 108)
-    if head[344:348] != b"n+1\x00":  # 'ni1' marks a .hdr/.img pair
-        raise VolumeError(
-            f"{path}: NIfTI magic {head[344:348]!r} is not 'n+1' (one-file .nii); convert "
-            ".hdr/.img pairs to .nii (e.g. with nibabel), or the header is damaged"
-        )
+    hdr, hsize = _nifti_header(path)
+    dim = [int(d) for d in hdr["dim"]]
     if not 3 <= dim[0] <= 7 or any(d != 1 for d in dim[4 : dim[0] + 1]):
         raise VolumeError(
-            f"{path}: NIfTI dim={dim[: dim[0] + 1]} is not one 3-D volume; extract one volume"
+            f"{path}: NIfTI dim={dim[: max(1, min(dim[0], 7) + 1)]} is not one 3-D volume; "
+            "extract one volume"
         )
-    if datatype not in _NIFTI_TYPES:
+    try:
+        dt = hdr.get_data_dtype()
+    except Exception:  # an unknown datatype code
+        dt = np.dtype("V1")
+    if dt.kind not in "iuf" or dt.fields is not None:
         raise VolumeError(
-            f"{path}: NIfTI datatype {datatype} is not supported; use one of {_NIFTI_NAMES}"
+            f"{path}: NIfTI datatype {int(hdr['datatype'])} ({dt}) is not a real scalar type; "
+            "save the volume as integers or floats (e.g. uint8, int16, uint16, float32)"
         )
-    dims = _dims3(dim[1:4], path)
-    _check_budget(path, dims, max_bytes)
-    dt = np.dtype(o + _NIFTI_TYPES[datatype])
-    offset = max(int(vox_offset), 352)
-    arr = _samples(
-        _read(path, limit=offset + math.prod(dims) * dt.itemsize), offset, dims, dt, False, path
-    )
-    meta = dict(byteorder="little" if o == "<" else "big")
-    if slope != 0 and math.isfinite(slope) and (slope, inter) != (1.0, 0.0):
-        arr = arr.astype(np.float64) * slope + (inter if math.isfinite(inter) else 0.0)
-        meta.update(scl_slope=slope, scl_inter=inter)
-    spacing = [abs(p) if math.isfinite(p) and p != 0 else 1.0 for p in pixdim[1:4]]
+    dims = _dims3(dim[1:4], path, "NIfTI dim[1:4]")
+    vox = float(hdr["vox_offset"])
+    if not (math.isfinite(vox) and 0 <= vox <= _MAX_VOX_OFFSET):
+        raise VolumeError(
+            f"{path}: NIfTI vox_offset={vox} is not a byte offset from 0 to {_MAX_VOX_OFFSET}; "
+            f"the header is damaged: set vox_offset to {hsize + 4} (the data after the header)"
+        )
+    _check_budget(path, dims, max_bytes, dt.itemsize)
+    offset = max(int(vox), hsize + 4)
+    data, _ = _read(path, offset + math.prod(dims) * dt.itemsize)
+    arr = _samples(data, offset, dims, dt, False, path, "NIfTI voxel data")
+    try:
+        slope, inter = hdr.get_slope_inter()
+    except Exception as e:  # nibabel: a valid slope with a non-finite intercept
+        raise VolumeError(f"{path}: NIfTI scl_inter is not usable ({e}); fix the header") from e
+    meta = dict(byteorder="little" if hdr.endianness == "<" else "big")
+    if slope is not None and (slope, inter or 0.0) != (1.0, 0.0):
+        arr = arr.astype(np.float64) * slope + (inter or 0.0)
+        meta.update(scl_slope=float(slope), scl_inter=float(inter or 0.0))
+    spacing = [abs(float(p)) for p in hdr["pixdim"][1:4]]
+    spacing = [p if math.isfinite(p) and p != 0 else 1.0 for p in spacing]
     return _finish(arr, dims, spacing, path, "nifti", **meta)
 
-
-# ----------------------------------------------------------------------------- dispatch

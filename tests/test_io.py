@@ -212,13 +212,13 @@ def test_truncated_gzip_stream(tmp_path):
 
 
 def test_too_many_bytes_suggests_header_and_dims(tmp_path):
-    with pytest.raises(VolumeError, match=r"too many bytes.*header_bytes=40") as e:
+    with pytest.raises(VolumeError, match=r"too many bytes.*--header-bytes 40") as e:
         read_raw(raw_file(tmp_path, 160), DIMS, "uint16")
-    assert "dims=(5, 4, 4)" in str(e.value)
+    assert "--dims 5 4 4" in str(e.value)
 
 
 def test_wrong_dtype_is_suggested(tmp_path):
-    with pytest.raises(VolumeError, match="dtype='uint16'"):
+    with pytest.raises(VolumeError, match="--dtype uint16"):
         read_raw(raw_file(tmp_path, 120), DIMS, "uint8")
 
 
@@ -233,12 +233,12 @@ def test_unsupported_format_lists_supported(tmp_path):
 
 
 def test_raw_without_dims(tmp_path):
-    with pytest.raises(VolumeError, match="pass dims"):
+    with pytest.raises(VolumeError, match="pass --dims X Y Z and --dtype"):
         load_volume(raw_file(tmp_path, 120, "plain.raw"))
 
 
 def test_memory_budget(tmp_path, monkeypatch):
-    with pytest.raises(VolumeError, match=r"memory budget.*max_bytes=240"):
+    with pytest.raises(VolumeError, match=r"memory budget.*PRESENCE_SIM_MAX_BYTES=360"):
         load_volume(raw_file(tmp_path, 120), DIMS, "uint16", max_bytes=100)
     monkeypatch.setenv("PRESENCE_SIM_MAX_BYTES", "100")
     assert io.default_max_bytes() == 100
@@ -295,12 +295,12 @@ def test_nrrd_errors(tmp_path):
 def test_nifti_errors(tmp_path):
     arr = sample("uint8")
     write_nifti(tmp_path / "c.nii", arr, 32)  # complex64
-    with pytest.raises(VolumeError, match=r"datatype 32.*512 uint16"):
+    with pytest.raises(VolumeError, match=r"datatype 32 \(complex64\) is not a real scalar type"):
         read_nifti(tmp_path / "c.nii")
     write_nifti(tmp_path / "t.nii", arr, 2)
     (tmp_path / "t.nii").write_bytes((tmp_path / "t.nii").read_bytes()[:-7])
     with pytest.raises(VolumeError, match="truncated"):
         read_nifti(tmp_path / "t.nii")
     (tmp_path / "x.nii").write_bytes(bytes(400))
-    with pytest.raises(VolumeError, match="not NIfTI-1"):
+    with pytest.raises(VolumeError, match="not NIfTI-1 or NIfTI-2"):
         read_nifti(tmp_path / "x.nii")
