@@ -28,14 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write_bytes
+from .trace_check import TraceError, read_checked
 
 FORMAT_VERSION = 1
 REQUIRED = ("run_x", "run_len", "run_j", "run_k", "run_pixels", "table_t", "pix_n0",
             "pix_samples", "pix_shaded", "pix_early", "pix_cast", "zn", "zf")
-
-
-class TraceError(ValueError):
-    """A trace file is missing, damaged, or of another format version."""
 
 
 @dataclass
@@ -70,20 +67,11 @@ class Trace:
 
     @staticmethod
     def load(path: str | os.PathLike) -> Trace:
+        """Read a trace, checked against its own metadata (:mod:`renderer.trace_check`)
+        before any array is read, so that a damaged file cannot hang or exhaust a replay."""
         path = Path(path)
         if not path.is_file():
             raise TraceError(f"no trace file at {str(path)!r}; write one with "
                              "`presence-sim render ... --trace FILE.npz`")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(str(z["_meta"]))
-                arrays = {k: z[k] for k in z.files if k != "_meta"}
-        except (OSError, ValueError, KeyError) as exc:
-            raise TraceError(f"{path} is not a presence-sim trace ({exc}); re-record it") from exc
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise TraceError(f"{path} has trace format {meta.get('format_version')}, this "
-                             f"program reads {FORMAT_VERSION}; re-record it")
-        missing = [k for k in REQUIRED if k not in arrays]
-        if missing:
-            raise TraceError(f"{path} lacks arrays {missing}; re-record it")
+        meta, arrays = read_checked(path)
         return Trace(meta, arrays)
