@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from renderer.io import RAW_DTYPES
 from renderer.volume import VolumeError
 
 
@@ -31,9 +32,12 @@ def add_volume_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--native", action="store_true",
                    help="use a data set at its native size, not resampled to the paper's")
     p.add_argument("--dims", nargs=3, type=int, metavar=("X", "Y", "Z"), help="raw file size")
-    p.add_argument("--dtype", choices=["uint8", "uint16", "int16", "float32"],
-                   help="raw file voxel type")
+    p.add_argument("--dtype", choices=list(RAW_DTYPES), help="raw file voxel type")
     p.add_argument("--byteorder", choices=["little", "big"], default="little")
+    p.add_argument("--header-bytes", type=int, default=0,
+                   help="raw file: bytes to skip before the voxels")
+    p.add_argument("--allow-outside-data", action="store_true", help="let a detached NRRD "
+                   "header (.nhdr) name a data file outside its own folder")
     p.add_argument("--spacing", type=_triple, help="voxel spacing sx,sy,sz")
     p.add_argument("--lod", help="low-LOD volume (data set name or file) for boundary "
                    "estimation; rays still sample the full volume")
@@ -57,6 +61,8 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
                    help="adaptive refinement threshold, Euclidean RGB distance in 0-255")
     p.add_argument("--ert", type=float, default=0.95, help="early ray termination opacity")
     p.add_argument("--step", type=float, default=1.0, help="sample step in voxels")
+    p.add_argument("--allow-slow", action="store_true", help="render even when the sample "
+                   "estimate is above the limit (experiments.validate.MAX_SAMPLES)")
     p.add_argument("--no-shading", action="store_true", help="no gradient, no Phong shading")
     p.add_argument("--fov", type=float, default=30.0, help="perspective field of view, degrees")
     p.add_argument("--eye-distance", type=float, default=4.0,
@@ -66,16 +72,30 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
 
 
 def volume_from_args(a, which: str | None = None):
-    from renderer import datasets
+    """The volume (or, with ``which``, the low-LOD volume), refused up front when a frame of
+    it would not fit the memory budget or would take more samples than the limit."""
+    from experiments import validate
+    from renderer import budget, datasets
     from renderer.io import load_volume
 
     name = a.volume if which is None else which
     if name is None:
         raise VolumeError("name a data set (see `presence-sim render --list`) or a file")
+    need = budget.frame_budget(a.image, not a.no_shading) if which is None else None
     if not Path(name).suffix and not Path(name).exists():
+        info = datasets.get_info(name)
+        if a.native and f"{name}-native" in datasets.REGISTRY:
+            info = datasets.REGISTRY[f"{name}-native"]
+        if need is not None:
+            need.check(f"data set {info.name!r}", info.size, 1 + 4)
+            validate.check_samples(a, info.size, a.spacing or info.spacing)
         return datasets.load_dataset(name, native=a.native)
-    return load_volume(name, dims=a.dims, dtype=a.dtype, byteorder=a.byteorder,
-                       spacing=a.spacing)
+    vol = load_volume(name, dims=a.dims, dtype=a.dtype, byteorder=a.byteorder,
+                      spacing=a.spacing, max_bytes=need, header_bytes=a.header_bytes,
+                      data_anywhere=a.allow_outside_data)
+    if which is None:
+        validate.check_samples(a, vol.dims, vol.spacing)
+    return vol
 
 
 def settings_from_args(a, volume):
@@ -136,8 +156,9 @@ def cmd_render(a) -> int:
               f"{report['rays']} rays, {report['samples']} samples"
               + (f", {report['boundary_cells']} boundary cells in {report['runs']} runs"
                  if not a.reference else ""))
-        if a.out:
-            print(f"wrote {a.out}")
+        for path in (a.out, a.trace):
+            if path:
+                print(f"wrote {path}")
     return 0
 
 
@@ -169,6 +190,7 @@ def cmd_bench(a) -> int:
 
 
 def cmd_simulate(a) -> int:
+    from experiments.validate import parse_cpus
     from machine_models import get_machine
     from renderer import datasets
     from renderer.render import render
@@ -190,9 +212,7 @@ def cmd_simulate(a) -> int:
         lod = volume_from_args(a, a.lod) if a.lod else None
         s = settings_from_args(a, vol)
         trace = render(vol, s, tf=transfer_function_for(vol, s), trace=True, low_lod=lod).trace
-    cpus = tuple(int(c) for c in a.cpus.split(","))
-    if not cpus or min(cpus) < 1:
-        raise ValueError(f"--cpus takes positive CPU counts like 1,4,16, got {a.cpus!r}")
+    cpus = parse_cpus(a.cpus)
     policies = tuple(a.policy.split(","))
     result = simulate(trace, machine, cpus, policies, a.fidelity)
     if a.timeline:
@@ -289,12 +309,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command; every expected failure is one line on stderr and exit status 2."""
+    from experiments.signals import Terminated, terminate_cleanly
+    from experiments.validate import check_args
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    defaults = parser.parse_args([args.cmd]) if args.cmd in ("render", "simulate") else None
     try:
-        return args.func(args)
-    except (VolumeError, ValueError, OSError) as exc:
-        print(f"presence-sim: error: {exc}", file=sys.stderr)
+        with terminate_cleanly():
+            check_args(args, defaults)
+            return args.func(args)
+    except Terminated as t:
+        print(f"presence-sim: stopped by signal {t.signum}; no partial output was kept",
+              file=sys.stderr)
+        return 128 + t.signum
+    except (VolumeError, ValueError, OSError, MemoryError, OverflowError) as exc:
+        what = "out of memory" if isinstance(exc, MemoryError) else ""
+        print(f"presence-sim: error: {what or exc}" + (
+            "; lower --image, use a smaller volume, or set PRESENCE_SIM_MAX_BYTES below the "
+            "free memory so that such runs are refused up front" if what else ""),
+            file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("presence-sim: interrupted; no partial output was kept", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

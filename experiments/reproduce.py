@@ -9,8 +9,6 @@ runs the renderer benchmark.
 from __future__ import annotations
 
 import json
-import sys
-import time
 from pathlib import Path
 
 from experiments import paper_report as pr
@@ -19,30 +17,13 @@ from experiments.calibration import GROUPS, calibrate
 from experiments.figures import FIGURES, render_figure
 from experiments.output import save_json
 from experiments.partition_picture import partition_picture
+from experiments.progress import Progress
 from experiments.tables import TABLES, figure5
 from experiments.whatif import plot_whatif, run_whatif, whatif_md
 from machine_models import get_machine
 from renderer.atomic import atomic_write_bytes
 
 CALIBRATION_ROWS = set(GROUPS) | {"best_frame_rate_hz"}
-
-
-class Progress:
-    def __init__(self, total: int):
-        self.total, self.done, self.t0 = total, 0, time.perf_counter()
-
-    def step(self, label: str) -> None:
-        w = 30
-        k = int(w * self.done / self.total)
-        sys.stderr.write(f"\r[{'#' * k}{'.' * (w - k)}] {self.done}/{self.total} "
-                         f"{label:<28.28s} {time.perf_counter() - self.t0:6.1f}s")
-        sys.stderr.flush()
-        self.done += 1
-
-    def close(self) -> None:
-        self.done = self.total
-        self.step("done")
-        sys.stderr.write("\n")
 
 
 def role_of(rec: dict) -> str:
