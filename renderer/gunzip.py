@@ -88,7 +88,7 @@ def inflate(path: Path, limit: int, offset: int = 0, codec: str = "gzip") -> tup
     damaged or truncated stream, or for bytes after its end that are not another member.
     """
     limit = max(0, int(limit))
-    out = bytearray(limit + 1)
+    out = bytearray()  # grown as data arrive: a large limit costs nothing until it is used
     n, more, dec = 0, False, _Decoder(codec)
     with open(path, "rb") as f:
         f.seek(offset)
@@ -114,7 +114,7 @@ def inflate(path: Path, limit: int, offset: int = 0, codec: str = "gzip") -> tup
                 if not src and not chunk and not dec.eof:
                     raise _damaged(path, f"the stream ends early, after {n} bytes")
                 src = b""
-                out[n : n + len(chunk)] = chunk
+                out += chunk
                 n += len(chunk)
                 if n > limit:
                     more = True

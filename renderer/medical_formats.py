@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.budget import Budget
+from renderer.budget import Budget, as_budget
 from renderer.gunzip import inflate
 from renderer.io import (
     _HEADER_LIMIT,
@@ -195,6 +195,8 @@ def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
     field = f"NRRD {enc} data of {data_path.name}"
     if enc in _CODEC:
         slack = _HEADER_LIMIT if byte_skip == -1 else max(byte_skip, 0)
+        as_budget(max_bytes).check(f"{path} ('byte skip: {byte_skip}')", dims,
+                                   dt.itemsize + 4 + slack / math.prod(dims))
         data, more = inflate(data_path, slack + need, start, _CODEC[enc])
         skip = len(data) - need if byte_skip == -1 else byte_skip
         if more or skip < 0 or len(data) != skip + need:

@@ -14,11 +14,16 @@ from __future__ import annotations
 import json
 import math
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 MAX_IMAGE = 16384
+#: the documented type of every array (docs/trace-format.md); a checked array is cast to it,
+#: so the replay's compiled kernels always see the types they were compiled for
+DTYPES = {"pix_early": np.uint8, "pix_cast": np.uint8, "tile_refined": np.uint8,
+          "zn": np.float64, "zf": np.float64}
 MAX_META_BYTES = 1 << 20
 _INT = "iu"
 
@@ -158,10 +163,10 @@ def read_checked(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
         except TraceError:
             raise
         except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, TypeError,
-                RecursionError, MemoryError, zipfile.LargeZipFile) as exc:
+                RecursionError, MemoryError, zipfile.LargeZipFile, zlib.error) as exc:
             raise _fail(path, f"the file is damaged ({type(exc).__name__}: {exc})") from exc
     check_values(arrays, facts, path)
-    return meta, arrays
+    return meta, {k: v.astype(DTYPES.get(k, np.int32), copy=False) for k, v in arrays.items()}
 
 
 def _range(a: np.ndarray, lo, hi, path: Path, name: str) -> None:
@@ -197,7 +202,7 @@ def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:
         _range(a["run_len"], 1, gx, path, "run_len")
         if a["run_x"].size and np.any(a["run_x"].astype(np.int64) + a["run_len"] > gx):
             raise _fail(path, f"a run extends past the encoding grid's {gx} cells in x")
-        _range(a["run_pixels"], 0, n2 * gx, path, "run_pixels")
+        _range(a["run_pixels"], 0, min(n2 * gx, 2**31 - 1), path, "run_pixels")
         _range(a["table_t"], 0, gx, path, "table_t")
         per_line = np.zeros((gz, gy), np.int64)
         np.add.at(per_line, (a["run_k"], a["run_j"]), a["run_len"])
