@@ -124,7 +124,15 @@ def _finish(arr: np.ndarray, dims, spacing, path: Path, fmt: str, **meta) -> Vol
     """Reshape x-fastest samples to data[z, y, x] float32 and wrap them, noting lossy casts."""
     x, y, z = dims
     src = arr.reshape(z, y, x)
-    data = src.astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        data = src.astype(np.float32)
+    if src.dtype.kind == "f" and src.dtype.itemsize > 4:
+        bad = np.isinf(data) & np.isfinite(src)
+        if bad.any():
+            raise VolumeError(
+                f"{path}: {int(bad.sum())} voxels (up to {float(np.abs(src[bad]).max()):g}) are "
+                "beyond the float32 range the renderer works in; rescale the data first"
+            )
     if src.dtype.itemsize >= 4 and src.dtype.kind in "iuf":
         meta["float32_exact"] = bool(np.array_equal(data, src))
     meta.update(format=fmt, file_dtype=src.dtype.name)

@@ -267,3 +267,10 @@ def test_nrrd_write_of_pynrrd_reads_back(tmp_path):
     np.testing.assert_array_equal(vol.data, arr)
     write_nrrd(tmp_path / "q.nrrd", arr, "short", "gzip")
     np.testing.assert_array_equal(read_nrrd(tmp_path / "q.nrrd").data, arr)
+
+
+def test_values_beyond_float32_are_refused_by_name(tmp_path):
+    arr = sample("float64")
+    arr[0, 0, 0] = 1e300
+    (tmp_path / "f.raw").write_bytes(arr.tobytes())
+    refused(read_raw, tmp_path / "f.raw", DIMS, "float64", match="beyond the float32 range")
