@@ -324,12 +324,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"presence-sim: stopped by signal {t.signum}; no partial output was kept",
               file=sys.stderr)
         return 128 + t.signum
-    except (VolumeError, ValueError, OSError, MemoryError, OverflowError) as exc:
-        what = "out of memory" if isinstance(exc, MemoryError) else ""
-        print(f"presence-sim: error: {what or exc}" + (
-            "; lower --image, use a smaller volume, or set PRESENCE_SIM_MAX_BYTES below the "
-            "free memory so that such runs are refused up front" if what else ""),
-            file=sys.stderr)
+    except MemoryError:
+        print("presence-sim: error: out of memory; lower --image or use a smaller volume, and "
+              "set PRESENCE_SIM_MAX_BYTES below the free memory so that such runs are refused "
+              "up front", file=sys.stderr)
+        return 2
+    except (VolumeError, ValueError, OSError, OverflowError) as exc:
+        print(f"presence-sim: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("presence-sim: interrupted; no partial output was kept", file=sys.stderr)
