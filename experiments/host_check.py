@@ -25,10 +25,10 @@ from experiments.scenes import Scene, scene_for, trace_of
 from machine_models.host import host_machine
 from machine_models.topology import allowed_cpus, read_topology
 from renderer import datasets
+from renderer import partition as pt
 from renderer.encoding import ENCODINGS
 from renderer.parallel import parallel_frame
 from renderer.render import RayCaster, camera_for
-from sim import partition as pt
 from sim.simulate import simulate_frame
 
 SCENES = ("head", "brain", "hipip")

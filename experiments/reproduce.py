@@ -1,15 +1,14 @@
 """`presence-sim reproduce`: the main job behind `make reproduce`.
 
-Calibrates the 1999 program's operation costs on the declared calibration set, simulates
-every cell of Tables 1-6 and Figure 5 on the Power Challenge model, writes them beside the
-paper's numbers (results.json, report.md, figure5.png), renders the figures' images and
-runs the renderer benchmark.
+Simulates every cell of Tables 1-6 and Figure 5 on the calibrated Power Challenge (the
+committed calibration; ``--calibrate`` refits it), writes them beside the paper's numbers
+(results.json, report.md, figure5.png) with the scenes' work, renders the figures' images
+(the timed scenes) and runs the renderer benchmark.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from experiments.calibration import CALIBRATION_TABLE, calibrate, write_calibrat
 from experiments.figures import FIGURES, render_figure
 from experiments.output import save_json
 from experiments.partition_picture import partition_picture
+from experiments.progress import Progress
 from experiments.scenes import STAND_INS, paper_scene, targets, work_of
 from experiments.tables import TABLES, figure5
 from experiments.whatif import plot_whatif, run_whatif, whatif_md
@@ -28,24 +28,6 @@ from renderer.atomic import atomic_write_bytes
 
 _TABLE_OF = {"table1_mri_brain": "table1", "table2_ct_head": "table2",
              "table5_lobster": "table5"}
-
-
-class Progress:
-    def __init__(self, total: int):
-        self.total, self.done, self.t0 = total, 0, time.perf_counter()
-
-    def step(self, label: str) -> None:
-        w = 30
-        k = int(w * self.done / self.total)
-        sys.stderr.write(f"\r[{'#' * k}{'.' * (w - k)}] {self.done}/{self.total} "
-                         f"{label:<28.28s} {time.perf_counter() - self.t0:6.1f}s")
-        sys.stderr.flush()
-        self.done += 1
-
-    def close(self) -> None:
-        self.done = self.total
-        self.step("done")
-        sys.stderr.write("\n")
 
 
 def fitted_cells(calib: dict) -> set[tuple[str, str, int]]:

@@ -1,6 +1,6 @@
 """The paper's parallel frame on this machine's cores, in threads (section 3).
 
-The same partitions the simulator uses (``sim.partition``): each thread projects its
+The same partitions the simulator uses (``renderer.partition``): each thread projects its
 contiguous share of the run list into private partial buffers, the partial buffers are
 combined by blocks of buffer scanlines, and each thread casts the rays of its image
 block.  The numba kernels release the GIL, so the threads run in parallel.  Used to check
@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from sim import partition as pt
+from renderer import partition as pt
 
 from .camera import Camera
 from .encoding import Encoding
