@@ -9,6 +9,7 @@ committed calibration; ``--calibrate`` refits it), writes them beside the paper'
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import time
 from pathlib import Path
 
@@ -222,6 +223,19 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
     figs = [] if (quick or table is not None) else list(FIGURES)
     full = table is None
     prog = Progress(1 + len(names) + len(figs) + (3 if full else 0))
+    # the what-if studies are the longest job and independent of the tables: a second
+    # process runs them on the second core (spawned: no fork of a numba-threaded parent)
+    pool = mp.get_context("spawn").Pool(1) if full else None
+    try:
+        return _reproduce(out, quick, names, figs, full, image, calib, prog, pool)
+    finally:
+        if pool is not None:
+            pool.terminate()  # ends the what-if process too when the tables failed
+            pool.join()
+
+
+def _reproduce(out, quick, names, figs, full, image, calib, prog, pool) -> int:
+    pending = pool.apply_async(run_whatif, (None, image, quick)) if pool else None
     prog.step("scenes")
     machine = get_machine("power_challenge")
     scenes_md, scene_rows = scenes_report(image)
@@ -240,8 +254,8 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
         render_figure(fig, out / "figures", image=image)
     bench = whatif = None
     if full:
-        prog.step("what-if studies")
-        whatif = run_whatif(machine=machine, image=image, quick=quick)
+        prog.step("what-if studies (second process)")
+        whatif = pending.get()
         save_json(out / "whatif.json", whatif)
         plot_whatif(whatif, out / "whatif_scaling.png")
         prog.step("figure 2 partition")

@@ -13,7 +13,6 @@ computes, checked by the alarm).  Policies beyond the paper: ``interleaved`` par
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
 from types import SimpleNamespace
 
 import numpy as np
@@ -316,7 +315,7 @@ def simulate_frame(trace: Trace, machine, n_cpus: int, policy: str = "paper",
         t_set = t_start + (t_end - t_start) * fm.top_row_fraction(lx, ly, nty, ntx, all_cyc)
         events = al.check_schedule(shared, t_set.reshape(nty, ntx), t_start.reshape(nty, ntx),
                                    t_cpu.reshape(nty, ntx))
-        alarms = [asdict(e) for e in events]
+        alarms = [dict(vars(e)) for e in events]  # flat fields: asdict's deep copy is slow
     return _report(trace, machine, fm, phases, alarms, steals, fidelity,
                    time.perf_counter() - t0)
 
