@@ -146,7 +146,15 @@ def adaptive_report(machine, image: int) -> tuple[str, list[dict]]:
     return "\n".join(md), rows
 
 
-def _notes(records: list[dict], calib: dict, scene_rows: list[dict]) -> list[str]:
+def _row_ms(records: list[dict], image: int) -> str:
+    """One-CPU adaptive traversal of the brain per row of 3x3 tiles (stride 2), in ms."""
+    one = [r for r in records if r["table"] == "table1" and r["cpus"] == 1
+           and r["row"] == "adaptive_traversal"]
+    return f"{1e3 * one[0]['simulated'] / ((image - 1) // 2):.1f}" if one else "n/a"
+
+
+def _notes(records: list[dict], calib: dict, scene_rows: list[dict],
+           image: int = 256) -> list[str]:
     """One sentence per table on why its cells miss, with the measured evidence."""
     by = {r["scene"]: r for r in scene_rows}
     summ = pr.summary(records)["per_table"]
@@ -170,6 +178,15 @@ def _notes(records: list[dict], calib: dict, scene_rows: list[dict]) -> list[str
             f"Table 2 (median signed {med('table2')}): the paper's own CT head, "
             f"{100 * h['boundary_fraction']:.2f}% boundary cells (paper 3.2%); its one-CPU "
             "column is the calibration, so its other cells test how the machine scales.")
+    if "table3" in summ:
+        t3 = {r["row"]: r for r in records if r["table"] == "table3"}
+        notes.append(
+            f"Table 3 (median signed {med('table3')}): per-CPU times on 12 CPUs inherit the "
+            f"brain's one-CPU misses (projection max {t3['projection_max']['simulated']:.4f} s "
+            f"against the paper's 0.01 reading); the variations are differences of two "
+            f"rounded 0.01 s readings, so 0.00 means anything under 0.01 s "
+            f"(adaptive {t3['adaptive_rt_variation']['simulated']:.4f} s here, where the "
+            f"blocks are whole rows of tiles: {_row_ms(records, image)} ms of one-CPU work a row).")
     if "table4" in summ:
         lo, hi = by["hipip-low"], by["hipip-high"]
         notes.append(
@@ -270,7 +287,7 @@ def _reproduce(out, quick, names, figs, full, image, calib, prog, pool) -> int:
                                      "summary": summ, "image": image, "scenes": scene_rows,
                                      "adaptive_readings": adaptive_rows,
                                      "records": records})
-    md = pr.report_md(records, summ, calib, _notes(records, calib, scene_rows),
+    md = pr.report_md(records, summ, calib, _notes(records, calib, scene_rows, image),
                       scenes_md + "\n\n" + adaptive_md)
     if whatif is not None:
         md += "\n" + whatif_md(whatif) + "\n\n## Figure 2: the image partition (brain, 4 CPUs)" \

@@ -1,8 +1,10 @@
 """The main job end to end on one small table, and the simulate command line."""
 
 import json
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from experiments.cli import main
 from experiments.scenes import boundary_fraction_curve, threshold_for_fraction
@@ -57,3 +59,25 @@ def test_simulate_cli(tmp_path, capsys):
     assert json.loads(tl.read_text())["traceEvents"]
     assert gantt.read_bytes()[:4] == b"\x89PNG"
     assert main(["simulate", "hipip", "--machine", "cray"]) == 2
+
+
+def test_simulate_a_file_on_the_calibrated_machine(capsys):
+    """A volume the project never saw, only --threshold given: the calibrated machine, and a
+    16-CPU speedup the paper's near-linear scaling makes plausible."""
+    raw = Path(__file__).resolve().parents[1] / "data" / \
+        "mri_brain_unc_small_128x128x84_uint8.raw.gz"
+    if not raw.is_file():
+        pytest.skip("bundled data not present")
+    code = main(["simulate", str(raw), "--dims", "128", "128", "84", "--dtype", "uint8",
+                 "--threshold", "25", "--cpus", "1,16", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["header"]["op_costs"] == "fitted (calibrated)"
+    assert "not a paper scene" in out["header"]["what"]
+    assert 8 <= out["runs"][1]["speedup"] <= 16
+
+
+def test_simulate_brain_header_names_scene_and_machine(capsys):
+    assert main(["simulate", "brain", "--image", "64", "--cpus", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["header"]["scene"]["dataset"] == "brain"
+    assert out["header"]["scene"]["image"] == 64 and out["header"]["machine"] == "power_challenge"
