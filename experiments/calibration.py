@@ -55,6 +55,17 @@ CALIBRATION_SET = ("table2 (CT head, the paper's own scan), 1 CPU: parallel proj
                    "perspective projection, non-adaptive and adaptive traversal")
 _TABLE_KEY = {"table1": ("table1_mri_brain", "brain"), "table2": ("table2_ct_head", "head")}
 TOLERANCE = 0.002  # relative: a fit stops when every fitted cell is this close
+CREDIBLE = (0.5, 5.0)  # a fitted scale outside this range of its estimate is a finding
+#: What the model may lack where a group's scale leaves ``CREDIBLE`` (named in the report).
+MISSING_COST = {
+    "perspective_projection": "work of the 1999 code beyond the arithmetic counted in the "
+    "estimate: a general 4x4 homogeneous transform with a divide per coordinate, all 8 "
+    "vertices projected where 4 could be reused, and a call per vertex",
+    "parallel_projection": "per-cell work beyond eq. 3 and the template reads (float-to-int "
+    "conversions, clipping, the loop over the template's rows)",
+    "nonadaptive_traversal": "stalls the 32-entry window cannot overlap across samples "
+    "(dependent misses, the write-back buffer, TLB refills)",
+}
 
 
 def scaled(machine, scales: dict):
@@ -104,6 +115,11 @@ def fit_machine(table: str = CALIBRATION_TABLE, image: int = 256, fidelity: str 
                 scales[g] *= want / got
         if worst <= TOLERANCE:
             break
+    for g, v in scales.items():
+        if g in MISSING_COST and not CREDIBLE[0] <= v <= CREDIBLE[1]:
+            notes.append(f"{table}: {g} comes out at x{v:.2f} of its first estimate, outside "
+                         f"[{CREDIBLE[0]:g}, {CREDIBLE[1]:g}]; the model may lack "
+                         f"{MISSING_COST[g]}")
     machine = scaled(base, scales)
     return machine, scales, notes
 
