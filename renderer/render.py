@@ -19,7 +19,7 @@ from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
-from .traversal import cast_rays, gradient_volume
+from .traversal import cast_rays, gradient_int16, gradient_volume
 from .volume import Volume
 
 PHONG = (0.15, 0.7, 0.35, 20.0)  # ambient, diffuse, specular, shininess
@@ -76,15 +76,25 @@ class Frame:
 _GRADIENTS: dict = {}
 
 
-def gradients(volume: Volume) -> np.ndarray:
-    """The volume's gradient, computed once and cached (only needed when shading)."""
-    hit = _GRADIENTS.get(id(volume.data))
+def _cached_gradient(volume: Volume, kind: str, build) -> np.ndarray:
+    key = (id(volume.data), kind)
+    hit = _GRADIENTS.get(key)
     if hit is None or hit[0] is not volume.data:
         if len(_GRADIENTS) > 4:
             _GRADIENTS.clear()
-        hit = (volume.data, gradient_volume(volume))
-        _GRADIENTS[id(volume.data)] = hit
+        hit = (volume.data, build(volume))
+        _GRADIENTS[key] = hit
     return hit[1]
+
+
+def gradients(volume: Volume) -> np.ndarray:
+    """The volume's float32 gradient, computed once and cached."""
+    return _cached_gradient(volume, "float32", gradient_volume)
+
+
+def shading_gradients(volume: Volume) -> np.ndarray:
+    """The compact int16 gradient the caster shades with, computed once and cached."""
+    return _cached_gradient(volume, "int16", gradient_int16)
 
 
 def camera_for(volume: Volume, s: RenderSettings) -> Camera:
@@ -111,15 +121,24 @@ def eye_in_object(volume: Volume, camera: Camera, threshold: float, reach: float
     return bool(block.size and block.max() >= threshold)
 
 
-class RayCaster:
-    """Casts rays for lists of pixels with one view, volume and classification."""
+_NO_GRADIENT = np.zeros((1, 1, 1, 3), np.int16)
 
-    def __init__(self, volume: Volume, tf: TransferFunction, camera: Camera, s: RenderSettings):
+
+class RayCaster:
+    """Casts rays for lists of pixels with one view, volume and classification.
+
+    ``vol``, ``grad`` and ``lut`` may be replaced by arrays of another type before
+    casting (the fine reference casts float64 copies); the kernel compiles for each.
+    Without shading no gradient is built or held.
+    """
+
+    def __init__(self, volume: Volume, tf: TransferFunction, camera: Camera, s: RenderSettings,
+                 frame: np.ndarray | None = None):
         self.n = camera.image
-        self.frame = camera.ray_frame()
+        self.frame = camera.ray_frame() if frame is None else frame
         self.vol = volume.data
         self.shading = bool(s.shading)
-        self.grad = gradients(volume) if self.shading else np.zeros((1, 1, 1, 3), np.float32)
+        self.grad = shading_gradients(volume) if self.shading else _NO_GRADIENT
         self.lut, self.v0, self.lscale = tf.lut()
         self.thr = float(tf.threshold)
         self.dz = float(s.step) * min(volume.spacing)
@@ -132,13 +151,19 @@ class RayCaster:
     def cast(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None,
              rgb: np.ndarray, stats: np.ndarray) -> None:
         """Cast the rays of flat pixel indices into rgb (N*N, 3) and stats (N*N, 4), in place."""
+        self._kernel(cast_rays, pixels, zn, zf, rgb, stats)
+
+    def _kernel(self, kernel, pixels, zn, zf, rgb, stats) -> None:
         pixels = np.ascontiguousarray(pixels, np.int64)
         bounded = zn is not None
-        dummy = np.zeros(1)
-        cast_rays(pixels, self.n, self.frame, zn.ravel() if bounded else dummy,
-                  zf.ravel() if bounded else dummy, bounded, self.vol, self.grad, self.shading,
-                  self.lut, self.v0, self.lscale, self.thr, self.dz, self.z_near, self.ert,
-                  self.light, self.phong, self.spacing, rgb, stats)
+        kernel(pixels, self.n, self.frame, zn.ravel() if bounded else _DUMMY,
+               zf.ravel() if bounded else _DUMMY, bounded, np.ascontiguousarray(self.vol),
+               np.ascontiguousarray(self.grad), self.shading, self.lut, self.v0, self.lscale,
+               self.thr, self.dz, self.z_near, self.ert, self.light, self.phong, self.spacing,
+               rgb, stats)
+
+
+_DUMMY = np.zeros(1)
 
 
 def default_tf(volume: Volume, threshold: float) -> TransferFunction:

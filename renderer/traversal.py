@@ -33,6 +33,31 @@ def gradient_volume(volume: Volume) -> np.ndarray:
     return g
 
 
+GRAD_INT16_MAX = 32767
+
+
+def gradient_int16(volume: Volume) -> np.ndarray:
+    """The gradient of :func:`gradient_volume` scaled by one common factor and rounded to
+    int16, (Z, Y, X, 3): a quarter of float64's memory, half of float32's.
+
+    Shading uses only the gradient's direction (it is normalised), so the common scale
+    cancels; the scale maps the largest component magnitude to 32767.  Built one
+    component at a time, so the float32 gradient never exists whole.
+    """
+    d = volume.data
+    comps = []
+    peak = 0.0
+    for comp, axis in ((0, 2), (1, 1), (2, 0)):
+        gc = np.gradient(d, volume.spacing[comp], axis=axis).astype(np.float32)
+        peak = max(peak, float(np.abs(gc).max()) if gc.size else 0.0)
+        comps.append(gc)
+    scale = GRAD_INT16_MAX / peak if peak > 0 else 1.0
+    g = np.empty(d.shape + (3,), np.int16)
+    for comp, gc in enumerate(comps):
+        g[..., comp] = np.rint(gc.astype(np.float64) * scale)
+    return g
+
+
 @nb.njit(cache=True, nogil=True, inline="always")
 def _slab1(o, d, hi, tin, tout):
     """Clip [tin, tout] to the slab 0 <= o + z d <= hi of one axis."""
@@ -72,7 +97,7 @@ def _sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz):
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _ray_setup(frame, px, py, nx, ny, nz):
+def ray_setup(frame, px, py, nx, ny, nz):
     """Origin, direction and the [tin, tout] depth range inside the volume of pixel (px, py)."""
     ox = frame[0, 0] + px * frame[1, 0] + py * frame[2, 0]
     oy = frame[0, 1] + px * frame[1, 1] + py * frame[2, 1]
@@ -84,6 +109,34 @@ def _ray_setup(frame, px, py, nx, ny, nz):
     tin, tout = _slab1(oy, dy, ny - 1.0, tin, tout)
     tin, tout = _slab1(oz, dzr, nz - 1.0, tin, tout)
     return ox, oy, oz, dx, dy, dzr, tin, tout
+
+
+_ray_setup = ray_setup  # the reference kernel's name
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz):
+    """Cell (ix, iy, iz) and fractions (fx, fy, fz) of the sample at depth z, clamped inside.
+
+    The same numbers as the reference kernel's float clamps: inside the volume
+    (``0 <= x < nx - 1`` on every axis, the usual case) the cell is the integer part
+    and the clamps are skipped; anywhere else the float clamps run as before.
+    """
+    x = ox + z * dx
+    y = oy + z * dy
+    w = oz + z * dzr
+    if 0.0 <= x < nx - 1.0 and 0.0 <= y < ny - 1.0 and 0.0 <= w < nz - 1.0:
+        ix = int(x)
+        iy = int(y)
+        iz = int(w)
+        return ix, iy, iz, x - ix, y - iy, w - iz
+    x = min(max(x, 0.0), nx - 1.0)
+    y = min(max(y, 0.0), ny - 1.0)
+    w = min(max(w, 0.0), nz - 1.0)
+    ix = min(int(x), nx - 2)
+    iy = min(int(y), ny - 2)
+    iz = min(int(w), nz - 2)
+    return ix, iy, iz, x - ix, y - iy, w - iz
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -215,9 +268,11 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
 
 
 @nb.njit(cache=True, nogil=True)
-def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0, lscale, thr,
-              dz, z_near, ert, light, phong, spacing, rgb, stats):
-    """Cast the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
+def cast_rays_reference(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0,
+                        lscale, thr, dz, z_near, ert, light, phong, spacing, rgb, stats):
+    """The reference kernel (the test oracle of :func:`cast_rays`): one call per ray.
+
+    Casts the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
     ``stats[p]`` (N*N, 4) in place.  ``bounded``: sample [Zn, Zf], else the whole volume.
     A pixel with no boundary cell behind it (Zf < Zn) casts no ray."""
     for m in range(pixels.shape[0]):
@@ -240,3 +295,160 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
             zhi = 1e300
         _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, z_near, ert,
              light, phong, spacing, rgb[p], stats[p])
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _tri_flat(a, o, sx, sy, sz, fx, fy, fz):
+    """:func:`_tri` on a flat array: element o is the cell's first corner, sx/sy/sz the
+    element strides of x, y, z; the same operations in the same order."""
+    a00 = a[o] + fx * (a[o + sx] - a[o])
+    a01 = a[o + sy] + fx * (a[o + sy + sx] - a[o + sy])
+    a10 = a[o + sz] + fx * (a[o + sz + sx] - a[o + sz])
+    a11 = a[o + sz + sy] + fx * (a[o + sz + sy + sx] - a[o + sz + sy])
+    b0 = a00 + fy * (a01 - a00)
+    b1 = a10 + fy * (a11 - a10)
+    return b0 + fz * (b1 - b0)
+
+
+@nb.njit(cache=True, nogil=True)
+def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0, lscale, thr,
+              dz, z_near, ert, light, phong, spacing, rgb, stats):
+    """Cast the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
+    ``stats[p]`` (N*N, 4) in place.  ``bounded``: sample [Zn, Zf], else the whole volume.
+    A pixel with no boundary cell behind it (Zf < Zn) casts no ray.
+
+    The throughput kernel: one loop over the rays (no per-ray call), flat integer
+    addressing of the voxels and the gradient, and the integer fast path of
+    :func:`sample_cell`.  Every arithmetic operation of :func:`cast_rays_reference` is
+    kept, in the same order, so the two give the same image and counts bit for bit on
+    the same arrays (``vol`` and ``grad`` C-contiguous, of any numeric type).
+    """
+    nz, ny, nx = vol.shape
+    vf = vol.reshape(vol.size)
+    gf = grad.reshape(grad.size)
+    sy = nx
+    sz = nx * ny
+    lmax = lut.shape[0] - 1
+    ka, kd, ks, shin = phong[0], phong[1], phong[2], phong[3]
+    ishin = int(shin)
+    int_shin = ishin == shin and ishin >= 0
+    lx, ly, lz = light[0], light[1], light[2]
+    smin = min(spacing[0], min(spacing[1], spacing[2]))
+    for m in range(pixels.shape[0]):
+        p = pixels[m]
+        rgb[p, 0] = 0.0
+        rgb[p, 1] = 0.0
+        rgb[p, 2] = 0.0
+        stats[p, 0] = -1
+        stats[p, 1] = 0
+        stats[p, 2] = 0
+        stats[p, 3] = 0
+        if bounded:
+            zlo = zn[p]
+            zhi = zf[p]
+            if zhi < zlo:
+                continue
+        else:
+            zlo = -1e300
+            zhi = 1e300
+        py = p // n_image
+        px = p - py * n_image
+        ox, oy, oz, dx, dy, dzr, tin, tout = ray_setup(frame, px, py, nx, ny, nz)
+        tin = max(tin, z_near, zlo)
+        tout = min(tout, zhi)
+        if not tin <= tout:
+            continue
+        n0 = int(np.ceil(tin / dz))
+        n1 = int(np.floor(tout / dz))
+        if n1 < n0:
+            continue
+        dwx = dx * spacing[0]
+        dwy = dy * spacing[1]
+        dwz = dzr * spacing[2]
+        dlen = np.sqrt(dwx * dwx + dwy * dwy + dwz * dwz)
+        hx = lx - dwx / dlen
+        hy = ly - dwy / dlen
+        hz = lz - dwz / dlen
+        hn = np.sqrt(hx * hx + hy * hy + hz * hz)
+        if hn > 0:
+            hx /= hn
+            hy /= hn
+            hz /= hn
+        expo = dz * dlen / smin
+        correct = abs(expo - 1.0) > 1e-12
+        cr = 0.0
+        cg = 0.0
+        cb = 0.0
+        acc = 0.0
+        taken = 0
+        shaded = 0
+        early = 0
+        for n in range(n0, n1 + 1):
+            ix, iy, iz, fx, fy, fz = sample_cell(ox, oy, oz, dx, dy, dzr, n * dz, nx, ny, nz)
+            taken += 1
+            o = iz * sz + iy * sy + ix
+            c000 = vf[o]
+            c001 = vf[o + 1]
+            c010 = vf[o + sy]
+            c011 = vf[o + sy + 1]
+            c100 = vf[o + sz]
+            c101 = vf[o + sz + 1]
+            c110 = vf[o + sz + sy]
+            c111 = vf[o + sz + sy + 1]
+            a00 = c000 + fx * (c001 - c000)
+            a01 = c010 + fx * (c011 - c010)
+            a10 = c100 + fx * (c101 - c100)
+            a11 = c110 + fx * (c111 - c110)
+            b0 = a00 + fy * (a01 - a00)
+            b1 = a10 + fy * (a11 - a10)
+            v = b0 + fz * (b1 - b0)
+            if v < thr:
+                continue
+            vmax = max(max(max(c000, c001), max(c010, c011)),
+                       max(max(c100, c101), max(c110, c111)))
+            if vmax < thr:
+                continue
+            li = (v - v0) * lscale
+            if li > lmax:
+                li = lmax
+            i0 = min(int(li), lmax - 1)
+            f = li - i0
+            alpha = lut[i0, 3] + f * (lut[i0 + 1, 3] - lut[i0, 3])
+            r = lut[i0, 0] + f * (lut[i0 + 1, 0] - lut[i0, 0])
+            g = lut[i0, 1] + f * (lut[i0 + 1, 1] - lut[i0, 1])
+            b = lut[i0, 2] + f * (lut[i0 + 1, 2] - lut[i0, 2])
+            if correct:
+                alpha = 1.0 - (1.0 - alpha) ** expo
+            shaded += 1
+            if shading:
+                og = 3 * o
+                gx = _tri_flat(gf, og, 3, 3 * sy, 3 * sz, fx, fy, fz)
+                gy = _tri_flat(gf, og + 1, 3, 3 * sy, 3 * sz, fx, fy, fz)
+                gz = _tri_flat(gf, og + 2, 3, 3 * sy, 3 * sz, fx, fy, fz)
+                gl = np.sqrt(gx * gx + gy * gy + gz * gz)
+                if gl > 1e-12:
+                    ndl = abs(gx * lx + gy * ly + gz * lz) / gl
+                    ndh = abs(gx * hx + gy * hy + gz * hz) / gl
+                    diff = ka + kd * ndl
+                    spec = ks * (_ipow(ndh, ishin) if int_shin else ndh**shin)
+                else:
+                    diff = ka + kd
+                    spec = 0.0
+                r = r * diff + spec
+                g = g * diff + spec
+                b = b * diff + spec
+            wgt = (1.0 - acc) * alpha
+            cr += wgt * r
+            cg += wgt * g
+            cb += wgt * b
+            acc += wgt
+            if acc >= ert:
+                early = 1
+                break
+        rgb[p, 0] = cr
+        rgb[p, 1] = cg
+        rgb[p, 2] = cb
+        stats[p, 0] = n0
+        stats[p, 1] = taken
+        stats[p, 2] = shaded
+        stats[p, 3] = early

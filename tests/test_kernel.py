@@ -1,0 +1,126 @@
+"""The throughput kernel against its oracle: same image and counts, bit for bit."""
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from renderer import traversal as tv
+from renderer.classify import TransferFunction
+from renderer.encoding import encode
+from renderer.projection import project
+from renderer.render import RayCaster, RenderSettings, camera_for, gradients
+from renderer.volume import Volume
+
+
+def blob_volume(shape, seed=0, smooth=True):
+    rng = np.random.default_rng(seed)
+    data = rng.random(shape).astype(np.float32) * 255
+    if smooth:
+        for ax in range(3):
+            data = (data + np.roll(data, 1, ax) + np.roll(data, -1, ax)) / 3
+    return Volume(data.astype(np.float32))
+
+
+@st.composite
+def kernel_scenes(draw):
+    shape = tuple(draw(st.integers(2, 12)) for _ in range(3))
+    vol = blob_volume(shape, draw(st.integers(0, 10_000)), smooth=draw(st.booleans()))
+    if draw(st.booleans()):
+        vol = Volume(vol.data, spacing=(1.0, draw(st.sampled_from([0.5, 1.0, 1.7])), 1.3))
+    lo, hi = float(vol.data.min()), float(vol.data.max())
+    thr = draw(st.floats(lo, hi)) if hi > lo else lo
+    view = draw(st.sampled_from(["parallel", "perspective"]))
+    rot = tuple(draw(st.sampled_from([0.0, 45.0, 90.0, draw(st.floats(-180, 180))]))
+                for _ in range(3))
+    s = RenderSettings(image=draw(st.integers(4, 20)), view=view, rotate=rot, threshold=thr,
+                       macrocell=draw(st.integers(1, 3)), ert=draw(st.sampled_from([0.95, 1.0])),
+                       step=draw(st.sampled_from([1.0, 0.5, 0.7])),
+                       shading=draw(st.booleans()))
+    shin = draw(st.sampled_from([20.0, 7.5]))
+    grad = draw(st.sampled_from(["int16", "float32"]))
+    return vol, s, shin, grad, draw(st.booleans())
+
+
+def both_kernels(caster, pixels, zn, zf):
+    n = caster.n
+    out = []
+    for kernel in (tv.cast_rays, tv.cast_rays_reference):
+        rgb = np.full((n * n, 3), 7.0)
+        stats = np.full((n * n, 4), 9, np.int64)
+        caster._kernel(kernel, pixels, zn, zf, rgb, stats)
+        out.append((rgb, stats))
+    return out
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kernel_scenes())
+def test_fast_kernel_equals_reference_kernel(scene):
+    vol, s, shin, grad, bounded = scene
+    tf = TransferFunction.ramp(s.threshold, float(vol.data.max()))
+    cam = camera_for(vol, s)
+    caster = RayCaster(vol, tf, cam, s)
+    caster.phong = np.array([0.15, 0.7, 0.35, shin])
+    if s.shading and grad == "float32":
+        caster.grad = gradients(vol)
+    n = cam.image
+    if bounded:
+        zn, zf, _ = project(cam, encode(vol, s.threshold, s.macrocell), s.template)
+    else:
+        zn = zf = None
+    pixels = np.random.default_rng(0).permutation(n * n)[: max(1, n * n - 3)]
+    (rgb, st_), (rgb_ref, st_ref) = both_kernels(caster, pixels, zn, zf)
+    assert np.array_equal(rgb, rgb_ref)
+    assert np.array_equal(st_, st_ref)
+    untouched = np.setdiff1d(np.arange(n * n), pixels)
+    assert np.all(rgb[untouched] == 7.0) and np.all(st_[untouched] == 9)
+
+
+def test_fast_kernel_float64_arrays_like_the_fine_reference():
+    vol = blob_volume((9, 10, 11), 3)
+    s = RenderSettings(image=16, rotate=(20.0, 30.0, 0.0), threshold=140.0, step=0.25, ert=1.0)
+    tf = TransferFunction.ramp(s.threshold, float(vol.data.max()))
+    caster = RayCaster(vol, tf, camera_for(vol, s), s)
+    caster.vol = vol.data.astype(np.float64)
+    caster.grad = gradients(vol).astype(np.float64)
+    caster.lut = caster.lut.astype(np.float64)
+    (rgb, st_), (rgb_ref, st_ref) = both_kernels(caster, np.arange(256), None, None)
+    assert np.array_equal(rgb, rgb_ref) and np.array_equal(st_, st_ref)
+    assert st_[:, 2].sum() > 0
+
+
+@given(st.lists(st.floats(-3.0, 14.0), min_size=7, max_size=7),
+       st.sampled_from([0.0, 1.0, 2.0, 3.0, 0.5, -0.0]), st.integers(2, 12))
+@settings(max_examples=300, deadline=None)
+def test_sample_cell_matches_the_float_clamps(vals, z, size):
+    ox, oy, oz, dx, dy, dzr, extra = vals
+    nx, ny, nz = size, size + 1, max(2, size - 1)
+    for zz in (z, extra, float(nx - 1), 0.0):
+        a = tv.sample_cell(ox, oy, oz, dx, dy, dzr, zz, nx, ny, nz)
+        b = tv._sample_cell(ox, oy, oz, dx, dy, dzr, zz, nx, ny, nz)
+        assert a == b
+
+
+def test_sample_cell_on_the_faces():
+    # exactly on the far faces the cell is clamped to the last one, fraction 1
+    assert tv.sample_cell(4.0, 0.0, 0.0, 0.0, 1.0, 0.0, 5.0, 5, 6, 3) == \
+        tv._sample_cell(4.0, 0.0, 0.0, 0.0, 1.0, 0.0, 5.0, 5, 6, 3) == (3, 4, 0, 1.0, 1.0, 0.0)
+
+
+def test_int16_gradient_keeps_the_direction():
+    vol = blob_volume((12, 13, 14), 5)
+    vol = Volume(vol.data, spacing=(1.0, 0.8, 1.6))
+    g = gradients(vol).astype(np.float64)
+    q = tv.gradient_int16(vol).astype(np.float64)
+    assert q.dtype == np.float64 and np.abs(q).max() == tv.GRAD_INT16_MAX
+    big = np.linalg.norm(g, axis=-1) > 0.05 * np.linalg.norm(g, axis=-1).max()
+    gn = g[big] / np.linalg.norm(g[big], axis=-1, keepdims=True)
+    qn = q[big] / np.linalg.norm(q[big], axis=-1, keepdims=True)
+    assert np.abs(gn - qn).max() < 1e-3
+
+
+def test_no_gradient_without_shading():
+    vol = blob_volume((6, 6, 6), 1)
+    s = RenderSettings(image=8, threshold=120.0, shading=False)
+    tf = TransferFunction.ramp(s.threshold, float(vol.data.max()))
+    caster = RayCaster(vol, tf, camera_for(vol, s), s)
+    assert caster.grad.size == 3
