@@ -11,7 +11,7 @@ import numba as nb
 import numpy as np
 
 from .camera import Camera
-from .traversal import _ray_setup, _sample_cell
+from .traversal import ray_setup, sample_cell
 
 
 @nb.njit(cache=True)
@@ -23,13 +23,13 @@ def _violations(n, frame, zn, zf, vol, thr, dz, z_near):
     for p in range(n * n):
         py = p // n
         px = p - py * n
-        ox, oy, oz, dx, dy, dzr, tin, tout = _ray_setup(frame, px, py, nx, ny, nz)
+        ox, oy, oz, dx, dy, dzr, tin, tout = ray_setup(frame, px, py, nx, ny, nz)
         tin = max(tin, z_near)
         if not tin <= tout:
             continue
         for s in range(int(np.ceil(tin / dz)), int(np.floor(tout / dz)) + 1):
             z = s * dz
-            ix, iy, iz, fx, fy, fz = _sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz)
+            ix, iy, iz, fx, fy, fz = sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz)
             hi = -1e300
             for c in range(8):
                 hi = max(hi, vol[iz + (c >> 2), iy + ((c >> 1) & 1), ix + (c & 1)])

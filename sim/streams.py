@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from renderer.traversal import _ray_setup, _sample_cell
+from renderer.traversal import ray_setup, sample_cell
 
 
 @nb.njit(cache=True, inline="always")
@@ -165,11 +165,11 @@ def _ray_accesses(p, n, frame, n0, samples, shaded, dz, dims, vol, bpv, line, ou
     nx, ny, nz = dims[0], dims[1], dims[2]
     py = p // n
     px = p - py * n
-    ox, oy, oz, dx, dy, dzr, _, _ = _ray_setup(frame, px, py, nx, ny, nz)
+    ox, oy, oz, dx, dy, dzr, _, _ = ray_setup(frame, px, py, nx, ny, nz)
     rowb = nx * bpv
     sliceb = ny * rowb
     for s in range(samples):
-        ix, iy, iz, _, _, _ = _sample_cell(ox, oy, oz, dx, dy, dzr, (n0 + s) * dz, nx, ny, nz)
+        ix, iy, iz, _, _, _ = sample_cell(ox, oy, oz, dx, dy, dzr, (n0 + s) * dz, nx, ny, nz)
         shade = s >= samples - shaded
         xa = max(ix - 1, 0) if shade else ix
         xb = min(ix + 2, nx - 1) if shade else ix + 1
