@@ -326,8 +326,13 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
     nz, ny, nx = vol.shape
     vf = vol.reshape(vol.size)
     gf = grad.reshape(grad.size)
-    sy = nx
-    sz = nx * ny
+    # unsigned offsets: numba then skips the negative-index wraparound on every load
+    u1 = nb.uint64(1)
+    u3 = nb.uint64(3)
+    sy = nb.uint64(nx)
+    sz = nb.uint64(nx * ny)
+    gsy = u3 * sy
+    gsz = u3 * sz
     lmax = lut.shape[0] - 1
     ka, kd, ks, shin = phong[0], phong[1], phong[2], phong[3]
     ishin = int(shin)
@@ -386,15 +391,15 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
         for n in range(n0, n1 + 1):
             ix, iy, iz, fx, fy, fz = sample_cell(ox, oy, oz, dx, dy, dzr, n * dz, nx, ny, nz)
             taken += 1
-            o = iz * sz + iy * sy + ix
+            o = nb.uint64(iz) * sz + nb.uint64(iy) * sy + nb.uint64(ix)
             c000 = vf[o]
-            c001 = vf[o + 1]
+            c001 = vf[o + u1]
             c010 = vf[o + sy]
-            c011 = vf[o + sy + 1]
+            c011 = vf[o + sy + u1]
             c100 = vf[o + sz]
-            c101 = vf[o + sz + 1]
+            c101 = vf[o + sz + u1]
             c110 = vf[o + sz + sy]
-            c111 = vf[o + sz + sy + 1]
+            c111 = vf[o + sz + sy + u1]
             a00 = c000 + fx * (c001 - c000)
             a01 = c010 + fx * (c011 - c010)
             a10 = c100 + fx * (c101 - c100)
@@ -421,10 +426,10 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
                 alpha = 1.0 - (1.0 - alpha) ** expo
             shaded += 1
             if shading:
-                og = 3 * o
-                gx = _tri_flat(gf, og, 3, 3 * sy, 3 * sz, fx, fy, fz)
-                gy = _tri_flat(gf, og + 1, 3, 3 * sy, 3 * sz, fx, fy, fz)
-                gz = _tri_flat(gf, og + 2, 3, 3 * sy, 3 * sz, fx, fy, fz)
+                og = u3 * o
+                gx = _tri_flat(gf, og, u3, gsy, gsz, fx, fy, fz)
+                gy = _tri_flat(gf, og + u1, u3, gsy, gsz, fx, fy, fz)
+                gz = _tri_flat(gf, og + u1 + u1, u3, gsy, gsz, fx, fy, fz)
                 gl = np.sqrt(gx * gx + gy * gy + gz * gz)
                 if gl > 1e-12:
                     ndl = abs(gx * lx + gy * ly + gz * lz) / gl
