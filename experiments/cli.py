@@ -111,7 +111,10 @@ def cmd_render(a) -> int:
     lod = volume_from_args(a, a.lod) if a.lod else None
     s = settings_from_args(a, vol)
     tf = transfer_function_for(vol, s)
-    frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod)
+    if a.threads is not None and a.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {a.threads}")
+    frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod,
+                     threads=a.threads)
               for _ in range(max(1, a.repeat))]
     last = frames[-1]
     med = {k: statistics.median(f.timings[k] for f in frames)
@@ -123,6 +126,9 @@ def cmd_render(a) -> int:
     report = {"volume": vol.name, "dims": list(vol.dims), "source": vol.source,
               "reference": bool(a.reference), **med,
               "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
+              "threads": last.timings["threads"],
+              "compile_s": frames[0].timings["compile_s"],
+              "gradient_s": frames[0].timings["gradient_s"],
               "boundary_cells": last.stats.get("boundary_cells", 0),
               "runs": last.stats.get("runs", 0), **last.stats}
     if a.json:
@@ -135,7 +141,11 @@ def cmd_render(a) -> int:
               f"{med['traversal_s'] * 1e3:.1f}; median of {len(frames)}), "
               f"{report['rays']} rays, {report['samples']} samples"
               + (f", {report['boundary_cells']} boundary cells in {report['runs']} runs"
-                 if not a.reference else ""))
+                 if not a.reference else "")
+              + f"; {report['threads']} thread{'s' if report['threads'] > 1 else ''}"
+              + (f"; not in the frame time: kernel compile/load {report['compile_s'] * 1e3:.0f} "
+                 f"ms, gradient {report['gradient_s'] * 1e3:.0f} ms"
+                 if report["compile_s"] + report["gradient_s"] > 1e-3 else ""))
         if a.out:
             print(f"wrote {a.out}")
     return 0
@@ -227,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--reference", action="store_true", help="brute-force ray casting")
     r.add_argument("--trace", help="save the work trace to FILE.npz")
     r.add_argument("--repeat", type=int, default=1, help="render K frames, report the median")
+    r.add_argument("--threads", type=int, help="cores to use (default: all); the image is the "
+                   "same at any count")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=cmd_render)
 

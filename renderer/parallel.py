@@ -9,6 +9,7 @@ the simulator's predictions against measured times.
 
 from __future__ import annotations
 
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -19,7 +20,76 @@ from sim import partition as pt
 from .camera import Camera
 from .encoding import Encoding
 from .projection import empty_buffers, project
-from .render import RayCaster
+
+_POOLS: dict = {}
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def pool(threads: int) -> ThreadPoolExecutor:
+    """A persistent pool of ``threads`` workers (made once per thread count)."""
+    p = _POOLS.get(threads)
+    if p is None:
+        p = _POOLS[threads] = ThreadPoolExecutor(max_workers=threads,
+                                                 thread_name_prefix=f"presence{threads}")
+    return p
+
+
+def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads: int,
+                    counts: dict | None = None):
+    """Section 3.1: each thread projects its contiguous share of the run list (about equal
+    boundary cells) into private buffers, then the buffers are combined by blocks of
+    scanlines.  Min and max are exact, so Zn, Zf and the per-run pixel counts equal the
+    serial projection's bit for bit.  Returns (zn, zf, run_pixels)."""
+    n = camera.image
+    bounds = pt.object_partition(enc.run_len, threads)
+    partial = [empty_buffers(n) for _ in range(threads)]
+    ex = pool(threads)
+    seen = [{} for _ in range(threads)]
+    parts = list(ex.map(lambda k: project(camera, enc, template, dtype,
+                                          slice(bounds[k], bounds[k + 1]), partial[k],
+                                          counts=seen[k]),
+                        range(threads)))
+    if counts is not None:
+        for key in seen[0]:
+            counts[key] = sum(c[key] for c in seen)
+    zn, zf = partial[0]
+    rows = pt.combine_blocks(n, threads)
+
+    def combine(k):
+        sl = slice(rows[k], rows[k + 1])
+        for pzn, pzf in partial[1:]:
+            np.minimum(zn[sl], pzn[sl], out=zn[sl])
+            np.maximum(zf[sl], pzf[sl], out=zf[sl])
+
+    list(ex.map(combine, range(threads)))
+    return zn, zf, np.concatenate([p[2] for p in parts])
+
+
+def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -> None:
+    """Section 3.2: the pixels (ascending flat indices) cut into ``threads`` contiguous
+    ranges of about equal estimated work g(d) (eq. 7 with the bounded ray length), each
+    cast by one thread; brute force (no Zn/Zf) casts 8 chunks per thread, each taken by
+    the next free thread.  Each pixel's ray is the same whichever thread casts it, so
+    the image does not depend on ``threads``."""
+    pixels = np.ascontiguousarray(pixels, np.int64)
+    if threads <= 1 or pixels.size < 2 * threads:
+        caster.cast(pixels, zn, zf, rgb, stats)
+        return
+    if zn is None:  # brute force: no estimate; 8 chunks per thread, taken as threads free up
+        chunks = np.array_split(pixels, 8 * threads)
+        list(pool(threads).map(lambda c: caster.cast(c, zn, zf, rgb, stats), chunks))
+        return
+    work = 1.0 + np.maximum(zf.ravel()[pixels] - zn.ravel()[pixels], 0.0) / caster.dz
+    bounds = pt.contiguous_split(work, threads)
+    list(pool(threads).map(
+        lambda k: caster.cast(pixels[bounds[k]:bounds[k + 1]], zn, zf, rgb, stats),
+        range(threads)))
 
 
 def _timed(fn, *args):
@@ -28,7 +98,7 @@ def _timed(fn, *args):
     return time.perf_counter() - t
 
 
-def parallel_frame(caster: RayCaster, camera: Camera, enc: Encoding, template: str,
+def parallel_frame(caster, camera: Camera, enc: Encoding, template: str,
                    threads: int, pixel_work: np.ndarray | None = None) -> dict:
     """One non-adaptive frame on ``threads`` threads: image, buffers and per-phase times."""
     n = camera.image

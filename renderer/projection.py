@@ -136,6 +136,96 @@ def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn
 
 
 @nb.njit(cache=True, nogil=True)
+def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level, ta, tb, tw, th,
+                           margin, cull, zn, zf, run_pixels):
+    """:func:`_incremental_positions` and :func:`_project_parallel` in one pass, with no
+    position array, and runs whose every cell footprint lies outside the image skipped.
+
+    The positions are the same additions in the same precision (``vecs``' dtype), and a
+    run is skipped only when the box around its end cells, widened by the footprint, the
+    margin and ``cull`` (a bound on the drift between the two ends), misses the image, so
+    Zn, Zf and the per-run pixel counts equal the two-pass projection's bit for bit.
+    """
+    n = zn.shape[0]
+    hxm = hx + margin
+    hym = hy + margin
+    dm = d + margin
+    p0, dxv, dyv, dzv = vecs[0], vecs[1], vecs[2], vecs[3]
+    line_pos = p0.copy()
+    pos = p0.copy()
+    cur_j = -1
+    cur_k = -1
+    reach_x = hxm + cull
+    reach_y = hym + cull
+    culled = 0
+    for r in range(run_x.shape[0]):
+        run_pixels[r] = 0
+        j = run_j[r]
+        k = run_k[r]
+        if j != cur_j or k != cur_k:
+            for q in range(3):
+                line_pos[q] = (p0[q] + k * dzv[q]) + j * dyv[q]
+            cur_j = j
+            cur_k = k
+        for q in range(3):
+            pos[q] = line_pos[q] + run_x[r] * dxv[q]
+        last = run_len[r] - 1
+        ax = float(pos[0])
+        bx = ax + last * float(dxv[0])
+        ay = float(pos[1])
+        by = ay + last * float(dxv[1])
+        if (min(ax, bx) - reach_x > n - 1 or max(ax, bx) + reach_x < 0
+                or min(ay, by) - reach_y > n - 1 or max(ay, by) + reach_y < 0):
+            culled += 1
+            continue
+        written = 0
+        for _ in range(run_len[r]):
+            fx = pos[0]
+            fy = pos[1]
+            z = pos[2]
+            for q in range(3):
+                pos[q] = pos[q] + dxv[q]
+            x0 = max(int(np.ceil(fx - hxm)), 0)
+            x1 = min(int(np.floor(fx + hxm)), n - 1)
+            y0 = max(int(np.ceil(fy - hym)), 0)
+            y1 = min(int(np.floor(fy + hym)), n - 1)
+            for py in range(y0, y1 + 1):
+                ry = py - fy
+                for px in range(x0, x1 + 1):
+                    near = z - dm
+                    far = z + dm
+                    if level > 0:
+                        rx = px - fx
+                        lo = -1e300
+                        hi = 1e300
+                        for a in range(3):
+                            pa = ta[a] * rx + tb[a] * ry
+                            ha = th[a] + margin
+                            if abs(tw[a]) > 1e-12:
+                                u0 = (-ha - pa) / tw[a]
+                                u1 = (ha - pa) / tw[a]
+                                if u0 > u1:
+                                    u0, u1 = u1, u0
+                                lo = max(lo, u0)
+                                hi = min(hi, u1)
+                            elif abs(pa) > ha:
+                                lo = 1.0
+                                hi = -1.0
+                        if lo > hi + margin:
+                            continue
+                        if level == 2:
+                            near = z + lo - margin
+                            far = z + hi + margin
+                    if near < zn[py, px]:
+                        zn[py, px] = near
+                    if far > zf[py, px]:
+                        zf[py, px] = far
+                    written += 1
+        run_pixels[r] = written
+    return culled
+
+
+@nb.njit(cache=True, nogil=True)
 def _project_perspective(run_x, run_len, run_j, run_k, lin, off, cs, margin, pix, z_near,
                          zn, zf, run_pixels):
     n = zn.shape[0]
@@ -212,10 +302,15 @@ def empty_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float64,
-            runs: slice | np.ndarray | None = None, buffers=None):
+            runs: slice | np.ndarray | None = None, buffers=None, two_pass: bool = False,
+            counts: dict | None = None):
     """Project the encoding's runs (all, or a subset ``runs``) into Zn, Zf.
 
     Returns (zn, zf, run_pixels) where run_pixels counts the buffer pixels each run wrote.
+    Parallel views project in one pass that skips runs outside the image;
+    ``two_pass=True`` takes the reference route (a position array, then every cell),
+    which gives the same buffers and counts.  ``counts``, when given, receives the
+    number of runs projected and culled.
     """
     if template not in LEVELS:
         raise ValueError(f"template must be one of {sorted(LEVELS)}, got {template!r}")
@@ -224,18 +319,29 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
                       (enc.run_x, enc.run_len, enc.run_j, enc.run_k))
     zn, zf = empty_buffers(camera.image) if buffers is None else buffers
     run_pixels = np.zeros(rx.size, np.int64)
+    culled = 0
     if camera.kind == "parallel":
         tmpl, vecs = parallel_setup(camera, enc)
         margin = drift_margin(camera, enc, vecs, dtype)
-        pos = np.empty((int(rl.sum()), 3), dtype)
-        _incremental_positions(rx, rl, rj, rk, vecs.astype(dtype), pos)
-        _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b,
-                          tmpl.w, tmpl.h, margin, zn, zf, run_pixels)
+        if two_pass:  # the reference: all positions first (eq. 3-6), then every cell
+            pos = np.empty((int(rl.sum()), 3), dtype)
+            _incremental_positions(rx, rl, rj, rk, vecs.astype(dtype), pos)
+            _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a,
+                              tmpl.b, tmpl.w, tmpl.h, margin, zn, zf, run_pixels)
+        else:
+            # drift between a run's end cells, computed by multiplication and by additions
+            cull = 1.0 + 4.0 * margin
+            culled = _project_parallel_runs(rx, rl, rj, rk, vecs.astype(dtype), tmpl.hx,
+                                            tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b,
+                                            tmpl.w, tmpl.h, margin, cull, zn, zf, run_pixels)
     else:
         margin = 1e-9 * (1.0 + float(np.abs(camera.off).max()) + max(enc.grid_shape))
         _project_perspective(rx, rl, rj, rk, camera.lin, camera.off,
                              np.asarray(enc.cell_size, np.float64), enc.margin + margin,
                              camera.pixel_size, camera.z_near, zn, zf, run_pixels)
+    if counts is not None:
+        counts["runs_projected"] = int(rx.size) - int(culled)
+        counts["runs_culled"] = int(culled)
     return zn, zf, run_pixels
 
 

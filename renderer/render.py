@@ -170,12 +170,43 @@ def default_tf(volume: Volume, threshold: float) -> TransferFunction:
     return TransferFunction.ramp(threshold, float(volume.data.max()))
 
 
+_WARM: set = set()
+
+
+def _warm_up(caster: RayCaster, camera: Camera, enc: Encoding | None, s: RenderSettings) -> float:
+    """Compile (or load from numba's cache) the kernels for this frame's array types once
+    per process, on empty work, so that no frame's time holds compilation.  Returns the
+    seconds spent (0 when already warm)."""
+    key = (camera.kind, enc is None, s.proj_dtype, caster.vol.dtype.str, caster.grad.dtype.str,
+           caster.lut.dtype.str)
+    if key in _WARM:
+        return 0.0
+    t = time.perf_counter()
+    n = camera.image
+    caster.cast(np.zeros(0, np.int64), None if enc is None else np.zeros((n, n)),
+                None if enc is None else np.zeros((n, n)), np.zeros((1, 3)),
+                np.zeros((1, 4), np.int64))
+    if enc is not None:
+        project(camera, enc, s.template, np.dtype(s.proj_dtype), slice(0, 0))
+    _WARM.add(key)
+    return time.perf_counter() - t
+
+
 def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None = None,
            reference: bool = False, trace: bool = False, low_lod: Volume | None = None,
-           camera: Camera | None = None) -> Frame:
-    """Render one frame; see the module docstring."""
+           camera: Camera | None = None, threads: int | None = None) -> Frame:
+    """Render one frame; see the module docstring.
+
+    ``threads``: cores to use (default: every core this process may run on), with the
+    paper's partitions (``renderer.parallel``); the image is the same at any count.
+    """
+    from .parallel import cast_threads, cores, project_threads
+
     s = settings
     s.validate()
+    threads = cores() if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
     if tf is None:
         if s.threshold is None:
             raise ValueError("give a transfer function or a threshold")
@@ -187,61 +218,85 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         raise ValueError(f"the encoding threshold {t_enc} exceeds the rendering threshold "
                          f"{tf.threshold}: an encoding serves only thresholds at or above its own")
     camera = camera or camera_for(volume, s)
+    frame = camera.ray_frame()
     n = camera.image
     timings: dict = {}
-    enc = None
+    enc = None if reference else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
     t0 = time.perf_counter()
+    caster = RayCaster(volume, tf, camera, s, frame=frame)  # builds the gradient once
+    timings["gradient_s"] = time.perf_counter() - t0
+    timings["compile_s"] = _warm_up(caster, camera, enc, s)
+    timings["threads"] = threads
+    projected: dict = {}
     if reference:
         zn = zf = None
         timings["preprocess_s"] = 0.0
         timings["projection_s"] = 0.0
     else:
-        enc = ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
         timings["preprocess_s"] = enc.build_s
         t0 = time.perf_counter()
-        zn, zf, run_pixels = project(camera, enc, s.template, np.dtype(s.proj_dtype))
+        if threads > 1:
+            zn, zf, run_pixels = project_threads(camera, enc, s.template, np.dtype(s.proj_dtype),
+                                                 threads, projected)
+        else:
+            zn, zf, run_pixels = project(camera, enc, s.template, np.dtype(s.proj_dtype),
+                                         counts=projected)
         if camera.kind == "perspective":
-            reach = camera.z_near * float(np.abs(camera.ray_frame()[3:]).sum(0).max()) * 2 + 1
+            reach = camera.z_near * float(np.abs(frame[3:]).sum(0).max()) * 2 + 1
             if eye_in_object(volume, camera, t_enc, reach):
                 zn[zf >= zn] = camera.z_near
         timings["projection_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    caster = RayCaster(volume, tf, camera, s)
+
+    def cast_pixels(pix):
+        cast_threads(caster, pix, zn, zf, image, pstats, threads)
+
     image = np.zeros((n * n, 3))
     pstats = np.zeros((n * n, 4), np.int64)
     pstats[:, 0] = -1
-    cast = np.zeros(n * n, bool)
     tiles = None
+    viable = None
     if not s.adaptive:
-        pix = np.arange(n * n) if reference else np.flatnonzero((zf >= zn).ravel())
-        caster.cast(pix, zn, zf, image, pstats)
+        if reference:
+            pix = np.arange(n * n)
+        else:
+            viable = np.flatnonzero((zf >= zn).ravel())
+            pix = viable
+        cast_pixels(pix)
         cast = pstats[:, 0] >= 0
     else:
+        cast = np.zeros(n * n, bool)
         lx = ly = ad.lattice(n, s.tile)
         first = ad.corner_pixels(n, lx, ly)
-        caster.cast(first, zn, zf, image, pstats)
+        cast_pixels(first)
         cast[first] = True
         refine = ad._refine(image, n, lx, ly, float(s.color_diff))
         more = ad.refined_pixels(n, lx, ly, refine, cast)
-        caster.cast(more, zn, zf, image, pstats)
+        cast_pixels(more)
         cast[more] = True
         img2 = image.reshape(n, n, 3)
         ad.bilinear_fill(img2, cast, lx, ly)
         tiles = (lx, ly, refine) + ad.tile_counts(n, lx, ly, cast.reshape(n, n))
     timings["traversal_s"] = time.perf_counter() - t1
     timings["total_s"] = timings["projection_s"] + timings["traversal_s"]
-    img = np.clip(image.reshape(n, n, 3), 0.0, 1.0).astype(np.float32)
+    np.clip(image, 0.0, 1.0, out=image)
+    img = image.reshape(n, n, 3).astype(np.float32)
     rays = int(np.count_nonzero(cast))
+    sums = pstats[:, 1:].sum(axis=0)
+    if zn is None:
+        n_viable = n * n
+    else:
+        n_viable = viable.size if viable is not None else int(np.count_nonzero(zf >= zn))
     stats = {
         "rays": rays,
-        "samples": int(pstats[:, 1].sum()),
-        "shaded": int(pstats[:, 2].sum()),
-        "early": int(pstats[:, 3].sum()),
-        "viable_pixels": int(np.count_nonzero(zf >= zn)) if zn is not None else n * n,
+        "samples": int(sums[0]),
+        "shaded": int(sums[1]),
+        "early": int(sums[2]),
+        "viable_pixels": n_viable,
     }
     if enc is not None:
         stats.update(boundary_cells=enc.n_cells, boundary_cells_found=enc.boundary_cells_found,
-                     runs=enc.n_runs, volume_cells=enc.volume_cells,
+                     runs=enc.n_runs, volume_cells=enc.volume_cells, **projected,
                      boundary_fraction=enc.boundary_cells_found / enc.volume_cells)
     tr = None
     if trace:

@@ -124,3 +124,63 @@ def test_no_gradient_without_shading():
     tf = TransferFunction.ramp(s.threshold, float(vol.data.max()))
     caster = RayCaster(vol, tf, camera_for(vol, s), s)
     assert caster.grad.size == 3
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kernel_scenes(), st.sampled_from([2, 3, 5]), st.booleans())
+def test_image_and_counts_identical_at_every_thread_count(scene, threads, adaptive):
+    from dataclasses import replace
+
+    from renderer.render import render
+
+    vol, s, _, _, reference = scene
+    s = replace(s, adaptive=adaptive and not reference)
+    one = render(vol, s, reference=reference, trace=True, threads=1)
+    many = render(vol, s, reference=reference, trace=True, threads=threads)
+    assert many.timings["threads"] == threads
+    assert np.array_equal(one.image, many.image)
+    for key, arr in one.trace.arrays.items():
+        assert np.array_equal(arr, many.trace.arrays[key]), key
+    assert one.stats == many.stats
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kernel_scenes(), st.sampled_from([1.0, 0.5, 0.2, 0.05]),
+       st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.sampled_from(["float64", "float32"]),
+       st.sampled_from(["low", "middle", "high"]))
+def test_one_pass_projection_with_culling_equals_two_pass(scene, zoom, sx, sy, dtype, template):
+    from dataclasses import replace as dc_replace
+
+    vol, s, _, _, _ = scene
+    s = dc_replace(s, view="parallel")
+    cam = camera_for(vol, s)
+    # zoom in and pan: parts of the volume fall outside the image, their runs are culled
+    span = cam.pixel_size * cam.image
+    cam = dc_replace(cam, pixel_size=cam.pixel_size * zoom,
+                     off=cam.off + np.array([sx * span, sy * span, 0.0]))
+    enc = encode(vol, s.threshold, s.macrocell)
+    a = project(cam, enc, template, np.dtype(dtype))
+    b = project(cam, enc, template, np.dtype(dtype), two_pass=True)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x, y)
+    half = enc.n_runs // 2
+    part = project(cam, enc, template, np.dtype(dtype), slice(half, None))
+    ref = project(cam, enc, template, np.dtype(dtype), slice(half, None), two_pass=True)
+    for x, y in zip(part, ref, strict=True):
+        assert np.array_equal(x, y)
+
+
+def test_runs_outside_a_zoomed_view_are_culled():
+    from dataclasses import replace as dc_replace
+
+    vol = blob_volume((20, 20, 20), 2)
+    s = RenderSettings(image=32, rotate=(10.0, 20.0, 0.0), threshold=120.0)
+    enc = encode(vol, s.threshold, s.macrocell)
+    full = camera_for(vol, s)
+    seen: dict = {}
+    project(full, enc, counts=seen)
+    assert seen == {"runs_projected": enc.n_runs, "runs_culled": 0}
+    zoom = dc_replace(full, pixel_size=full.pixel_size / 4)  # the central quarter of the view
+    project(zoom, enc, counts=seen)
+    assert seen["runs_culled"] > enc.n_runs / 3
+    assert seen["runs_projected"] + seen["runs_culled"] == enc.n_runs
