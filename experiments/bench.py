@@ -1,8 +1,12 @@
-"""`presence-sim bench`: the renderer's speed against brute force, measured side by side.
+"""`presence-sim bench`: the renderer's speed against brute force and its peers, side by side.
 
-Everything runs on one core (the kernels are serial), each figure is the median
-of repeated runs taken in one process, and the ratios are computed from those
-medians.  Nothing here is asserted: the numbers are printed.
+``run_suite`` (the command's default) times, per data set and in one process, our
+presence-accelerated and brute-force frames on one thread and on every core, and
+VolPack's and VTK's frames when they are installed (``experiments/peers``), in rounds
+that take turns so machine noise hits every method alike; it reports medians with
+their spread, the per-sample cost, PSNR against the fine reference, and the issue's
+targets as measured.  ``run_bench`` is the older one-data-set, one-core summary
+(``presence-sim reproduce`` uses it).  Nothing here is asserted: the numbers are printed.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import time
 import numpy as np
 
 from renderer import datasets
+from renderer import datasets as datasets_mod
 from renderer.encoding import encode
 from renderer.render import RenderSettings, render
 
@@ -34,14 +39,14 @@ def run_bench(dataset: str = "head", image: int = 256, repeat: int = 7,
     thr = datasets.default_threshold(vol)
     tf = datasets.transfer_function(vol, thr)
     s = RenderSettings(image=image, view="parallel", rotate=BENCH_VIEW, threshold=thr)
-    render(vol, s, tf=tf)  # compile the kernels and fill the caches once
-    render(vol, s, tf=tf, reference=True)
+    render(vol, s, tf=tf, threads=1)  # compile the kernels and fill the caches once
+    render(vol, s, tf=tf, reference=True, threads=1)
     pre_s, enc = _median_time(lambda: encode(vol, thr, s.macrocell), max(3, repeat // 2))
-    frames = [render(vol, s, tf=tf) for _ in range(repeat)]
+    frames = [render(vol, s, tf=tf, threads=1) for _ in range(repeat)]
     acc = statistics.median(f.timings["total_s"] for f in frames)
     proj = statistics.median(f.timings["projection_s"] for f in frames)
     trav = statistics.median(f.timings["traversal_s"] for f in frames)
-    refs = [render(vol, s, tf=tf, reference=True) for _ in range(max(3, repeat // 2))]
+    refs = [render(vol, s, tf=tf, reference=True, threads=1) for _ in range(max(3, repeat // 2))]
     brute = statistics.median(f.timings["total_s"] for f in refs)
     f, r = frames[-1], refs[-1]
     mem = enc.memory_bytes()
@@ -89,4 +94,256 @@ def format_bench(b: dict) -> str:
         f"{b['encoding_bytes_eq2'] / 1024:.1f} KiB) = {100 * b['encoding_over_volume']:.2f}% "
         "of the 8-bit volume",
     ]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ the suite
+SUITE_DATASETS = ("head", "hipip", "brain")
+PSNR_TARGET_DB = 37.9  # the head's PSNR before the kernel was rebuilt (issue 9)
+
+
+def _spread(times: list[float]) -> dict:
+    t = sorted(times)
+    q = np.quantile(t, [0.25, 0.75]) if t else [float("nan")] * 2
+    return {"median_s": statistics.median(t), "min_s": t[0], "max_s": t[-1],
+            "q1_s": float(q[0]), "q3_s": float(q[1]), "n": len(t), "times_s": times}
+
+
+def _ours_frames(vol, tf, s, reference: bool, threads: int, k: int):
+    out = []
+    frame = None
+    for _ in range(k):
+        t0 = time.perf_counter()
+        frame = render(vol, s, tf=tf, reference=reference, threads=threads)
+        out.append((time.perf_counter() - t0, frame.timings["total_s"]))
+    return out, frame
+
+
+def first_frame_check(dataset: str = "head", image: int = 256) -> dict:
+    """`presence-sim render` in fresh processes: one frame, and the median of five."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    def run(repeat: int) -> dict:
+        code = "from experiments.cli import main; main()"
+        p = subprocess.run([sys.executable, "-c", code, "render", dataset, "--image", str(image),
+                            "--repeat", str(repeat), "--json"], capture_output=True, text=True,
+                           env={**os.environ}, check=True)
+        return json.loads(p.stdout.strip().splitlines()[-1])
+
+    first, five = run(1), run(5)
+    ratio = first["total_s"] / five["total_s"]
+    return {"dataset": dataset, "first_render_total_s": first["total_s"],
+            "first_render_compile_s": first["compile_s"],
+            "first_render_gradient_s": first["gradient_s"],
+            "repeat5_median_total_s": five["total_s"], "ratio": ratio,
+            "within_20_percent": bool(abs(ratio - 1.0) <= 0.2)}
+
+
+def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
+              threads: int | None = None, peers: bool = True, rounds: int = 3,
+              small: bool = True, first_frame: bool = True, progress=None) -> dict:
+    """See the module docstring.  ``repeat`` frames per method, in ``rounds`` turns."""
+    from experiments.peers import compare
+    from renderer.parallel import cores
+
+    say = progress or (lambda _m: None)
+    P = cores() if threads is None else int(threads)
+    rot = compare.view()
+    status = compare.peer_status() if peers else {}
+    per_round = max(1, -(-repeat // rounds))
+    result = {"image": image, "repeat": per_round * rounds, "rounds": rounds, "threads": P,
+              "view": list(rot), "machine": compare._machine(), "peers": status, "datasets": {}}
+    for name in datasets:
+        vol = datasets_mod.load_dataset(name)
+        thr = compare.dataset_threshold(name)
+        tf = datasets_mod.transfer_function(vol, thr)
+        s = RenderSettings(image=image, view="parallel", rotate=rot, threshold=thr)
+        methods = [("presence", 1), ("brute", 1)]
+        if P > 1:
+            methods += [("presence", P), ("brute", P)]
+        say(f"{name}: warm-up and fine reference")
+        images, frames = {}, {}
+        for m, th in methods:
+            f = render(vol, s, tf=tf, reference=m == "brute", threads=th)
+            images[(m, th)] = f.image
+            frames[(m, th)] = f
+        ref, ref_by = compare.fine_reference(vol, tf, s)
+        wall = {key: [] for key in methods}
+        inner = {key: [] for key in methods}
+        peer_times: dict = {}
+        peer_runs: dict = {}
+        for rnd in range(rounds):
+            say(f"{name}: round {rnd + 1}/{rounds}")
+            for key in methods:
+                got, frames[key] = _ours_frames(vol, tf, s, key[0] == "brute", key[1], per_round)
+                wall[key] += [w for w, _ in got]
+                inner[key] += [t for _, t in got]
+            for peer in compare.PEERS:
+                if not peers or not status.get(peer, {}).get("available"):
+                    continue
+                r = compare._run_peer(peer, vol, tf, rot, image, per_round)
+                peer_runs[peer] = r
+                if r["status"] == "ok":
+                    peer_times.setdefault(peer, []).extend(r["times_s"])
+        entry = {"dims": list(vol.dims), "threshold": thr, "source": vol.source,
+                 "fine_reference_by": ref_by, "methods": {}}
+        for key in methods:
+            m, th = key
+            f = frames[key]
+            row = {"method": m, "threads": th, "frame": _spread(wall[key]),
+                   "projection_plus_traversal": _spread(inner[key]),
+                   "psnr_db": compare.psnr(f.image, ref),
+                   "identical_to_one_thread": bool(np.array_equal(f.image, images[(m, 1)])),
+                   "rays": f.stats["rays"], "samples": f.stats["samples"],
+                   "shaded": f.stats["shaded"],
+                   "ns_per_sample": 1e9 * statistics.median(inner[key])
+                   / max(f.stats["samples"], 1),
+                   "projection_s": f.timings["projection_s"],
+                   "traversal_s": f.timings["traversal_s"]}
+            if m == "presence":
+                row["runs_projected"] = f.stats.get("runs_projected")
+                row["same_image_as_brute_force"] = bool(np.array_equal(f.image,
+                                                                       images[("brute", th)]))
+            entry["methods"][f"{m}_{th}t"] = row
+        for peer in compare.PEERS:
+            r = peer_runs.get(peer)
+            if r is None:
+                why = "not requested" if not peers else status.get(peer, {}).get("reason", "")
+                entry["methods"][peer] = {"method": peer, "status": "skipped", "reason": why}
+                continue
+            row = {"method": peer, "status": r["status"]}
+            if r["status"] == "ok":
+                row.update(frame=_spread(peer_times[peer]), psnr_db=compare.psnr(r["image"], ref),
+                           info=r["info"])
+            else:
+                row["reason"] = r.get("reason", "")
+            entry["methods"][peer] = row
+        ms = entry["methods"]
+        for th in sorted({1, P}):
+            acc, bru = ms.get(f"presence_{th}t"), ms.get(f"brute_{th}t")
+            if acc and bru:
+                entry[f"speedup_vs_brute_{th}t"] = (bru["frame"]["median_s"]
+                                                    / acc["frame"]["median_s"])
+        if P > 1:
+            entry["thread_speedup"] = (ms["presence_1t"]["frame"]["median_s"]
+                                       / ms[f"presence_{P}t"]["frame"]["median_s"])
+        vp = ms.get("volpack", {})
+        if vp.get("status") == "ok":
+            entry["ours_1t_over_volpack"] = (ms["presence_1t"]["frame"]["median_s"]
+                                             / vp["frame"]["median_s"])
+        result["datasets"][name] = entry
+    if small:
+        say("hipip at 64x64")
+        result["hipip_64"] = _small_frame(repeat=max(21, repeat), threads=P)
+    if first_frame:
+        say("first render in a fresh process")
+        result["first_frame"] = first_frame_check("head", image)
+    result["machine_after"] = compare._machine()
+    result["targets"] = targets(result)
+    return result
+
+
+def _small_frame(repeat: int, threads: int) -> dict:
+    from experiments.peers import compare
+
+    vol = datasets_mod.load_dataset("hipip")
+    thr = compare.dataset_threshold("hipip")
+    tf = datasets_mod.transfer_function(vol, thr)
+    s = RenderSettings(image=64, view="parallel", rotate=compare.view(), threshold=thr)
+    out = {}
+    counts = sorted({1, threads})
+    for th in counts:
+        render(vol, s, tf=tf, threads=th)
+    times: dict = {th: [] for th in counts}
+    inner: dict = {th: [] for th in counts}
+    for _ in range(repeat):
+        for th in counts:
+            t0 = time.perf_counter()
+            f = render(vol, s, tf=tf, threads=th)
+            times[th].append(time.perf_counter() - t0)
+            inner[th].append(f.timings["total_s"])
+    for th in counts:
+        out[f"{th}t"] = {"render_call": _spread(times[th]),
+                         "projection_plus_traversal": _spread(inner[th])}
+    return out
+
+
+def targets(r: dict) -> dict:
+    """The issue's done-when targets, as measured in this run (None: not measured)."""
+    d = r["datasets"]
+    out = {}
+    P = r["threads"]
+    head = d.get("head")
+    if head:
+        vp = head["methods"].get("volpack", {})
+        ours = head["methods"]["presence_1t"]
+        out["head_1t_at_most_volpack"] = (None if vp.get("status") != "ok" else
+                                          bool(ours["frame"]["median_s"]
+                                               <= vp["frame"]["median_s"]))
+        out["head_psnr_at_least_37_9_db"] = bool(ours["psnr_db"] >= PSNR_TARGET_DB)
+        out["head_speedup_vs_brute_at_least_10x"] = {
+            f"{th}t": bool(head[f"speedup_vs_brute_{th}t"] >= 10.0)
+            for th in sorted({1, P}) if f"speedup_vs_brute_{th}t" in head}
+        if P > 1:
+            out["head_two_threads_at_least_1_8x"] = bool(head["thread_speedup"] >= 1.8)
+            out["head_image_identical_across_threads"] = bool(
+                head["methods"][f"presence_{P}t"]["identical_to_one_thread"])
+    hip = d.get("hipip")
+    if hip:
+        vp = hip["methods"].get("volpack", {})
+        out["hipip_at_most_1_5x_volpack"] = (None if vp.get("status") != "ok" else
+                                             bool(hip["ours_1t_over_volpack"] <= 1.5))
+    if "hipip_64" in r:
+        out["hipip_64_under_1ms"] = {k: bool(v["render_call"]["median_s"] < 1e-3)
+                                     for k, v in r["hipip_64"].items()}
+    if "first_frame" in r:
+        out["first_render_within_20_percent"] = r["first_frame"]["within_20_percent"]
+    return out
+
+
+def _ms(sp: dict) -> str:
+    return (f"{sp['median_s'] * 1e3:8.2f} ms [{sp['min_s'] * 1e3:.2f}-{sp['max_s'] * 1e3:.2f}, "
+            f"IQR {sp['q1_s'] * 1e3:.2f}-{sp['q3_s'] * 1e3:.2f}]")
+
+
+def format_suite(r: dict) -> str:
+    m = r["machine"]
+    lines = [f"bench: {r['image']}x{r['image']} parallel, view rotate={tuple(r['view'])}, "
+             f"{r['repeat']} frames per method in {r['rounds']} interleaved rounds; "
+             f"{m['processor']} x{m['cpus']}, load {m['load_average_1_5_15']}",
+             "  frame = wall time of one render() call (median [min-max, IQR]); PSNR against "
+             "brute force in float64 at step 1/8 without early termination"]
+    for name, e in r["datasets"].items():
+        lines.append(f"{name} {'x'.join(map(str, e['dims']))}, threshold {e['threshold']:g}")
+        for key, row in e["methods"].items():
+            if row.get("status", "ok") != "ok":
+                lines.append(f"  {key:12s} {row['status']}: {row.get('reason', '')}")
+                continue
+            extra = ""
+            if "ns_per_sample" in row:
+                extra = (f"  {row['ns_per_sample']:6.1f} ns/sample, {row['samples']} samples"
+                         + ("" if row["identical_to_one_thread"] else "  IMAGE DIFFERS"))
+            lines.append(f"  {key:12s} {_ms(row['frame'])}  PSNR {row['psnr_db']:6.2f} dB{extra}")
+        for th in sorted({1, r["threads"]}):
+            if f"speedup_vs_brute_{th}t" in e:
+                lines.append(f"  accelerated vs brute force, {th} thread(s): "
+                             f"{e[f'speedup_vs_brute_{th}t']:.2f}x")
+        if "thread_speedup" in e:
+            lines.append(f"  {r['threads']} threads vs 1: {e['thread_speedup']:.2f}x")
+        if "ours_1t_over_volpack" in e:
+            lines.append(f"  ours (1 thread) / VolPack: {e['ours_1t_over_volpack']:.2f}")
+    if "hipip_64" in r:
+        for k, v in r["hipip_64"].items():
+            lines.append(f"hipip 64x64, {k}: render() {_ms(v['render_call'])}")
+    if "first_frame" in r:
+        ff = r["first_frame"]
+        lines.append(f"first render (fresh process): {ff['first_render_total_s'] * 1e3:.1f} ms "
+                     f"vs median of 5 {ff['repeat5_median_total_s'] * 1e3:.1f} ms "
+                     f"(ratio {ff['ratio']:.2f}; compile/load "
+                     f"{ff['first_render_compile_s'] * 1e3:.0f} ms and gradient "
+                     f"{ff['first_render_gradient_s'] * 1e3:.0f} ms reported apart)")
+    lines.append("targets: " + ", ".join(f"{k}={v}" for k, v in r["targets"].items()))
     return "\n".join(lines)

@@ -157,24 +157,36 @@ def cmd_bench(a) -> int:
     if a.host:
         from experiments.host_check import format_host, host_check
 
-        r = host_check(a.dataset, repeat=a.repeat)
+        r = host_check(a.dataset or "head", repeat=a.repeat)
         print(json.dumps(r) if a.json else format_host(r))
         return 0
     if a.sim:
         from experiments.fidelity import fidelity_study, format_fidelity
 
-        rows = fidelity_study(a.dataset if a.dataset != "head" else "brain",
+        rows = fidelity_study(a.dataset if a.dataset not in (None, "head") else "brain",
                               cpus=(1, 4, 16, 64))
         print(json.dumps(rows) if a.json else format_fidelity(rows))
         return 0
 
-    result = run_bench(dataset=a.dataset, image=a.image, repeat=a.repeat, native=a.native)
-    if a.json:
-        print(json.dumps(result))
-    else:
-        from experiments.bench import format_bench
+    if a.dataset is not None:  # the one-data-set, one-core summary
+        result = run_bench(dataset=a.dataset, image=a.image, repeat=a.repeat, native=a.native)
+        if a.json:
+            print(json.dumps(result))
+        else:
+            from experiments.bench import format_bench
 
-        print(format_bench(result))
+            print(format_bench(result))
+        return 0
+    from experiments.bench import format_suite, run_suite
+
+    if a.threads is not None and a.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {a.threads}")
+    names = tuple(n for n in a.datasets.split(",") if n)
+    result = run_suite(names, image=a.image, repeat=a.repeat, threads=a.threads,
+                       peers=not a.no_peers, rounds=a.rounds, small=not a.quick,
+                       first_frame=not a.quick,
+                       progress=(lambda m: print(m, file=sys.stderr)) if not a.json else None)
+    print(json.dumps(result) if a.json else format_suite(result))
     return 0
 
 
@@ -242,13 +254,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=cmd_render)
 
-    b = sub.add_parser("bench", help="speed of the renderer against brute force",
-                       description="Measure accelerated vs brute-force frames, preprocessing "
-                       "and encoding size on one core; prints ratios from one run.")
-    b.add_argument("--dataset", default="head")
+    b = sub.add_parser("bench", help="speed of the renderer against brute force and peers",
+                       description="Time our accelerated and brute-force frames on one thread "
+                       "and on every core, and VolPack and VTK when installed, in interleaved "
+                       "rounds in one run: medians, spread, ns per sample, PSNR against the fine "
+                       "reference, and the speed targets as measured.  --dataset NAME gives "
+                       "the older one-data-set, one-core summary (preprocessing, encoding).")
+    b.add_argument("--datasets", default="head,hipip,brain",
+                   help="comma-separated data sets of the side-by-side run")
+    b.add_argument("--dataset", help="the one-data-set, one-core summary of this data set")
     b.add_argument("--native", action="store_true")
     b.add_argument("--image", type=int, default=256)
-    b.add_argument("--repeat", type=int, default=7, help="repeats per measurement (median)")
+    b.add_argument("--repeat", type=int, default=9, help="frames per method (median)")
+    b.add_argument("--rounds", type=int, default=3, help="interleaved rounds the frames are "
+                   "spread over")
+    b.add_argument("--threads", type=int, help="the many-thread column (default: all cores)")
+    b.add_argument("--no-peers", action="store_true", help="skip VolPack and VTK")
+    b.add_argument("--quick", action="store_true", help="skip the 64x64 HiPIP frame and the "
+                   "fresh-process first-render check")
     b.add_argument("--json", action="store_true")
     b.add_argument("--sim", action="store_true", help="the simulator instead: each fidelity "
                    "level's wall time and deviation from the finest (brain, 1-64 CPUs)")

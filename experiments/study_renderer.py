@@ -161,7 +161,7 @@ def _frame(vol, tf, s, lod, a64):
     so it stays meaningful on a loaded, shared machine; the wall time is kept beside it."""
     c0 = time.thread_time()
     if a64 is None:
-        f = render(vol, s, tf=tf, low_lod=lod)
+        f = render(vol, s, tf=tf, low_lod=lod, threads=1)
         return f.image, time.thread_time() - c0, f.timings["total_s"]
     enc = ENCODINGS.get(vol, tf.threshold, s.macrocell, lod, s.lod_margin)
     cam = camera_for(vol, s)

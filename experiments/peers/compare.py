@@ -143,12 +143,12 @@ def fine_reference(vol, tf, s: RenderSettings) -> tuple[np.ndarray, str]:
 
 
 def _ours(vol, tf, s: RenderSettings, reference: bool, repeat: int) -> dict:
-    render(vol, s, tf=tf, reference=reference)  # warm-up: compilation, encoding, gradients
+    render(vol, s, tf=tf, reference=reference, threads=1)  # warm-up: compile, encoding, gradients
     times, inner = [], []
     frame = None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        frame = render(vol, s, tf=tf, reference=reference)
+        frame = render(vol, s, tf=tf, reference=reference, threads=1)
         times.append(time.perf_counter() - t0)
         inner.append(frame.timings["total_s"])
     info = {
