@@ -457,3 +457,277 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
         stats[p, 1] = taken
         stats[p, 2] = shaded
         stats[p, 3] = early
+
+
+PACKET_RAYS = 16  # rays marched side by side
+PACKET_SAMPLES = 8  # samples per ray and pass
+
+
+@nb.njit(cache=True, nogil=True)
+def cast_rays_packet(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0,
+                     lscale, thr, dz, z_near, ert, light, phong, spacing, rgb, stats):
+    """:func:`cast_rays` for a packet of rays in lockstep (same arguments, same results).
+
+    ``PACKET_RAYS`` rays advance ``PACKET_SAMPLES`` samples per pass in three phases: the
+    positions, voxel fetches and threshold tests of every lane (no branches, independent
+    lanes); the classification and shading of the visible lanes only; then, per ray and
+    in order, the compositing with early termination, which also counts the samples
+    taken.  A pass may resample a few lanes past a ray's termination; they are never
+    composited or counted.  Each sample's arithmetic is the reference's, so the image and
+    counts are the reference kernel's bit for bit.
+    """
+    B = PACKET_RAYS
+    C = PACKET_SAMPLES
+    L = B * C
+    nz, ny, nx = vol.shape
+    vf = vol.reshape(vol.size)
+    gf = grad.reshape(grad.size)
+    u1 = nb.uint64(1)
+    u3 = nb.uint64(3)
+    sy = nb.uint64(nx)
+    sz = nb.uint64(nx * ny)
+    gsy = u3 * sy
+    gsz = u3 * sz
+    lmax = lut.shape[0] - 1
+    ka, kd, ks, shin = phong[0], phong[1], phong[2], phong[3]
+    ishin = int(shin)
+    int_shin = ishin == shin and ishin >= 0
+    lx, ly, lz = light[0], light[1], light[2]
+    smin = min(spacing[0], min(spacing[1], spacing[2]))
+    # per-ray state (zeros: an empty slot samples a valid cell)
+    s_p = np.zeros(B, np.int64)
+    s_ox = np.zeros(B)
+    s_oy = np.zeros(B)
+    s_oz = np.zeros(B)
+    s_dx = np.zeros(B)
+    s_dy = np.zeros(B)
+    s_dz = np.zeros(B)
+    s_hx = np.zeros(B)
+    s_hy = np.zeros(B)
+    s_hz = np.zeros(B)
+    s_expo = np.zeros(B)
+    s_corr = np.zeros(B, np.bool_)
+    s_n = np.zeros(B, np.int64)
+    s_n0 = np.zeros(B, np.int64)
+    s_n1 = np.zeros(B, np.int64)
+    s_cr = np.zeros(B)
+    s_cg = np.zeros(B)
+    s_cb = np.zeros(B)
+    s_acc = np.zeros(B)
+    s_taken = np.zeros(B, np.int64)
+    s_shaded = np.zeros(B, np.int64)
+    s_live = np.zeros(B, np.bool_)
+    # per-lane results of a pass; lane q = j * B + b is sample s_n[b] + j of slot b
+    l_o = np.zeros(L, np.uint64)
+    l_fx = np.zeros(L)
+    l_fy = np.zeros(L)
+    l_fz = np.zeros(L)
+    l_v = np.zeros(L)
+    l_vis = np.zeros(L, np.bool_)
+    l_r = np.zeros(L)
+    l_g = np.zeros(L)
+    l_b = np.zeros(L)
+    l_a = np.zeros(L)
+    vis = np.zeros(L, np.int64)
+    npix = pixels.shape[0]
+    m = 0
+    live = 0
+    while True:
+        for b in range(B):  # refill the free slots with the next rays that sample something
+            if s_live[b]:
+                continue
+            while m < npix:
+                p = pixels[m]
+                m += 1
+                rgb[p, 0] = 0.0
+                rgb[p, 1] = 0.0
+                rgb[p, 2] = 0.0
+                stats[p, 0] = -1
+                stats[p, 1] = 0
+                stats[p, 2] = 0
+                stats[p, 3] = 0
+                if bounded:
+                    zlo = zn[p]
+                    zhi = zf[p]
+                    if zhi < zlo:
+                        continue
+                else:
+                    zlo = -1e300
+                    zhi = 1e300
+                py = p // n_image
+                px = p - py * n_image
+                ox, oy, oz, dx, dy, dzr, tin, tout = ray_setup(frame, px, py, nx, ny, nz)
+                tin = max(tin, z_near, zlo)
+                tout = min(tout, zhi)
+                if not tin <= tout:
+                    continue
+                n0 = int(np.ceil(tin / dz))
+                n1 = int(np.floor(tout / dz))
+                if n1 < n0:
+                    continue
+                dwx = dx * spacing[0]
+                dwy = dy * spacing[1]
+                dwz = dzr * spacing[2]
+                dlen = np.sqrt(dwx * dwx + dwy * dwy + dwz * dwz)
+                hx = lx - dwx / dlen
+                hy = ly - dwy / dlen
+                hz = lz - dwz / dlen
+                hn = np.sqrt(hx * hx + hy * hy + hz * hz)
+                if hn > 0:
+                    hx /= hn
+                    hy /= hn
+                    hz /= hn
+                expo = dz * dlen / smin
+                s_p[b] = p
+                s_ox[b] = ox
+                s_oy[b] = oy
+                s_oz[b] = oz
+                s_dx[b] = dx
+                s_dy[b] = dy
+                s_dz[b] = dzr
+                s_hx[b] = hx
+                s_hy[b] = hy
+                s_hz[b] = hz
+                s_expo[b] = expo
+                s_corr[b] = abs(expo - 1.0) > 1e-12
+                s_n[b] = n0
+                s_n0[b] = n0
+                s_n1[b] = n1
+                s_cr[b] = 0.0
+                s_cg[b] = 0.0
+                s_cb[b] = 0.0
+                s_acc[b] = 0.0
+                s_taken[b] = 0
+                s_shaded[b] = 0
+                s_live[b] = True
+                live += 1
+                break
+        if live == 0:
+            break
+        # phase 1: every lane's cell, voxels and threshold test
+        for j in range(C):
+            for b in range(B):
+                q = j * B + b
+                n = s_n[b] + j
+                ix, iy, iz, fx, fy, fz = _sample_cell(s_ox[b], s_oy[b], s_oz[b], s_dx[b],
+                                                      s_dy[b], s_dz[b], n * dz, nx, ny, nz)
+                o = nb.uint64(iz) * sz + nb.uint64(iy) * sy + nb.uint64(ix)
+                c000 = vf[o]
+                c001 = vf[o + u1]
+                c010 = vf[o + sy]
+                c011 = vf[o + sy + u1]
+                c100 = vf[o + sz]
+                c101 = vf[o + sz + u1]
+                c110 = vf[o + sz + sy]
+                c111 = vf[o + sz + sy + u1]
+                a00 = c000 + fx * (c001 - c000)
+                a01 = c010 + fx * (c011 - c010)
+                a10 = c100 + fx * (c101 - c100)
+                a11 = c110 + fx * (c111 - c110)
+                b0 = a00 + fy * (a01 - a00)
+                b1 = a10 + fy * (a11 - a10)
+                v = b0 + fz * (b1 - b0)
+                vmax = max(max(max(c000, c001), max(c010, c011)),
+                           max(max(c100, c101), max(c110, c111)))
+                l_o[q] = o
+                l_fx[q] = fx
+                l_fy[q] = fy
+                l_fz[q] = fz
+                l_v[q] = v
+                l_vis[q] = s_live[b] and n <= s_n1[b] and not v < thr and not vmax < thr
+        # phase 2: classification and shading of the visible lanes
+        cnt = 0
+        for q in range(L):
+            if l_vis[q]:
+                vis[cnt] = q
+                cnt += 1
+        for k in range(cnt):
+            q = vis[k]
+            b = q % B
+            v = l_v[q]
+            fx = l_fx[q]
+            fy = l_fy[q]
+            fz = l_fz[q]
+            li = (v - v0) * lscale
+            if li > lmax:
+                li = lmax
+            i0 = min(int(li), lmax - 1)
+            f = li - i0
+            alpha = lut[i0, 3] + f * (lut[i0 + 1, 3] - lut[i0, 3])
+            r = lut[i0, 0] + f * (lut[i0 + 1, 0] - lut[i0, 0])
+            g = lut[i0, 1] + f * (lut[i0 + 1, 1] - lut[i0, 1])
+            bl = lut[i0, 2] + f * (lut[i0 + 1, 2] - lut[i0, 2])
+            if s_corr[b]:
+                alpha = 1.0 - (1.0 - alpha) ** s_expo[b]
+            if shading:
+                og = u3 * l_o[q]
+                gx = _tri_flat(gf, og, u3, gsy, gsz, fx, fy, fz)
+                gy = _tri_flat(gf, og + u1, u3, gsy, gsz, fx, fy, fz)
+                gz = _tri_flat(gf, og + u1 + u1, u3, gsy, gsz, fx, fy, fz)
+                gl = np.sqrt(gx * gx + gy * gy + gz * gz)
+                if gl > 1e-12:
+                    ndl = abs(gx * lx + gy * ly + gz * lz) / gl
+                    ndh = abs(gx * s_hx[b] + gy * s_hy[b] + gz * s_hz[b]) / gl
+                    diff = ka + kd * ndl
+                    spec = ks * (_ipow(ndh, ishin) if int_shin else ndh**shin)
+                else:
+                    diff = ka + kd
+                    spec = 0.0
+                r = r * diff + spec
+                g = g * diff + spec
+                bl = bl * diff + spec
+            l_r[q] = r
+            l_g[q] = g
+            l_b[q] = bl
+            l_a[q] = alpha
+        # phase 3: per ray, in order: counts, compositing, early termination
+        for b in range(B):
+            if not s_live[b]:
+                continue
+            done = False
+            early = 0
+            acc = s_acc[b]
+            cr = s_cr[b]
+            cg = s_cg[b]
+            cb = s_cb[b]
+            taken = s_taken[b]
+            shaded = s_shaded[b]
+            for j in range(C):
+                if s_n[b] + j > s_n1[b]:
+                    done = True
+                    break
+                taken += 1
+                q = j * B + b
+                if not l_vis[q]:
+                    continue
+                shaded += 1
+                wgt = (1.0 - acc) * l_a[q]
+                cr += wgt * l_r[q]
+                cg += wgt * l_g[q]
+                cb += wgt * l_b[q]
+                acc += wgt
+                if acc >= ert:
+                    early = 1
+                    done = True
+                    break
+            if s_n[b] + C > s_n1[b]:
+                done = True
+            if done:
+                p = s_p[b]
+                rgb[p, 0] = cr
+                rgb[p, 1] = cg
+                rgb[p, 2] = cb
+                stats[p, 0] = s_n0[b]
+                stats[p, 1] = taken
+                stats[p, 2] = shaded
+                stats[p, 3] = early
+                s_live[b] = False
+                live -= 1
+            else:
+                s_acc[b] = acc
+                s_cr[b] = cr
+                s_cg[b] = cg
+                s_cb[b] = cb
+                s_taken[b] = taken
+                s_shaded[b] = shaded
+                s_n[b] += C
