@@ -457,4 +457,3 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
         stats[p, 1] = taken
         stats[p, 2] = shaded
         stats[p, 3] = early
-
