@@ -19,7 +19,7 @@ from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
-from .traversal import cast_rays, gradient_int16, gradient_volume
+from .traversal import cast_rays, compact_voxels, gradient_int16, gradient_volume
 from .volume import Volume
 
 PHONG = (0.15, 0.7, 0.35, 20.0)  # ambient, diffuse, specular, shininess
@@ -80,7 +80,7 @@ def _cached_gradient(volume: Volume, kind: str, build) -> np.ndarray:
     key = (id(volume.data), kind)
     hit = _GRADIENTS.get(key)
     if hit is None or hit[0] is not volume.data:
-        if len(_GRADIENTS) > 4:
+        if len(_GRADIENTS) > 8:
             _GRADIENTS.clear()
         hit = (volume.data, build(volume))
         _GRADIENTS[key] = hit
@@ -95,6 +95,11 @@ def gradients(volume: Volume) -> np.ndarray:
 def shading_gradients(volume: Volume) -> np.ndarray:
     """The compact int16 gradient the caster shades with, computed once and cached."""
     return _cached_gradient(volume, "int16", gradient_int16)
+
+
+def voxels(volume: Volume) -> tuple[np.ndarray, float]:
+    """The voxels the caster samples (``traversal.compact_voxels``), computed once and cached."""
+    return _cached_gradient(volume, "voxels", compact_voxels)
 
 
 def camera_for(volume: Volume, s: RenderSettings) -> Camera:
@@ -136,7 +141,8 @@ class RayCaster:
                  frame: np.ndarray | None = None):
         self.n = camera.image
         self.frame = camera.ray_frame() if frame is None else frame
-        self.vol = volume.data
+        self._compact, self._vscale = voxels(volume)
+        self.vol = self._compact
         self.shading = bool(s.shading)
         self.grad = shading_gradients(volume) if self.shading else _NO_GRADIENT
         self.lut, self.v0, self.lscale = tf.lut()
@@ -156,11 +162,13 @@ class RayCaster:
     def _kernel(self, kernel, pixels, zn, zf, rgb, stats) -> None:
         pixels = np.ascontiguousarray(pixels, np.int64)
         bounded = zn is not None
+        # on the compact voxels (scaled by a power of two) the threshold and table scale too
+        k = self._vscale if self.vol is self._compact else 1.0
         kernel(pixels, self.n, self.frame, zn.ravel() if bounded else _DUMMY,
                zf.ravel() if bounded else _DUMMY, bounded, np.ascontiguousarray(self.vol),
-               np.ascontiguousarray(self.grad), self.shading, self.lut, self.v0, self.lscale,
-               self.thr, self.dz, self.z_near, self.ert, self.light, self.phong, self.spacing,
-               rgb, stats)
+               np.ascontiguousarray(self.grad), self.shading, self.lut, self.v0 * k,
+               self.lscale / k, self.thr * k, self.dz, self.z_near, self.ert, self.light,
+               self.phong, self.spacing, rgb, stats)
 
 
 _DUMMY = np.zeros(1)

@@ -58,6 +58,33 @@ def gradient_int16(volume: Volume) -> np.ndarray:
     return g
 
 
+def compact_voxels(volume: Volume) -> tuple[np.ndarray, float]:
+    """The voxels as small integers when that loses nothing: (array, scale) with
+    ``volume.data == array / scale``, ``scale`` a power of two (1 ... 16), the array
+    int16 (signed: numba takes differences of unsigned integers modulo 2**64).
+    Otherwise (``volume.data``, 1.0).
+
+    Multiplying by a power of two commutes with every rounding of the kernel
+    (interpolation, threshold test, table index), so a caster that scales its
+    threshold and table origin by ``scale`` and the table's index scale by
+    ``1 / scale`` computes bit for bit what it computes on the float32 voxels; the
+    float32 differences of such voxels are exact too.  Half the memory of float32.
+    """
+    d = volume.data
+    if d.size == 0:
+        return d, 1.0
+    lo, hi = float(d.min()), float(d.max())
+    for e in range(5):
+        scale = float(2**e)
+        if lo * scale < -32768 or hi * scale > 32767:
+            break
+        q = d * np.float32(scale)
+        qi = q.astype(np.int16)
+        if np.array_equal(qi, q):
+            return qi, scale
+    return d, 1.0
+
+
 @nb.njit(cache=True, nogil=True, inline="always")
 def _slab1(o, d, hi, tin, tout):
     """Clip [tin, tout] to the slab 0 <= o + z d <= hi of one axis."""

@@ -184,3 +184,51 @@ def test_runs_outside_a_zoomed_view_are_culled():
     project(zoom, enc, counts=seen)
     assert seen["runs_culled"] > enc.n_runs / 3
     assert seen["runs_projected"] + seen["runs_culled"] == enc.n_runs
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kernel_scenes(), st.sampled_from([1, 2, 4, 16]), st.sampled_from([0.0, -100.0]),
+       st.sampled_from([1.0, 40.0]))
+def test_compact_voxels_give_the_float32_image(scene, denom, shift, stretch):
+    """Voxels k / 2^e on small integers k: the integer copy, with the threshold and table
+    scaled, casts exactly what the float32 voxels cast."""
+    vol, s, shin, _, bounded = scene
+    data = np.round((vol.data * stretch + shift) * denom) / denom
+    vol = Volume(data.astype(np.float32), spacing=vol.spacing)
+    lo, hi = float(vol.data.min()), float(vol.data.max())
+    thr = float(np.clip(s.threshold * stretch + shift, lo, hi))
+    tf = TransferFunction.ramp(thr, hi)
+    q, scale = tv.compact_voxels(vol)
+    if max(hi, -lo) * denom <= 32767:
+        assert q.dtype == np.int16
+    assert np.array_equal(q / scale, vol.data)
+    from dataclasses import replace as dc_replace
+
+    s = dc_replace(s, threshold=thr)
+    cam = camera_for(vol, s)
+    caster = RayCaster(vol, tf, cam, s)
+    assert caster.vol.dtype == q.dtype
+    n = cam.image
+    zn = zf = None
+    if bounded:
+        zn, zf, _ = project(cam, encode(vol, thr, s.macrocell), s.template)
+    pix = np.arange(n * n)
+    rgb, st_ = np.zeros((n * n, 3)), np.zeros((n * n, 4), np.int64)
+    caster.cast(pix, zn, zf, rgb, st_)
+    plain = RayCaster(vol, tf, cam, s)
+    plain.vol = vol.data  # the float32 voxels, unscaled threshold
+    rgb_ref, st_ref = np.zeros((n * n, 3)), np.zeros((n * n, 4), np.int64)
+    plain._kernel(tv.cast_rays_reference, pix, zn, zf, rgb_ref, st_ref)
+    assert np.array_equal(rgb, rgb_ref) and np.array_equal(st_, st_ref)
+
+
+def test_compact_voxels_only_when_exact():
+    v = Volume(np.array([[[0.5, 1.25], [3.0, 4.0]]] * 2, np.float32))
+    q, scale = tv.compact_voxels(v)
+    assert scale == 4.0 and q.dtype == np.int16 and np.array_equal(q / 4.0, v.data)
+    w = Volume(np.array([[[0.1, 1.0], [3.0, 4.0]]] * 2, np.float32))
+    assert tv.compact_voxels(w)[0] is w.data
+    big = Volume(np.array([[[0.0, 70000.0], [3.0, 4.0]]] * 2, np.float32))
+    assert tv.compact_voxels(big)[0] is big.data
+    neg = Volume(np.array([[[-3.0, 2.0], [3.0, 4.0]]] * 2, np.float32))
+    assert tv.compact_voxels(neg)[0].dtype == np.int16
