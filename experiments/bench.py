@@ -137,7 +137,7 @@ def first_frame_check(dataset: str = "head", image: int = 256) -> dict:
     ratio = first["total_s"] / five["total_s"]
     return {"dataset": dataset, "first_render_total_s": first["total_s"],
             "first_render_compile_s": first["compile_s"],
-            "first_render_gradient_s": first["gradient_s"],
+            "first_render_setup_s": first["caster_setup_s"],
             "repeat5_median_total_s": five["total_s"], "ratio": ratio,
             "within_20_percent": bool(abs(ratio - 1.0) <= 0.2)}
 
@@ -344,6 +344,6 @@ def format_suite(r: dict) -> str:
                      f"vs median of 5 {ff['repeat5_median_total_s'] * 1e3:.1f} ms "
                      f"(ratio {ff['ratio']:.2f}; compile/load "
                      f"{ff['first_render_compile_s'] * 1e3:.0f} ms and gradient "
-                     f"{ff['first_render_gradient_s'] * 1e3:.0f} ms reported apart)")
+                     f"{ff['first_render_setup_s'] * 1e3:.0f} ms reported apart)")
     lines.append("targets: " + ", ".join(f"{k}={v}" for k, v in r["targets"].items()))
     return "\n".join(lines)

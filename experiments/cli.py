@@ -128,7 +128,7 @@ def cmd_render(a) -> int:
               "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
               "threads": last.timings["threads"],
               "compile_s": frames[0].timings["compile_s"],
-              "gradient_s": frames[0].timings["gradient_s"],
+              "caster_setup_s": frames[0].timings["caster_setup_s"],
               "boundary_cells": last.stats.get("boundary_cells", 0),
               "runs": last.stats.get("runs", 0), **last.stats}
     if a.json:
@@ -144,8 +144,8 @@ def cmd_render(a) -> int:
                  if not a.reference else "")
               + f"; {report['threads']} thread{'s' if report['threads'] > 1 else ''}"
               + (f"; not in the frame time: kernel compile/load {report['compile_s'] * 1e3:.0f} "
-                 f"ms, gradient {report['gradient_s'] * 1e3:.0f} ms"
-                 if report["compile_s"] + report["gradient_s"] > 1e-3 else ""))
+                 f"ms, gradient and voxel set-up {report['caster_setup_s'] * 1e3:.0f} ms"
+                 if report["compile_s"] + report["caster_setup_s"] > 1e-3 else ""))
         if a.out:
             print(f"wrote {a.out}")
     return 0

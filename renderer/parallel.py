@@ -31,12 +31,20 @@ def cores() -> int:
     return max(1, os.cpu_count() or 1)
 
 
+# Below these sizes a phase runs on the calling thread: handing work to the pool costs
+# more than it saves (measured: hipip at 64x64, 6,122 cells and ~1,100 rays, is faster
+# serial; the head at 256x256, 100,780 cells and ~16,000 rays, gains from two threads).
+MIN_PARALLEL_CELLS = 20_000
+MIN_PARALLEL_RAYS = 2_048
+
+
 def pool(threads: int) -> ThreadPoolExecutor:
-    """A persistent pool of ``threads`` workers (made once per thread count)."""
+    """A persistent pool of ``threads`` workers (made, and its threads started, once)."""
     p = _POOLS.get(threads)
     if p is None:
-        p = _POOLS[threads] = ThreadPoolExecutor(max_workers=threads,
-                                                 thread_name_prefix=f"presence{threads}")
+        p = ThreadPoolExecutor(max_workers=threads, thread_name_prefix=f"presence{threads}")
+        list(p.map(time.sleep, [0.001] * threads))  # start every worker now, not in a frame
+        _POOLS[threads] = p
     return p
 
 
@@ -46,6 +54,8 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
     boundary cells) into private buffers, then the buffers are combined by blocks of
     scanlines.  Min and max are exact, so Zn, Zf and the per-run pixel counts equal the
     serial projection's bit for bit.  Returns (zn, zf, run_pixels)."""
+    if threads <= 1 or enc.n_cells < MIN_PARALLEL_CELLS:
+        return project(camera, enc, template, dtype, counts=counts)
     n = camera.image
     bounds = pt.object_partition(enc.run_len, threads)
     partial = [empty_buffers(n) for _ in range(threads)]
@@ -78,7 +88,7 @@ def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -
     the next free thread.  Each pixel's ray is the same whichever thread casts it, so
     the image does not depend on ``threads``."""
     pixels = np.ascontiguousarray(pixels, np.int64)
-    if threads <= 1 or pixels.size < 2 * threads:
+    if threads <= 1 or pixels.size < max(2 * threads, MIN_PARALLEL_RAYS):
         caster.cast(pixels, zn, zf, rgb, stats)
         return
     if zn is None:  # brute force: no estimate; 8 chunks per thread, taken as threads free up

@@ -208,7 +208,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     ``threads``: cores to use (default: every core this process may run on), with the
     paper's partitions (``renderer.parallel``); the image is the same at any count.
     """
-    from .parallel import cast_threads, cores, project_threads
+    from .parallel import cast_threads, cores, pool, project_threads
 
     s = settings
     s.validate()
@@ -231,9 +231,13 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     timings: dict = {}
     enc = None if reference else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
     t0 = time.perf_counter()
-    caster = RayCaster(volume, tf, camera, s, frame=frame)  # builds the gradient once
-    timings["gradient_s"] = time.perf_counter() - t0
+    caster = RayCaster(volume, tf, camera, s, frame=frame)  # gradient, voxels: once per volume
+    timings["caster_setup_s"] = time.perf_counter() - t0
     timings["compile_s"] = _warm_up(caster, camera, enc, s)
+    if threads > 1:
+        t0 = time.perf_counter()
+        pool(threads)
+        timings["compile_s"] += time.perf_counter() - t0
     timings["threads"] = threads
     projected: dict = {}
     if reference:
@@ -243,12 +247,8 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     else:
         timings["preprocess_s"] = enc.build_s
         t0 = time.perf_counter()
-        if threads > 1:
-            zn, zf, run_pixels = project_threads(camera, enc, s.template, np.dtype(s.proj_dtype),
-                                                 threads, projected)
-        else:
-            zn, zf, run_pixels = project(camera, enc, s.template, np.dtype(s.proj_dtype),
-                                         counts=projected)
+        zn, zf, run_pixels = project_threads(camera, enc, s.template, np.dtype(s.proj_dtype),
+                                             threads, projected)
         if camera.kind == "perspective":
             reach = camera.z_near * float(np.abs(frame[3:]).sum(0).max()) * 2 + 1
             if eye_in_object(volume, camera, t_enc, reach):
