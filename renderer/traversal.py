@@ -37,25 +37,59 @@ GRAD_INT16_MAX = 32767
 
 
 def gradient_int16(volume: Volume) -> np.ndarray:
-    """The gradient of :func:`gradient_volume` scaled by one common factor and rounded to
-    int16, (Z, Y, X, 3): a quarter of float64's memory, half of float32's.
+    """The central-difference gradient of :func:`gradient_volume` (one-sided on the faces),
+    in float64, scaled by one common factor and rounded to int16, (Z, Y, X, 3): half the
+    memory of float32.
 
     Shading uses only the gradient's direction (it is normalised), so the common scale
-    cancels; the scale maps the largest component magnitude to 32767.  Built one
-    component at a time, so the float32 gradient never exists whole.
+    cancels; the scale maps the largest component magnitude to 32767.  Two passes over
+    the voxels (the peak, then the rounded values); no float gradient is ever stored.
     """
     d = volume.data
-    comps = []
-    peak = 0.0
-    for comp, axis in ((0, 2), (1, 1), (2, 0)):
-        gc = np.gradient(d, volume.spacing[comp], axis=axis).astype(np.float32)
-        peak = max(peak, float(np.abs(gc).max()) if gc.size else 0.0)
-        comps.append(gc)
+    h = np.asarray(volume.spacing, np.float64)
+    peak = _gradient_peak(d, h[0], h[1], h[2])
     scale = GRAD_INT16_MAX / peak if peak > 0 else 1.0
     g = np.empty(d.shape + (3,), np.int16)
-    for comp, gc in enumerate(comps):
-        g[..., comp] = np.rint(gc.astype(np.float64) * scale)
+    _gradient_fill(d, h[0], h[1], h[2], scale, g)
     return g
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _diff(d, z, y, x, axis, n, h):
+    """Central difference of d at (z, y, x) along ``axis`` (one-sided on the faces), / h."""
+    i = x if axis == 0 else (y if axis == 1 else z)
+    lo = max(i - 1, 0)
+    hi = min(i + 1, n - 1)
+    if axis == 0:
+        a, b = d[z, y, lo], d[z, y, hi]
+    elif axis == 1:
+        a, b = d[z, lo, x], d[z, hi, x]
+    else:
+        a, b = d[lo, y, x], d[hi, y, x]
+    return (np.float64(b) - np.float64(a)) / ((hi - lo) * h)
+
+
+@nb.njit(cache=True, nogil=True)
+def _gradient_peak(d, hx, hy, hz):
+    nz, ny, nx = d.shape
+    peak = 0.0
+    for z in range(nz):
+        for y in range(ny):
+            for x in range(nx):
+                peak = max(peak, abs(_diff(d, z, y, x, 0, nx, hx)),
+                           abs(_diff(d, z, y, x, 1, ny, hy)), abs(_diff(d, z, y, x, 2, nz, hz)))
+    return peak
+
+
+@nb.njit(cache=True, nogil=True)
+def _gradient_fill(d, hx, hy, hz, scale, g):
+    nz, ny, nx = d.shape
+    for z in range(nz):
+        for y in range(ny):
+            for x in range(nx):
+                g[z, y, x, 0] = np.int16(np.rint(_diff(d, z, y, x, 0, nx, hx) * scale))
+                g[z, y, x, 1] = np.int16(np.rint(_diff(d, z, y, x, 1, ny, hy) * scale))
+                g[z, y, x, 2] = np.int16(np.rint(_diff(d, z, y, x, 2, nz, hz) * scale))
 
 
 def compact_voxels(volume: Volume) -> tuple[np.ndarray, float]:
