@@ -296,6 +296,23 @@ def _project_perspective(run_x, run_len, run_j, run_k, lin, off, cs, margin, pix
         run_pixels[r] = written
 
 
+_SETUPS: dict = {}
+
+
+def _parallel_setup_cached(camera: Camera, enc: Encoding, dtype: np.dtype):
+    """(template, incremental vectors in ``dtype``, drift margin), once per camera,
+    encoding and precision (the objects are held, so their ids stay theirs)."""
+    key = (id(camera), id(enc), dtype.str)
+    hit = _SETUPS.get(key)
+    if hit is None or hit[0] is not camera or hit[1] is not enc:
+        if len(_SETUPS) > 32:
+            _SETUPS.clear()
+        tmpl, vecs = parallel_setup(camera, enc)
+        margin = drift_margin(camera, enc, vecs, dtype)
+        hit = _SETUPS[key] = (camera, enc, tmpl, vecs.astype(dtype), margin)
+    return hit[2], hit[3], hit[4]
+
+
 def empty_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
     """Zn = +inf, Zf = -inf: no boundary cell behind any pixel yet."""
     return np.full((n, n), np.inf), np.full((n, n), -np.inf)
@@ -321,17 +338,16 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
     run_pixels = np.zeros(rx.size, np.int64)
     culled = 0
     if camera.kind == "parallel":
-        tmpl, vecs = parallel_setup(camera, enc)
-        margin = drift_margin(camera, enc, vecs, dtype)
+        tmpl, vecs, margin = _parallel_setup_cached(camera, enc, np.dtype(dtype))
         if two_pass:  # the reference: all positions first (eq. 3-6), then every cell
             pos = np.empty((int(rl.sum()), 3), dtype)
-            _incremental_positions(rx, rl, rj, rk, vecs.astype(dtype), pos)
+            _incremental_positions(rx, rl, rj, rk, vecs, pos)
             _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a,
                               tmpl.b, tmpl.w, tmpl.h, margin, zn, zf, run_pixels)
         else:
             # drift between a run's end cells, computed by multiplication and by additions
             cull = 1.0 + 4.0 * margin
-            culled = _project_parallel_runs(rx, rl, rj, rk, vecs.astype(dtype), tmpl.hx,
+            culled = _project_parallel_runs(rx, rl, rj, rk, vecs, tmpl.hx,
                                             tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b,
                                             tmpl.w, tmpl.h, margin, cull, zn, zf, run_pixels)
     else:

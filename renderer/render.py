@@ -138,7 +138,7 @@ class RayCaster:
     """
 
     def __init__(self, volume: Volume, tf: TransferFunction, camera: Camera, s: RenderSettings,
-                 frame: np.ndarray | None = None):
+                 frame: np.ndarray | None = None, light: np.ndarray | None = None):
         self.n = camera.image
         self.frame = camera.ray_frame() if frame is None else frame
         self._compact, self._vscale = voxels(volume)
@@ -150,7 +150,7 @@ class RayCaster:
         self.dz = float(s.step) * min(volume.spacing)
         self.z_near = camera.z_near
         self.ert = float(s.ert)
-        self.light = _light_world(camera, s.rotate)
+        self.light = _light_world(camera, s.rotate) if light is None else light
         self.phong = np.asarray(PHONG, np.float64)
         self.spacing = np.asarray(volume.spacing, np.float64)
 
@@ -179,6 +179,22 @@ def default_tf(volume: Volume, threshold: float) -> TransferFunction:
 
 
 _WARM: set = set()
+_VIEWS: dict = {}
+
+
+def _view(volume: Volume, s: RenderSettings):
+    """(camera, ray frame, world light) of a view, made once per volume shape and settings:
+    repeated frames of one view do no camera, inverse or rotation work."""
+    key = (volume.dims, volume.spacing, s)
+    hit = _VIEWS.get(key)
+    if hit is None:
+        if len(_VIEWS) > 32:
+            _VIEWS.clear()
+        camera = camera_for(volume, s)
+        frame = camera.ray_frame()
+        light = _light_world(camera, s.rotate)
+        hit = _VIEWS[key] = (camera, frame, light)
+    return hit
 
 
 def _warm_up(caster: RayCaster, camera: Camera, enc: Encoding | None, s: RenderSettings) -> float:
@@ -225,13 +241,16 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     if t_enc > tf.threshold:
         raise ValueError(f"the encoding threshold {t_enc} exceeds the rendering threshold "
                          f"{tf.threshold}: an encoding serves only thresholds at or above its own")
-    camera = camera or camera_for(volume, s)
-    frame = camera.ray_frame()
+    if camera is None:
+        camera, frame, light = _view(volume, s)
+    else:
+        frame, light = camera.ray_frame(), _light_world(camera, s.rotate)
     n = camera.image
     timings: dict = {}
     enc = None if reference else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
     t0 = time.perf_counter()
-    caster = RayCaster(volume, tf, camera, s, frame=frame)  # gradient, voxels: once per volume
+    # the gradient and compact voxels are built once per volume, then cached
+    caster = RayCaster(volume, tf, camera, s, frame=frame, light=light)
     timings["caster_setup_s"] = time.perf_counter() - t0
     timings["compile_s"] = _warm_up(caster, camera, enc, s)
     if threads > 1:
