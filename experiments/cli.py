@@ -113,6 +113,9 @@ def cmd_render(a) -> int:
     tf = transfer_function_for(vol, s)
     if a.threads is not None and a.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {a.threads}")
+    # an untimed warm frame first: compile/load, gradient and caches, and the memory the
+    # frame touches, so that even one timed frame is a steady-state frame
+    warm = render(vol, s, tf=tf, reference=a.reference, low_lod=lod, threads=a.threads)
     frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod,
                      threads=a.threads)
               for _ in range(max(1, a.repeat))]
@@ -127,8 +130,9 @@ def cmd_render(a) -> int:
               "reference": bool(a.reference), **med,
               "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
               "threads": last.timings["threads"],
-              "compile_s": frames[0].timings["compile_s"],
-              "caster_setup_s": frames[0].timings["caster_setup_s"],
+              "compile_s": warm.timings["compile_s"],
+              "caster_setup_s": warm.timings["caster_setup_s"],
+              "warm_frame_total_s": warm.timings["total_s"],
               "boundary_cells": last.stats.get("boundary_cells", 0),
               "runs": last.stats.get("runs", 0), **last.stats}
     if a.json:
@@ -143,8 +147,10 @@ def cmd_render(a) -> int:
               + (f", {report['boundary_cells']} boundary cells in {report['runs']} runs"
                  if not a.reference else "")
               + f"; {report['threads']} thread{'s' if report['threads'] > 1 else ''}"
-              + (f"; not in the frame time: kernel compile/load {report['compile_s'] * 1e3:.0f} "
-                 f"ms, gradient and voxel set-up {report['caster_setup_s'] * 1e3:.0f} ms"
+              + f"; not in the frame time: a warm-up frame "
+                f"({report['warm_frame_total_s'] * 1e3:.1f} ms)"
+              + (f", kernel compile/load {report['compile_s'] * 1e3:.0f} ms, gradient and voxel "
+                 f"set-up {report['caster_setup_s'] * 1e3:.0f} ms"
                  if report["compile_s"] + report["caster_setup_s"] > 1e-3 else ""))
         if a.out:
             print(f"wrote {a.out}")
@@ -248,7 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output image, .png or .npy (float RGB, shape (N, N, 3))")
     r.add_argument("--reference", action="store_true", help="brute-force ray casting")
     r.add_argument("--trace", help="save the work trace to FILE.npz")
-    r.add_argument("--repeat", type=int, default=1, help="render K frames, report the median")
+    r.add_argument("--repeat", type=int, default=1, help="render K frames (after one untimed "
+                   "warm-up frame), report the median")
     r.add_argument("--threads", type=int, help="cores to use (default: all); the image is the "
                    "same at any count")
     r.add_argument("--json", action="store_true", help="print one JSON object")
