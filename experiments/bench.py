@@ -155,7 +155,8 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
     status = compare.peer_status() if peers else {}
     per_round = max(1, -(-repeat // rounds))
     result = {"image": image, "repeat": per_round * rounds, "rounds": rounds, "threads": P,
-              "view": list(rot), "machine": compare._machine(), "peers": status, "datasets": {}}
+              "view": list(rot), "machine": {**compare._machine(), "cpu_model": _cpu_model()},
+              "peers": status, "datasets": {}}
     for name in datasets:
         vol = datasets_mod.load_dataset(name)
         thr = compare.dataset_threshold(name)
@@ -246,6 +247,19 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
     return result
 
 
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine()
+
+
 def _small_frame(repeat: int, threads: int) -> dict:
     from experiments.peers import compare
 
@@ -313,7 +327,8 @@ def format_suite(r: dict) -> str:
     m = r["machine"]
     lines = [f"bench: {r['image']}x{r['image']} parallel, view rotate={tuple(r['view'])}, "
              f"{r['repeat']} frames per method in {r['rounds']} interleaved rounds; "
-             f"{m['processor']} x{m['cpus']}, load {m['load_average_1_5_15']}",
+             f"{m.get('cpu_model', m['processor'])} x{m['cpus']}, load "
+             f"{m['load_average_1_5_15']}",
              "  frame = wall time of one render() call (median [min-max, IQR]); PSNR against "
              "brute force in float64 at step 1/8 without early termination"]
     for name, e in r["datasets"].items():
@@ -346,4 +361,29 @@ def format_suite(r: dict) -> str:
                      f"{ff['first_render_compile_s'] * 1e3:.0f} ms and gradient "
                      f"{ff['first_render_setup_s'] * 1e3:.0f} ms reported apart)")
     lines.append("targets: " + ", ".join(f"{k}={v}" for k, v in r["targets"].items()))
+    return "\n".join(lines)
+
+
+def format_suite_markdown(r: dict) -> str:
+    """The suite as the README's table: one row per data set and method."""
+    m = r["machine"]
+    head = (f"{r['image']}x{r['image']}, medians of {r['repeat']} frames per method in "
+            f"{r['rounds']} interleaved rounds, on {m.get('cpu_model', m['processor'])} with "
+            f"{m['cpus']} cores "
+            f"(load average {m['load_average_1_5_15'][0]:.1f} at the start); frame = one "
+            "render() call, PSNR against the fine reference")
+    lines = [head, "", "| data set | method | threads | ms / frame (median) | min-max | "
+             "PSNR dB | ns / sample |", "|---|---|---|---|---|---|---|"]
+    names = {"presence": "presence-accelerated (ours)", "brute": "brute force (ours)",
+             "volpack": "VolPack shear-warp", "vtk": "VTK fixed-point ray cast"}
+    for name, e in r["datasets"].items():
+        for row in e["methods"].values():
+            if row.get("status", "ok") != "ok":
+                continue
+            f = row["frame"]
+            ns = f"{row['ns_per_sample']:.0f}" if "ns_per_sample" in row else ""
+            th = row.get("threads", row.get("info", {}).get("threads", 1))
+            lines.append(f"| {name} | {names[row['method']]} | {th} | "
+                         f"{f['median_s'] * 1e3:.1f} | {f['min_s'] * 1e3:.1f}-"
+                         f"{f['max_s'] * 1e3:.1f} | {row['psnr_db']:.1f} | {ns} |")
     return "\n".join(lines)

@@ -192,6 +192,10 @@ def cmd_bench(a) -> int:
                        peers=not a.no_peers, rounds=a.rounds, small=not a.quick,
                        first_frame=not a.quick,
                        progress=(lambda m: print(m, file=sys.stderr)) if not a.json else None)
+    if a.markdown:
+        from experiments.bench import format_suite_markdown
+
+        print(format_suite_markdown(result))
     print(json.dumps(result) if a.json else format_suite(result))
     return 0
 
@@ -277,6 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "spread over")
     b.add_argument("--threads", type=int, help="the many-thread column (default: all cores)")
     b.add_argument("--no-peers", action="store_true", help="skip VolPack and VTK")
+    b.add_argument("--markdown", action="store_true", help="also print the table as Markdown "
+                   "(the README's)")
     b.add_argument("--quick", action="store_true", help="skip the 64x64 HiPIP frame and the "
                    "fresh-process first-render check")
     b.add_argument("--json", action="store_true")
