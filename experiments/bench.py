@@ -119,8 +119,9 @@ def _ours_frames(vol, tf, s, reference: bool, threads: int, k: int):
     return out, frame
 
 
-def first_frame_check(dataset: str = "head", image: int = 256) -> dict:
-    """`presence-sim render` in fresh processes: one frame, and the median of five."""
+def first_frame_check(dataset: str = "head", image: int = 256, pairs: int = 3) -> dict:
+    """`presence-sim render` in fresh processes, taking turns: one frame, and the median
+    of five; ``pairs`` of each (a single frame on a shared machine is mostly noise)."""
     import json
     import os
     import subprocess
@@ -133,13 +134,21 @@ def first_frame_check(dataset: str = "head", image: int = 256) -> dict:
                            env={**os.environ}, check=True)
         return json.loads(p.stdout.strip().splitlines()[-1])
 
-    first, five = run(1), run(5)
-    ratio = first["total_s"] / five["total_s"]
-    return {"dataset": dataset, "first_render_total_s": first["total_s"],
-            "first_render_compile_s": first["compile_s"],
-            "first_render_setup_s": first["caster_setup_s"],
-            "repeat5_median_total_s": five["total_s"], "ratio": ratio,
-            "within_20_percent": bool(abs(ratio - 1.0) <= 0.2)}
+    firsts, fives = [], []
+    for _ in range(pairs):
+        firsts.append(run(1))
+        fives.append(run(5))
+    first = statistics.median(f["total_s"] for f in firsts)
+    five = statistics.median(f["total_s"] for f in fives)
+    ratio = first / five
+    return {"dataset": dataset, "pairs": pairs,
+            "first_render_total_s": first,
+            "first_render_totals_s": [f["total_s"] for f in firsts],
+            "repeat5_median_total_s": five,
+            "repeat5_medians_s": [f["total_s"] for f in fives],
+            "first_render_compile_s": statistics.median(f["compile_s"] for f in firsts),
+            "first_render_setup_s": statistics.median(f["caster_setup_s"] for f in firsts),
+            "ratio": ratio, "within_20_percent": bool(abs(ratio - 1.0) <= 0.2)}
 
 
 def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
@@ -355,8 +364,9 @@ def format_suite(r: dict) -> str:
             lines.append(f"hipip 64x64, {k}: render() {_ms(v['render_call'])}")
     if "first_frame" in r:
         ff = r["first_frame"]
-        lines.append(f"first render (fresh process): {ff['first_render_total_s'] * 1e3:.1f} ms "
-                     f"vs median of 5 {ff['repeat5_median_total_s'] * 1e3:.1f} ms "
+        lines.append(f"first render (fresh processes, median of {ff['pairs']}): "
+                     f"{ff['first_render_total_s'] * 1e3:.1f} ms vs --repeat 5 "
+                     f"{ff['repeat5_median_total_s'] * 1e3:.1f} ms "
                      f"(ratio {ff['ratio']:.2f}; compile/load "
                      f"{ff['first_render_compile_s'] * 1e3:.0f} ms and gradient "
                      f"{ff['first_render_setup_s'] * 1e3:.0f} ms reported apart)")
