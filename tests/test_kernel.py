@@ -131,9 +131,8 @@ def test_no_gradient_without_shading():
 def test_image_and_counts_identical_at_every_thread_count(scene, threads, adaptive):
     from dataclasses import replace
 
-    from renderer.render import render
-
     from renderer import parallel
+    from renderer.render import render
 
     vol, s, _, _, reference = scene
     s = replace(s, adaptive=adaptive and not reference)
