@@ -141,7 +141,13 @@ def cmd_render(a) -> int:
     lod = volume_from_args(a, a.lod) if a.lod else None
     s = settings_from_args(a, vol)
     tf = transfer_function_for(vol, s)
-    frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod)
+    if a.threads is not None and a.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {a.threads}")
+    # an untimed warm frame first: compile/load, gradient and caches, and the memory the
+    # frame touches, so that even one timed frame is a steady-state frame
+    warm = render(vol, s, tf=tf, reference=a.reference, low_lod=lod, threads=a.threads)
+    frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod,
+                     threads=a.threads)
               for _ in range(max(1, a.repeat))]
     last = frames[-1]
     med = {k: statistics.median(f.timings[k] for f in frames)
@@ -153,6 +159,10 @@ def cmd_render(a) -> int:
     report = {"volume": vol.name, "dims": list(vol.dims), "source": vol.source,
               "reference": bool(a.reference), **med,
               "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
+              "threads": last.timings["threads"],
+              "compile_s": warm.timings["compile_s"],
+              "caster_setup_s": warm.timings["caster_setup_s"],
+              "warm_frame_total_s": warm.timings["total_s"],
               "boundary_cells": last.stats.get("boundary_cells", 0),
               "runs": last.stats.get("runs", 0), **last.stats}
     if a.json:
@@ -165,7 +175,13 @@ def cmd_render(a) -> int:
               f"{med['traversal_s'] * 1e3:.1f}; median of {len(frames)}), "
               f"{report['rays']} rays, {report['samples']} samples"
               + (f", {report['boundary_cells']} boundary cells in {report['runs']} runs"
-                 if not a.reference else ""))
+                 if not a.reference else "")
+              + f"; {report['threads']} thread{'s' if report['threads'] > 1 else ''}"
+              + f"; not in the frame time: a warm-up frame "
+                f"({report['warm_frame_total_s'] * 1e3:.1f} ms)"
+              + (f", kernel compile/load {report['compile_s'] * 1e3:.0f} ms, gradient and voxel "
+                 f"set-up {report['caster_setup_s'] * 1e3:.0f} ms"
+                 if report["compile_s"] + report["caster_setup_s"] > 1e-3 else ""))
         for path in (a.out, a.trace):
             if path:
                 print(f"wrote {path}")
@@ -186,18 +202,38 @@ def cmd_bench(a) -> int:
     if a.sim:
         from experiments.fidelity import fidelity_study, format_fidelity
 
-        rows = fidelity_study(a.dataset if a.dataset != "head" else "brain",
+        rows = fidelity_study(a.dataset if a.dataset not in (None, "head") else "brain",
                               cpus=(1, 4, 16, 64))
         print(json.dumps(rows) if a.json else format_fidelity(rows))
         return 0
 
-    result = run_bench(dataset=a.dataset, image=a.image, repeat=a.repeat, native=a.native)
-    if a.json:
-        print(json.dumps(result))
-    else:
-        from experiments.bench import format_bench
+    if a.dataset is not None:  # the one-data-set, one-core summary
+        result = run_bench(dataset=a.dataset, image=a.image, repeat=a.repeat, native=a.native)
+        if a.json:
+            print(json.dumps(result))
+        else:
+            from experiments.bench import format_bench
 
-        print(format_bench(result))
+            print(format_bench(result))
+        return 0
+    from experiments.bench import format_suite, run_suite
+
+    threads = None
+    if a.threads is not None:
+        if not a.threads.isdigit() or int(a.threads) < 1:
+            raise ValueError(f"--threads takes one thread count >= 1 for the side-by-side run "
+                             f"(a list like 1..8 goes with --host), got {a.threads!r}")
+        threads = int(a.threads)
+    names = tuple(n for n in a.datasets.split(",") if n)
+    result = run_suite(names, image=a.image, repeat=a.repeat, threads=threads,
+                       peers=not a.no_peers, rounds=a.rounds, small=not a.quick,
+                       first_frame=not a.quick,
+                       progress=(lambda m: print(m, file=sys.stderr)) if not a.json else None)
+    if a.markdown:
+        from experiments.bench import format_suite_markdown
+
+        print(format_suite_markdown(result))
+    print(json.dumps(result) if a.json else format_suite(result))
     return 0
 
 
@@ -315,24 +351,40 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output image, .png or .npy (float RGB, shape (N, N, 3))")
     r.add_argument("--reference", action="store_true", help="brute-force ray casting")
     r.add_argument("--trace", help="save the work trace to FILE.npz")
-    r.add_argument("--repeat", type=int, default=1, help="render K frames, report the median")
+    r.add_argument("--repeat", type=int, default=1, help="render K frames (after one untimed "
+                   "warm-up frame), report the median")
+    r.add_argument("--threads", type=int, help="cores to use (default: all); the image is the "
+                   "same at any count")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=cmd_render)
 
-    b = sub.add_parser("bench", help="speed of the renderer against brute force",
-                       description="Measure accelerated vs brute-force frames, preprocessing "
-                       "and encoding size on one core; prints ratios from one run.")
-    b.add_argument("--dataset", default="head")
+    b = sub.add_parser("bench", help="speed of the renderer against brute force and peers",
+                       description="Time our accelerated and brute-force frames on one thread "
+                       "and on every core, and VolPack and VTK when installed, in interleaved "
+                       "rounds in one run: medians, spread, ns per sample, PSNR against the fine "
+                       "reference, and the speed targets as measured.  --dataset NAME gives "
+                       "the older one-data-set, one-core summary (preprocessing, encoding).")
+    b.add_argument("--datasets", default="head,hipip,brain",
+                   help="comma-separated data sets of the side-by-side run")
+    b.add_argument("--dataset", help="the one-data-set, one-core summary of this data set")
     b.add_argument("--native", action="store_true")
     b.add_argument("--image", type=int, default=256)
-    b.add_argument("--repeat", type=int, default=7, help="repeats per measurement (median)")
+    b.add_argument("--repeat", type=int, default=9, help="frames per method (median)")
+    b.add_argument("--rounds", type=int, default=3, help="interleaved rounds the frames are "
+                   "spread over")
+    b.add_argument("--no-peers", action="store_true", help="skip VolPack and VTK")
+    b.add_argument("--markdown", action="store_true", help="also print the table as Markdown "
+                   "(the README's)")
+    b.add_argument("--quick", action="store_true", help="skip the 64x64 HiPIP frame and the "
+                   "fresh-process first-render check")
     b.add_argument("--json", action="store_true")
     b.add_argument("--sim", action="store_true", help="the simulator instead: each fidelity "
                    "level's wall time and deviation from the finest (brain, 1-64 CPUs)")
     b.add_argument("--host", action="store_true", help="measure the paper's partitions in "
                    "threads on this machine against the simulator's host-model prediction")
-    b.add_argument("--threads", help="with --host: thread counts, e.g. 1..8 or 1,2,4 "
-                   "(default 1 and every CPU this process may use)")
+    b.add_argument("--threads", help="the many-thread column of the side-by-side run (default: "
+                   "all cores); with --host: thread counts, e.g. 1..8 or 1,2,4 (default 1 and "
+                   "every CPU this process may use)")
     b.add_argument("--scenes", help="with --host: comma-separated data sets "
                    "(default head,brain,hipip)")
     b.set_defaults(func=cmd_bench)

@@ -19,7 +19,7 @@ from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
-from .traversal import cast_rays, gradient_volume
+from .traversal import cast_rays, compact_voxels, gradient_int16, gradient_volume
 from .volume import Volume
 
 PHONG = (0.15, 0.7, 0.35, 20.0)  # ambient, diffuse, specular, shininess
@@ -81,15 +81,30 @@ class Frame:
 _GRADIENTS: dict = {}
 
 
-def gradients(volume: Volume) -> np.ndarray:
-    """The volume's gradient, computed once and cached (only needed when shading)."""
-    hit = _GRADIENTS.get(id(volume.data))
+def _cached_gradient(volume: Volume, kind: str, build) -> np.ndarray:
+    key = (id(volume.data), kind)
+    hit = _GRADIENTS.get(key)
     if hit is None or hit[0] is not volume.data:
-        if len(_GRADIENTS) > 4:
+        if len(_GRADIENTS) > 8:
             _GRADIENTS.clear()
-        hit = (volume.data, gradient_volume(volume))
-        _GRADIENTS[id(volume.data)] = hit
+        hit = (volume.data, build(volume))
+        _GRADIENTS[key] = hit
     return hit[1]
+
+
+def gradients(volume: Volume) -> np.ndarray:
+    """The volume's float32 gradient, computed once and cached."""
+    return _cached_gradient(volume, "float32", gradient_volume)
+
+
+def shading_gradients(volume: Volume) -> np.ndarray:
+    """The compact int16 gradient the caster shades with, computed once and cached."""
+    return _cached_gradient(volume, "int16", gradient_int16)
+
+
+def voxels(volume: Volume) -> tuple[np.ndarray, float]:
+    """The voxels the caster samples (``traversal.compact_voxels``), computed once and cached."""
+    return _cached_gradient(volume, "voxels", compact_voxels)
 
 
 def camera_for(volume: Volume, s: RenderSettings) -> Camera:
@@ -117,46 +132,111 @@ def eye_in_object(volume: Volume, camera: Camera, threshold: float, reach: float
     return bool(block.size and block.max() >= threshold)
 
 
-class RayCaster:
-    """Casts rays for lists of pixels with one view, volume and classification."""
+_NO_GRADIENT = np.zeros((1, 1, 1, 3), np.int16)
 
-    def __init__(self, volume: Volume, tf: TransferFunction, camera: Camera, s: RenderSettings):
+
+class RayCaster:
+    """Casts rays for lists of pixels with one view, volume and classification.
+
+    ``vol``, ``grad`` and ``lut`` may be replaced by arrays of another type before
+    casting (the fine reference casts float64 copies); the kernel compiles for each.
+    Without shading no gradient is built or held.
+    """
+
+    def __init__(self, volume: Volume, tf: TransferFunction, camera: Camera, s: RenderSettings,
+                 frame: np.ndarray | None = None, light: np.ndarray | None = None):
         self.n = camera.image
-        self.frame = camera.ray_frame()
-        self.vol = volume.data
+        self.frame = camera.ray_frame() if frame is None else frame
+        self._compact, self._vscale = voxels(volume)
+        self.vol = self._compact
         self.shading = bool(s.shading)
-        self.grad = gradients(volume) if self.shading else np.zeros((1, 1, 1, 3), np.float32)
+        self.grad = shading_gradients(volume) if self.shading else _NO_GRADIENT
         self.lut, self.v0, self.lscale = tf.lut()
         self.thr = float(tf.threshold)
         self.dz = float(s.step) * min(volume.spacing)
         self.z_near = camera.z_near
         self.ert = float(s.ert)
-        self.light = _light_world(camera, s.rotate)
+        self.light = _light_world(camera, s.rotate) if light is None else light
         self.phong = np.asarray(PHONG, np.float64)
         self.spacing = np.asarray(volume.spacing, np.float64)
 
     def cast(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None,
              rgb: np.ndarray, stats: np.ndarray) -> None:
         """Cast the rays of flat pixel indices into rgb (N*N, 3) and stats (N*N, 4), in place."""
+        self._kernel(cast_rays, pixels, zn, zf, rgb, stats)
+
+    def _kernel(self, kernel, pixels, zn, zf, rgb, stats) -> None:
         pixels = np.ascontiguousarray(pixels, np.int64)
         bounded = zn is not None
-        dummy = np.zeros(1)
-        cast_rays(pixels, self.n, self.frame, zn.ravel() if bounded else dummy,
-                  zf.ravel() if bounded else dummy, bounded, self.vol, self.grad, self.shading,
-                  self.lut, self.v0, self.lscale, self.thr, self.dz, self.z_near, self.ert,
-                  self.light, self.phong, self.spacing, rgb, stats)
+        # on the compact voxels (scaled by a power of two) the threshold and table scale too
+        k = self._vscale if self.vol is self._compact else 1.0
+        kernel(pixels, self.n, self.frame, zn.ravel() if bounded else _DUMMY,
+               zf.ravel() if bounded else _DUMMY, bounded, np.ascontiguousarray(self.vol),
+               np.ascontiguousarray(self.grad), self.shading, self.lut, self.v0 * k,
+               self.lscale / k, self.thr * k, self.dz, self.z_near, self.ert, self.light,
+               self.phong, self.spacing, rgb, stats)
+
+
+_DUMMY = np.zeros(1)
 
 
 def default_tf(volume: Volume, threshold: float) -> TransferFunction:
     return TransferFunction.ramp(threshold, float(volume.data.max()))
 
 
+_WARM: set = set()
+_VIEWS: dict = {}
+
+
+def _view(volume: Volume, s: RenderSettings):
+    """(camera, ray frame, world light) of a view, made once per volume shape and settings:
+    repeated frames of one view do no camera, inverse or rotation work."""
+    key = (volume.dims, volume.spacing, s)
+    hit = _VIEWS.get(key)
+    if hit is None:
+        if len(_VIEWS) > 32:
+            _VIEWS.clear()
+        camera = camera_for(volume, s)
+        frame = camera.ray_frame()
+        light = _light_world(camera, s.rotate)
+        hit = _VIEWS[key] = (camera, frame, light)
+    return hit
+
+
+def _warm_up(caster: RayCaster, camera: Camera, enc: Encoding | None, s: RenderSettings) -> float:
+    """Compile (or load from numba's cache) the kernels for this frame's array types once
+    per process, on empty work, so that no frame's time holds compilation.  Returns the
+    seconds spent (0 when already warm)."""
+    key = (camera.kind, enc is None, s.proj_dtype, caster.vol.dtype.str, caster.grad.dtype.str,
+           caster.lut.dtype.str)
+    if key in _WARM:
+        return 0.0
+    t = time.perf_counter()
+    n = camera.image
+    caster.cast(np.zeros(0, np.int64), None if enc is None else np.zeros((n, n)),
+                None if enc is None else np.zeros((n, n)), np.zeros((1, 3)),
+                np.zeros((1, 4), np.int64))
+    if enc is not None:
+        project(camera, enc, s.template, np.dtype(s.proj_dtype), slice(0, 0))
+    _WARM.add(key)
+    return time.perf_counter() - t
+
+
 def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None = None,
            reference: bool = False, trace: bool = False, low_lod: Volume | None = None,
-           camera: Camera | None = None) -> Frame:
-    """Render one frame; see the module docstring."""
+           camera: Camera | None = None, threads: int | None = None) -> Frame:
+    """Render one frame; see the module docstring.
+
+    ``threads``: cores to use (default: every core this process may run on), with the
+    paper's partitions (``renderer.parallel``); the image is the same at any count.
+    """
+    from .parallel import cast_threads, cores, pool, project_threads
+
     s = settings
     s.validate()
+    threads = cores() if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
     if tf is None:
         if s.threshold is None:
             raise ValueError("give a transfer function or a threshold")
@@ -167,62 +247,89 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     if t_enc > tf.threshold:
         raise ValueError(f"the encoding threshold {t_enc} exceeds the rendering threshold "
                          f"{tf.threshold}: an encoding serves only thresholds at or above its own")
-    camera = camera or camera_for(volume, s)
+    if camera is None:
+        camera, frame, light = _view(volume, s)
+    else:
+        frame, light = camera.ray_frame(), _light_world(camera, s.rotate)
     n = camera.image
     timings: dict = {}
-    enc = None
+    enc = None if reference else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
     t0 = time.perf_counter()
+    # the gradient and compact voxels are built once per volume, then cached
+    caster = RayCaster(volume, tf, camera, s, frame=frame, light=light)
+    timings["caster_setup_s"] = time.perf_counter() - t0
+    timings["compile_s"] = _warm_up(caster, camera, enc, s)
+    if threads > 1:
+        t0 = time.perf_counter()
+        pool(threads)
+        timings["compile_s"] += time.perf_counter() - t0
+    timings["threads"] = threads
+    projected: dict = {}
     if reference:
         zn = zf = None
         timings["preprocess_s"] = 0.0
         timings["projection_s"] = 0.0
     else:
-        enc = ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
         timings["preprocess_s"] = enc.build_s
         t0 = time.perf_counter()
-        zn, zf, run_pixels = project(camera, enc, s.template, np.dtype(s.proj_dtype))
+        zn, zf, run_pixels = project_threads(camera, enc, s.template, np.dtype(s.proj_dtype),
+                                             threads, projected)
         if camera.kind == "perspective":
-            reach = camera.z_near * float(np.abs(camera.ray_frame()[3:]).sum(0).max()) * 2 + 1
+            reach = camera.z_near * float(np.abs(frame[3:]).sum(0).max()) * 2 + 1
             if eye_in_object(volume, camera, t_enc, reach):
                 zn[zf >= zn] = camera.z_near
         timings["projection_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    caster = RayCaster(volume, tf, camera, s)
+
+    def cast_pixels(pix):
+        cast_threads(caster, pix, zn, zf, image, pstats, threads)
+
     image = np.zeros((n * n, 3))
     pstats = np.zeros((n * n, 4), np.int64)
     pstats[:, 0] = -1
-    cast = np.zeros(n * n, bool)
     tiles = None
+    viable = None
     if not s.adaptive:
-        pix = np.arange(n * n) if reference else np.flatnonzero((zf >= zn).ravel())
-        caster.cast(pix, zn, zf, image, pstats)
+        if reference:
+            pix = np.arange(n * n)
+        else:
+            viable = np.flatnonzero((zf >= zn).ravel())
+            pix = viable
+        cast_pixels(pix)
         cast = pstats[:, 0] >= 0
     else:
+        cast = np.zeros(n * n, bool)
         lx = ly = ad.lattice(n, s.tile)
         first = ad.corner_pixels(n, lx, ly)
-        caster.cast(first, zn, zf, image, pstats)
+        cast_pixels(first)
         cast[first] = True
         refine = ad.refine_tiles(image, lx, ly, float(s.color_diff), s.refine_rule)
         more = ad.refined_pixels(n, lx, ly, refine, cast)
-        caster.cast(more, zn, zf, image, pstats)
+        cast_pixels(more)
         cast[more] = True
         img2 = image.reshape(n, n, 3)
         ad.bilinear_fill(img2, cast, lx, ly)
         tiles = (lx, ly, refine) + ad.tile_counts(n, lx, ly, cast.reshape(n, n))
     timings["traversal_s"] = time.perf_counter() - t1
     timings["total_s"] = timings["projection_s"] + timings["traversal_s"]
-    img = np.clip(image.reshape(n, n, 3), 0.0, 1.0).astype(np.float32)
+    np.clip(image, 0.0, 1.0, out=image)
+    img = image.reshape(n, n, 3).astype(np.float32)
     rays = int(np.count_nonzero(cast))
+    sums = pstats[:, 1:].sum(axis=0)
+    if zn is None:
+        n_viable = n * n
+    else:
+        n_viable = viable.size if viable is not None else int(np.count_nonzero(zf >= zn))
     stats = {
         "rays": rays,
-        "samples": int(pstats[:, 1].sum()),
-        "shaded": int(pstats[:, 2].sum()),
-        "early": int(pstats[:, 3].sum()),
-        "viable_pixels": int(np.count_nonzero(zf >= zn)) if zn is not None else n * n,
+        "samples": int(sums[0]),
+        "shaded": int(sums[1]),
+        "early": int(sums[2]),
+        "viable_pixels": n_viable,
     }
     if enc is not None:
         stats.update(boundary_cells=enc.n_cells, boundary_cells_found=enc.boundary_cells_found,
-                     runs=enc.n_runs, volume_cells=enc.volume_cells,
+                     runs=enc.n_runs, volume_cells=enc.volume_cells, **projected,
                      boundary_fraction=enc.boundary_cells_found / enc.volume_cells)
     tr = None
     if trace:
