@@ -1,7 +1,8 @@
 """The SGI POWER Challenge 10000: 16 MIPS R10000 CPUs at 195 MHz on the POWERpath-2 bus.
 
-Every figure cites the line of /work/shared/machine-facts.md ("facts") it comes from, or is
-marked "estimate" (derived here, to be swept) or "fitted" (set by calibration).
+Every figure cites the line of machine-facts.md ("facts", in the project's shared notes) it
+comes from, or is marked "estimate" (derived here, to be swept) or "fitted" (set by
+calibration).
 
 The kernel costs ``R10K_OP_CYCLES`` are first estimates for the calibration step, derived
 from the R10000 latency/repeat table (facts §1 "Operation latencies") for a 4-wide
