@@ -20,6 +20,11 @@ from sim.timing.common import LEVELS
 #: ``auto`` fidelity: a phase whose analytic bus utilisation stays below this needs no event
 #: simulation (queueing is negligible: the analytic level agrees with the transaction level to
 #: about 1% there, see `presence-sim bench --sim`); busier phases get one event per transaction.
+#: The utilisation comes from the analytic level itself, which is the cheap estimate: vector
+#: arithmetic on the per-unit miss counts the cache pass produced, no events.  When the bus is
+#: quiet that timing is the answer; when it is busy it is discarded and ``auto`` costs that
+#: pre-pass more than ``transaction`` (``PhaseRun.prepass_s``: 0.03-0.05 s of a 64-CPU brain
+#: frame whose transaction timing takes about 8 s, see ``bench --sim``'s "pre-pass s" column).
 AUTO_BUS_LIMIT = 0.25
 FIDELITIES = (*LEVELS, "auto")
 
@@ -38,6 +43,8 @@ class PhaseRun:
     wall_s: float
     level: str = ""  # the fidelity level that timed the phase
     reason: str = ""  # why, when ``auto`` chose it
+    timing_wall_s: float = 0.0  # wall time spent timing (the bus model), pre-pass included
+    prepass_s: float = 0.0  # of which ``auto``'s discarded analytic pre-pass
 
     @property
     def end_s(self) -> float:
@@ -103,22 +110,34 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
                                             + l2_hit * per[cc.L2_HIT][sel]) / rate[c],
                             mem_reads=per[cc.MEM_READ][sel], c2c=per[cc.C2C][sel],
                             writebacks=wb[sel], upgrades=per[cc.UPGRADE][sel]))
-    reason = ""
+    reason, prepass = "", 0.0
+    t_timing = time.perf_counter()
     if level == "auto":
-        timing = simulate_phase(machine, work, start_s, "analytic")
-        util = max(timing.bus.data_utilization or 0.0, timing.bus.address_utilization or 0.0)
-        if util < AUTO_BUS_LIMIT:
-            used, reason = "analytic", f"bus at {100 * util:.0f}% < {100 * AUTO_BUS_LIMIT:.0f}%: " \
-                "no queueing to simulate"
-        else:
-            used, reason = "transaction", f"bus at {100 * util:.0f}%: events per transaction"
+        used, reason, timing = auto_level(machine, work, start_s)
+        if timing is None:
+            prepass = time.perf_counter() - t_timing
             timing = simulate_phase(machine, work, start_s, used)
     else:
         used = level
         timing = simulate_phase(machine, work, start_s, level)
+    timing_wall = time.perf_counter() - t_timing
     starts = []
     for c in range(P):
         f = timing.finish_s[c]
         starts.append(np.concatenate([[timing.start_s[c]], f[:-1]]) if f.size else f)
     return PhaseRun(name, units, starts, list(timing.finish_s), timing, counts, int(addr.size),
-                    time.perf_counter() - t0, used, reason)
+                    time.perf_counter() - t0, used, reason, timing_wall, prepass)
+
+
+def auto_level(machine, work: list[CpuWork], start_s) -> tuple[str, str, PhaseResult | None]:
+    """The level ``auto`` times a phase at: (level, reason, the timing if already made).
+
+    The analytic timing decides (its bus utilisation against ``AUTO_BUS_LIMIT``) and is
+    returned when it is the answer; ``None`` when the phase needs the transaction level.
+    """
+    timing = simulate_phase(machine, work, start_s, "analytic")
+    util = max(timing.bus.data_utilization or 0.0, timing.bus.address_utilization or 0.0)
+    if util < AUTO_BUS_LIMIT:
+        return "analytic", (f"bus at {100 * util:.0f}% < {100 * AUTO_BUS_LIMIT:.0f}%: "
+                            "no queueing to simulate"), timing
+    return "transaction", f"bus at {100 * util:.0f}%: events per transaction", None

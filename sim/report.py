@@ -1,7 +1,7 @@
 """Reports of a simulation result (:func:`sim.simulate.simulate`): a text table, a Chrome trace
 of the per-CPU timeline and a Gantt chart.
 
-* :func:`format_table`: one row per run (phase times, speedup, bus, cache, alarms), then for
+* :func:`format_table`: one row per run (phase times, frame speedup, bus, cache, alarms), then for
   every multi-CPU run the load balance in the form of the paper's Table 3 (per phase the
   range "min - max" of the CPU times and its "variation", in seconds) and the alarms.
 * :func:`chrome_trace` / :func:`write_timeline`: the Chrome trace event format (JSON object
@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from renderer.atomic import atomic_write_bytes
+from sim import speedup
 
 #: Phase order in tables and traces; unknown phases follow in the order they appear.
 PHASE_ORDER = ("projection", "combine", "traversal")
@@ -67,7 +68,7 @@ _COLUMNS = (  # header, width, value of a run
     ("comb ms", 9, lambda r: f"{r['phases'].get('combine_s', 0.0) * _MS:.3f}"),
     ("trav ms", 9, lambda r: f"{r['phases'].get('traversal_s', 0.0) * _MS:.3f}"),
     ("total ms", 9, lambda r: f"{r['total_s'] * _MS:.3f}"),
-    ("speedup", 7, lambda r: f"{r.get('speedup', float('nan')):.2f}"),
+    (speedup.FRAME, 7, lambda r: f"{r.get('speedup', float('nan')):.2f}"),
     ("bus %", 6, lambda r: f"{r['bus_utilization'] * 100:.1f}"),
     ("L1 miss %", 9, lambda r: f"{r['cache']['l1_miss_rate'] * 100:.2f}"),
     ("L2 miss %", 9, lambda r: f"{r['cache']['l2_miss_rate'] * 100:.2f}"),
@@ -103,6 +104,7 @@ def format_table(result: dict) -> str:
     ]
     lines.append("-" * len(lines[-1]))
     lines += [_row(f(r) for _, _, f in _COLUMNS) for r in runs]
+    lines.append(f"({speedup.FRAME_DEFINITION}, against the 1-CPU paper run)")
     for r in runs:
         chosen = [f"{k}: {v['level']} ({v['reason']})"
                   for k, v in r.get("phase_levels", {}).items() if v.get("reason")]

@@ -27,6 +27,7 @@ from sim import streams as st
 from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
 from sim.layout import make_layout
 from sim.phases import PhaseRun, run_phase
+from sim.speedup import FRAME_DEFINITION, frame_speedup
 from sim.work import template_reads
 
 POLICIES = ("paper", "interleaved", "shared-buffers", "stealing")
@@ -353,6 +354,8 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
                   "writebacks": int(counts[:, WRITEBACK].sum())},
         "phase_levels": {p.name: {"level": p.level, "reason": p.reason} for p in phases},
         "alarms": alarms, "steals": int(steals), "events": int(events), "wall_s": wall,
+        "timing_wall_s": sum(p.timing_wall_s for p in phases),
+        "auto_prepass_s": sum(p.prepass_s for p in phases),
         "sim_cycles_per_wall_s": total * machine.cpu_clock_hz * P / wall if wall > 0 else 0.0,
         "timeline": [{"phase": p.name, "start_s": [s.tolist() for s in p.start_s],
                       "finish_s": [f.tolist() for f in p.finish_s]} for p in phases],
@@ -361,13 +364,14 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
 
 def simulate(trace: Trace, machine, cpus=(1, 4, 8, 12, 16), policies=("paper",),
              fidelity: str = "unit", balance: str = "feedback") -> dict:
-    """Runs for every CPU count and policy, with speedups against the 1-CPU paper run."""
+    """Runs for every CPU count and policy, each with its ``sim.speedup.FRAME`` speedup
+    against the 1-CPU paper run (combine included)."""
     base = simulate_frame(trace, machine, 1, "paper", fidelity, balance)
     runs = []
     for policy in policies:
         for p in cpus:
             r = base if (p == 1 and policy == "paper") else simulate_frame(
                 trace, machine, p, policy, fidelity, balance)
-            r = dict(r, speedup=base["total_s"] / r["total_s"] if r["total_s"] > 0 else 0.0)
-            runs.append(r)
-    return {"machine": machine.name, "fidelity": fidelity, "runs": runs}
+            runs.append(dict(r, speedup=frame_speedup(base["total_s"], r["total_s"])))
+    return {"machine": machine.name, "fidelity": fidelity, "speedup_definition": FRAME_DEFINITION,
+            "runs": runs}
