@@ -7,25 +7,28 @@
 * one shared Zn/Zf pair under exclusive access against private partial buffers (3.1);
 * interleaved against contiguous partitions (non-adaptive).
 
-Each simulated frame is one trace replayed at fidelity ``unit``; speedups are against the
-1-CPU run of the same scene. A count the cache model cannot hold (``ValueError`` from
-``sim.cache``) is recorded as skipped with the reason.
+Each simulated frame is one trace replayed at fidelity ``unit``; speedups are frame speedups
+(``sim.speedup.FRAME``: whole frame, combine included) against the 1-CPU run of the same
+scene. A count the cache model cannot hold (``ValueError`` from ``sim.cache``) is recorded as
+skipped with the reason. ``--quick`` is not the same study made cheaper: see ``quick_note``.
+
+The text, markdown and plot forms of a result are in ``experiments.whatif_report``.
 """
 
 from __future__ import annotations
 
-import io
-import sys
 import time
 import traceback
 from pathlib import Path
 
 from experiments.partition_picture import add_partition_args, scene_for
 from renderer.atomic import atomic_write_bytes
-from sim.simulate import EXCLUSIVE_UPDATE_CYCLES, simulate_frame
+from sim.simulate import simulate_frame
+from sim.speedup import FRAME_DEFINITION, frame_speedup
 
 FULL_COUNTS = (1, 2, 4, 8, 16, 32, 64, 128)
 QUICK_COUNTS = (1, 4, 16, 64, 128)
+FULL_IMAGE, QUICK_IMAGE = 256, 128
 SMALL_COUNTS = (4, 8, 16)
 SENS_CPUS = 16
 _SENS_FIELDS = (("bus clock", "bus_clock_hz"), ("L2 size", "l2_size_bytes"))
@@ -88,7 +91,7 @@ def _row(r: dict, one_s: float | None = None) -> dict:
     out.update(bus_utilization=float(r["bus_utilization"]), steals=int(r["steals"]))
     out["l2_miss_rate"] = float(r["cache"]["l2_miss_rate"])
     if one_s is not None:
-        out["speedup"] = one_s / out["total_s"] if out["total_s"] > 0 else 0.0
+        out["speedup"] = frame_speedup(one_s, out["total_s"])
     return out
 
 
@@ -160,13 +163,58 @@ def _versus(run, counts, policy: str, key: str, names: tuple[str, str]) -> list[
     return out
 
 
-def run_whatif(machine=None, image=256, quick=False, progress=None, dataset="brain", counts=None):
+def quick_note(image: int, counts) -> str | None:
+    """What a run's settings change against the full study, or None for the full study.
+
+    The image size sets the number of tile rows, so at a given CPU count each CPU's block
+    of the adaptive partition has fewer rows on a smaller image and its neighbour's shared
+    pixels are reached sooner: the first alarm sounds at fewer CPUs. The combine merges N/P
+    rows of P buffers of N x N pixels, so the balance of traversal against combine and bus,
+    and with it the peak speedup, also moves with N; and the peak can only be one of the
+    counts simulated.
+    """
+    counts = tuple(counts)
+    if image == FULL_IMAGE and counts == FULL_COUNTS:
+        return None
+    parts = []
+    if image != FULL_IMAGE:
+        parts.append(f"{image}x{image} images, not {FULL_IMAGE}x{FULL_IMAGE}: fewer tile rows "
+                     "per CPU's block, so the first alarm sounds at fewer CPUs, and the "
+                     "combine's share of the frame differs, so the peak moves")
+    if counts != FULL_COUNTS:
+        missing = sorted(set(FULL_COUNTS) - set(counts))
+        parts.append(f"CPU counts {', '.join(map(str, counts))}"
+                     + (f" (not {', '.join(map(str, missing))}): the peak is the best of these"
+                        if missing else ""))
+    return "; ".join(parts) + ". Compare these figures only with runs of the same settings."
+
+
+def planned_frames(counts) -> int:
+    """An upper bound on the frames ``run_whatif`` simulates for ``counts``, for a progress
+    display: every frame but the alarm scans' is known in advance; a scan simulates at most
+    every power of two and then bisects one gap."""
+    counts = tuple(counts)
+    top = max(counts)
+    small = [p for p in SMALL_COUNTS if p <= top]
+    keys = {(k, p, "paper", None) for k in KINDS for p in (1, *counts)}
+    keys |= {(k, SENS_CPUS, "paper", v) for k in KINDS
+             for v in (None, *((f, x) for _, f, x in SENSITIVITY))}
+    keys |= {("nonadaptive", p, pol, None) for p in small
+             for pol in ("paper", "shared-buffers", "interleaved")}
+    coarse = {2**k for k in range(1, top.bit_length())} | {top} - {1}
+    keys |= {("adaptive", p, pol, None) for p in coarse for pol in POLS}
+    return len(keys) + len(POLS) * max(top.bit_length() - 2, 0) + 1
+
+
+def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, dataset="brain",
+               counts=None):
     """All what-if studies; a JSON-able dict. ``machine=None``: the calibrated Power
     Challenge (the committed calibration, the same machine every command runs).
-    ``quick``: 128 x 128 images and fewer CPU counts; ``counts`` overrides the CPU counts
-    (the alarm scan runs up to the largest)."""
+    ``quick``: 128 x 128 images and fewer CPU counts (``quick_note`` says what that changes,
+    and the result carries it); ``counts`` overrides the CPU counts (the alarm scan runs up to
+    the largest)."""
     t0 = time.perf_counter()
-    image = 128 if quick else image
+    image = QUICK_IMAGE if quick else image
     counts = tuple(counts or (QUICK_COUNTS if quick else FULL_COUNTS))
     from machine_models import get_machine
     from machine_models.calibrated import load_calibration
@@ -201,6 +249,7 @@ def run_whatif(machine=None, image=256, quick=False, progress=None, dataset="bra
         sens.append(row)
     small = [p for p in SMALL_COUNTS if p <= max_p]
     res = {"dataset": dataset, "threshold": float(thr), "image": image, "quick": quick}
+    res.update(quick_note=quick_note(image, counts), speedup_definition=FRAME_DEFINITION)
     res.update(machine=machine.name, fidelity="unit", calibration=calib, counts=list(counts))
     res.update(scaling=scaling, alarm_scan=scan, sensitivity={"cpus": SENS_CPUS, "rows": sens})
     res["buffers"] = _versus(run, small, "shared-buffers", "proj_combine_s", ("private", "shared"))
@@ -210,232 +259,33 @@ def run_whatif(machine=None, image=256, quick=False, progress=None, dataset="bra
     return res
 
 
-# -- presentation ---------------------------------------------------------------------------
-def _ms(x) -> str:
-    return "-" if x is None else f"{1e3 * x:.2f}"
+_REPORT = ("format_whatif", "whatif_md", "plot_whatif")
 
 
-def _pct(x, signed=False) -> str:
-    return "-" if x is None else (f"{100 * x:+.1f}%" if signed else f"{100 * x:.1f}%")
+def __getattr__(name: str):
+    """The report forms, importable from here as before the split (lazily: the report module
+    reads this module's study constants)."""
+    if name in _REPORT:
+        from experiments import whatif_report
 
-
-def _x(x) -> str:
-    return "-" if x is None else f"{x:.3f}x"
-
-
-def _table(title: str, head: str, rows: list[list[str]]) -> tuple[str, list[str], list]:
-    return title, head.split("|"), rows
-
-
-def _tables(res: dict) -> list[tuple[str, list[str], list[list[str]]]]:
-    """(title, header, rows) of every study, shared by the text and markdown forms."""
-    out = []
-    for k in KINDS:
-        rows = []
-        for r in res["scaling"][k]:
-            if "skipped" in r:
-                rows.append([str(r["cpus"]), f"skipped ({r['skipped'][:60]})"] + [""] * 7)
-                continue
-            ph, keys = r["phases"], ("projection_s", "combine_s", "traversal_s")
-            rows.append([str(r["cpus"]), _ms(r["total_s"]), f"{r['speedup']:.2f}"])
-            rows[-1] += [_pct(r["bus_utilization"])] + [_ms(ph[q]) for q in keys]
-            rows[-1] += [_pct(r["l2_miss_rate"]), str(r["alarms"])]
-        head = "CPUs|total ms|speedup|bus|proj ms|comb ms|trav ms|L2 miss|alarms"
-        out.append(_table(f"CPU count, {k}, paper's partitions", head, rows))
-    rows = []
-    for pol in POLS:
-        a = res["alarm_scan"][pol]
-        sim = [f"{s['cpus']}:{'skip' if 'skipped' in s else s['alarms']}" for s in a["simulated"]]
-        first = str(a["first_alarm_cpus"] or f"none up to {a['range'][1]}")
-        rows.append([pol, first, str(a["last_silent_cpus"]), ", ".join(sim)])
-    title = "Shared-pixel alarm, adaptive (simulated count: alarms)"
-    out.append(_table(title, "policy|first alarm|last silent|simulated", rows))
-    rows = []
-    for r in res["sensitivity"]["rows"]:
-        rows.append([r["case"]])
-        for b in (r[k] for k in KINDS):
-            rows[-1] += ["skipped"] * 3 if "skipped" in b else [_ms(b["total_s"])]
-            rows[-1] += [] if "skipped" in b else [_pct(b["change"], True)]
-            rows[-1] += [] if "skipped" in b else [_pct(b["bus_utilization"])]
-    head = "case|non-adaptive ms|change|bus|adaptive ms|change|bus"
-    out.append(_table(f"Bus and L2 at {res['sensitivity']['cpus']} CPUs", head, rows))
-    rows = []
-    for r in res["buffers"]:
-        a, b = r["private"], r["shared"]
-        rows.append([str(r["cpus"]), _ms(a.get("proj_combine_s")), _ms(a.get("combine_s"))])
-        rows[-1] += [_ms(b.get("proj_combine_s")), _x(r["shared_over_private"])]
-    title = "Private partial buffers (paper) against one shared pair (exclusive access)"
-    out.append(_table(title, "CPUs|private proj+comb ms|of which comb|shared ms|ratio", rows))
-    rows = []
-    for r in res["interleaved"]:
-        rows.append([str(r["cpus"])])
-        for c in (r["contiguous"], r["interleaved"]):
-            rows[-1] += [_ms(c.get("total_s")), _pct(c.get("l2_miss_rate"))]
-            rows[-1] += [_pct(c.get("bus_utilization"))]
-        rows[-1].append(_x(r["interleaved_over_contiguous"]))
-    title = "Contiguous (paper) against interleaved partitions, non-adaptive"
-    head = "CPUs|contig ms|L2 miss|bus|interl ms|L2 miss|bus|ratio"
-    out.append(_table(title, head, rows))
-    return out
-
-
-def _alarm_cause(a: dict) -> str:
-    e, rows = a.get("first_event"), a.get("row_bounds")
-    if not e:
-        return ""
-    text = (
-        f" (first: CPU {e['reader_cpu']} read shared pixel ({e['x']}, {e['y']}) at "
-        f"{1e3 * e['read_time_s']:.3f} ms, CPU {e['writer_cpu']} set it "
-        + ("never" if e["set_time_s"] is None else f"at {1e3 * e['set_time_s']:.3f} ms")
-    )
-    if rows:
-        n = rows[e["reader_cpu"] + 1] - rows[e["reader_cpu"]]
-        text += f"; the reader's block has {n} tile row{'s' * (n != 1)}"
-    return text + ")"
-
-
-def _findings(res: dict) -> list[str]:
-    sc, out = res["alarm_scan"], []
-    for k in KINDS:
-        ok = [r for r in res["scaling"][k] if "skipped" not in r]
-        if ok:
-            best, last = max(ok, key=lambda r: r["speedup"]), ok[-1]
-            comb = last["phases"]["combine_s"] / last["total_s"]
-            out.append(
-                f"{k}: peak speedup {best['speedup']:.1f} at {best['cpus']} CPUs; at "
-                f"{last['cpus']} CPUs {last['speedup']:.1f}, bus "
-                f"{_pct(last['bus_utilization'])}, combine {_pct(comb)} of the frame"
-            )
-    p, s = sc["paper"]["first_alarm_cpus"], sc["stealing"]["first_alarm_cpus"]
-    top = sc["paper"]["range"][1]
-    head = "Paper's static partition: "
-    out.append(
-        f"{head}the alarm first sounds at {p} CPUs{_alarm_cause(sc['paper'])}"
-        if p
-        else f"{head}silent at every simulated count up to {top}"
-    )
-    if p:
-        verdict = {True: "silences it", False: "does not silence it", None: "-"}
-        out.append(
-            f"Task stealing {verdict[sc['stealing_silences_paper_alarm']]} at {p} CPUs; "
-            f"with stealing the alarm first sounds at {s or f'no count up to {top}'}"
-        )
-        if s == p and sc["stealing"]["first_event"] == sc["paper"]["first_event"]:
-            out[-1] += " (the same first event: same pixel, same read and set times)"
-    sens = [
-        (r["case"], r["nonadaptive"].get("change"), r["adaptive"].get("change"))
-        for r in res["sensitivity"]["rows"][1:]
-    ]
-    out.append(
-        f"At {res['sensitivity']['cpus']} CPUs (non-adaptive/adaptive): "
-        + "; ".join(f"{c} {_pct(a, True)}/{_pct(b, True)}" for c, a, b in sens)
-    )
-    for r in res["buffers"][-1:]:
-        out.append(
-            f"Shared buffers (exclusive) over private, projection + combine at "
-            f"{r['cpus']} CPUs: {_x(r['shared_over_private'])}"
-        )
-    for r in res["interleaved"][-1:]:
-        c, i = (r[k].get("l2_miss_rate") for k in ("contiguous", "interleaved"))
-        out.append(
-            f"Interleaved over contiguous, total at {r['cpus']} CPUs: "
-            f"{_x(r['interleaved_over_contiguous'])}, L2 miss {_pct(c)} -> {_pct(i)}"
-        )
-    skipped = sorted(set(sc["paper"]["skipped"]) | set(sc["stealing"]["skipped"]))
-    if skipped:
-        out.append(f"Counts skipped (cache model limit): {skipped}")
-    return out
-
-
-def format_whatif(res: dict) -> str:
-    lines = [
-        f"What-if studies: {res['dataset']} (threshold {res['threshold']:g}), parallel "
-        f"view, {res['image']}x{res['image']}, {res['machine']}, fidelity "
-        f"{res['fidelity']}; {res['frames_simulated']} frames in {res['wall_s']:.1f} s"
-    ]
-    for title, head, rows in _tables(res):
-        w = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(head)]
-        lines += ["", title, "  ".join(h.rjust(w[i]) for i, h in enumerate(head))]
-        lines += ["  ".join(c.rjust(w[i]) for i, c in enumerate(r)) for r in rows]
-    return "\n".join(lines + [""] + [f"* {f}" for f in _findings(res)])
-
-
-def whatif_md(res: dict) -> str:
-    intro = (
-        f"Machine model `{res['machine']}`, {res['dataset']} at threshold "
-        f"{res['threshold']:g}, parallel view, {res['image']}x{res['image']} images, "
-        f"fidelity `{res['fidelity']}`; speedups against the same scene on 1 CPU. The "
-        "alarm scan simulates powers of two up to the first that sounds, then bisects "
-        "(the counts simulated are listed); counts not simulated are not checked. "
-        f"Shared buffers cost {EXCLUSIVE_UPDATE_CYCLES:g} extra cycles per Zn/Zf update and "
-        "their coherence traffic; waiting for a held lock is not modelled."
-    )
-    plot = "![speedup and bus utilisation against CPU count](whatif_scaling.png)"
-    out = ["## What-if studies", "", intro, "", plot, ""]
-    out += [f"- {f}" for f in _findings(res)]
-    for title, head, rows in _tables(res):
-        out += ["", f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        out += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
-    return "\n".join(out) + "\n"
-
-
-def plot_whatif(res: dict, path) -> Path:
-    """Speedup and bus utilisation against CPU count (log2 axis), written atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
-    counts = [c for c in res["counts"]]
-    a.plot(counts, counts, "k:", lw=1, label="ideal")
-    for k, mk in zip(KINDS, "os", strict=True):
-        rows = [r for r in res["scaling"][k] if "skipped" not in r]
-        x = [r["cpus"] for r in rows]
-        a.plot(x, [r["speedup"] for r in rows], marker=mk, label=k)
-        b.plot(x, [100 * r["bus_utilization"] for r in rows], marker=mk, label=k)
-    first = res["alarm_scan"]["paper"]["first_alarm_cpus"]
-    if first:
-        for ax in (a, b):
-            ax.axvline(first, color="r", ls="--", lw=1, label=f"first alarm ({first} CPUs)")
-    for ax, yl in ((a, "speedup"), (b, "bus utilisation (%)")):
-        ax.set_xscale("log", base=2)
-        ax.set_xticks(counts, [str(c) for c in counts])
-        ax.set_xlabel("CPUs")
-        ax.set_ylabel(yl)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    a.set_yscale("log", base=2)
-    a.set_yticks(counts, [str(c) for c in counts])
-    b.set_ylim(0, 100)
-    fig.suptitle(f"{res['dataset']}, {res['image']}x{res['image']}, {res['machine']}", fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+        return getattr(whatif_report, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # -- command line ---------------------------------------------------------------------------
-def _progress():
-    t0 = time.perf_counter()
-
-    def step(label: str) -> None:
-        sys.stderr.write(f"\r{time.perf_counter() - t0:6.1f}s  {label:<60.60s}")
-        sys.stderr.flush()
-
-    return step
-
-
 def cmd_whatif(a) -> int:
     if a.partition_picture:
         from experiments.partition_picture import cmd_partition_picture
 
         return cmd_partition_picture(a)
     from experiments.output import save_json
+    from experiments.progress import Progress
+    from experiments.whatif_report import format_whatif, plot_whatif, whatif_md
 
-    res = run_whatif(image=a.image, quick=a.quick, progress=_progress(), dataset=a.dataset)
-    sys.stderr.write("\n")
+    counts = QUICK_COUNTS if a.quick else FULL_COUNTS
+    bar = Progress(planned_frames(counts))  # an upper bound: the alarm scans bisect
+    res = run_whatif(image=a.image, quick=a.quick, progress=bar.step, dataset=a.dataset)
+    bar.close()
     out = Path(a.out)
     save_json(out / "whatif.json", res)
     atomic_write_bytes(out / "whatif.md", whatif_md(res).encode())
@@ -460,7 +310,8 @@ def add_parser(subparsers):
         "contiguous partitions; or, with --partition-picture, the paper's Figure 2.",
     )
     p.add_argument("--out", default="out/whatif", help="folder for whatif.json/.md/.png")
-    p.add_argument("--quick", action="store_true", help="128 x 128 images, fewer CPU counts")
+    p.add_argument("--quick", action="store_true", help="128 x 128 images, fewer CPU counts "
+                   "(moves the first alarm and the peak: the output says how)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--dataset", default="brain", help="data set (default: brain, Table 1)")
     p.add_argument("--image", type=int, default=256, help="image size N (without --quick)")

@@ -65,7 +65,7 @@ def test_every_study_has_its_counts_and_finite_numbers(result, tmp_path):
                 continue
             assert r["total_s"] > 0 and r["speedup"] > 0 and 0 <= r["bus_utilization"] <= 1
             assert set(r["phases"]) == {"projection_s", "combine_s", "traversal_s"}
-        assert rows[0]["speedup"] == pytest.approx(1.0)
+        assert rows[0]["speedup"] == 1.0
     cases = [r["case"] for r in result["sensitivity"]["rows"]]
     assert cases == ["baseline"] + [c for c, _, _ in whatif.SENSITIVITY]
     assert result["sensitivity"]["cpus"] == 16
@@ -90,8 +90,59 @@ def test_doubling_the_bus_never_slows_the_16_cpu_frame(result):
     rows = {r["case"]: r for r in result["sensitivity"]["rows"]}
     for kind in whatif.KINDS:
         fast, slow = rows["bus clock x2"][kind], rows["bus clock x0.5"][kind]
-        assert fast["total_s"] <= slow["total_s"]
-        assert fast["bus_utilization"] <= slow["bus_utilization"]
+        base = rows["baseline"][kind]
+        assert fast["total_s"] <= base["total_s"] <= slow["total_s"]
+        assert fast["bus_utilization"] <= base["bus_utilization"] <= slow["bus_utilization"]
+        # halving the bus clock changes nothing the CPUs compute: the slower frame is the bus's
+        assert slow["total_s"] > base["total_s"] and slow["change"] > 0 > fast["change"]
+        assert base["change"] == 0
+
+
+def test_frame_speedup_is_the_ratio_of_frame_times(result):
+    for kind in whatif.KINDS:
+        rows = [r for r in result["scaling"][kind] if "skipped" not in r]
+        one = rows[0]
+        assert one["cpus"] == 1 and one["speedup"] == 1.0 and one["phases"]["combine_s"] == 0
+        for r in rows:
+            assert r["speedup"] == one["total_s"] / r["total_s"]
+            assert r["total_s"] == pytest.approx(sum(r["phases"].values()), rel=1e-12)
+            # the frame speedup counts the combine, which one CPU does not have, so it is
+            # never above the projection + traversal speedup of the paper's Figure 5
+            ph = r["phases"]
+            fig5 = (one["total_s"]) / (ph["projection_s"] + ph["traversal_s"])
+            assert r["speedup"] <= fig5 * (1 + 1e-12)
+            assert (r["speedup"] < fig5) == (ph["combine_s"] > 0)
+    assert result["speedup_definition"] == whatif.FRAME_DEFINITION
+
+
+def test_bus_utilisation_grows_with_the_cpu_count(result):
+    for kind in whatif.KINDS:
+        rows = [r for r in result["scaling"][kind] if "skipped" not in r]
+        bus = [r["bus_utilization"] for r in rows]
+        assert len(bus) >= 4 and all(a < b for a, b in zip(bus, bus[1:], strict=False)), bus
+
+
+def test_alarm_scans_of_the_study_are_consistent(result):
+    for pol in whatif.POLS:
+        scan = result["alarm_scan"][pol]
+        _consistent(scan)
+        first, silent = scan["first_alarm_cpus"], scan["last_silent_cpus"]
+        assert first is not None and silent < first  # the 24 x 24 sphere's alarm does sound
+    assert result["frames_simulated"] <= whatif.planned_frames(result["counts"])
+
+
+def test_quick_says_what_it_changes(result):
+    assert whatif.quick_note(whatif.FULL_IMAGE, whatif.FULL_COUNTS) is None
+    note = result["quick_note"]
+    assert note == whatif.quick_note(128, whatif.QUICK_COUNTS)
+    assert "128x128" in note and "first alarm" in note and "not 2, 8, 32" in note
+    text, md = whatif.format_whatif(result), whatif.whatif_md(result)
+    assert "NOT THE FULL STUDY" in text and "Not the full study" in md
+    for line in text.splitlines():  # the peak and the first alarm carry the caveat
+        if "peak frame speedup" in line or "static partition: the alarm" in line:
+            assert "not the full study" in line
+    assert "not 256x256" in whatif.quick_note(128, whatif.FULL_COUNTS)
+    assert "128x128" not in whatif.quick_note(256, whatif.QUICK_COUNTS)
 
 
 def _consistent(scan):
