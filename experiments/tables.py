@@ -133,7 +133,8 @@ def table6(machine, image: int = 256, fidelity: str = "unit") -> list[dict]:
 
 
 def figure5(records: list[dict]) -> list[dict]:
-    """Speedups of non-adaptive and adaptive rendering of the brain, projection included."""
+    """Speedups of non-adaptive and adaptive rendering of the brain, projection included and
+    the combine not: ``sim.speedup.FIGURE5``, as the paper builds Figure 5 from Table 1."""
     tg = targets()["figure5_speedup_mri_brain_parallel"]
     t1 = targets()["table1_mri_brain"]
     cell = {(r["row"], r["cpus"]): r["simulated"] for r in records if r["table"] == "table1"}

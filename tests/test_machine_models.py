@@ -52,6 +52,57 @@ def test_power_challenge_figures_match_machine_facts():
     assert PC.op_s("sample") == pytest.approx(PC.op_cycles["sample"] / 195e6)
 
 
+VARIANTS = {
+    "power_challenge": PC,
+    "calibrated": get_machine("power_challenge"),
+    "host": host_machine(),
+    "bus x2": PC.with_(bus_clock_hz=2 * PC.bus.clock_hz),
+    "wide slots": PC.with_(bus_address_slot_bus_cycles=7, bus_data_slot_bus_cycles=9),
+    "slow memory": PC.with_(mem_latency_ns=2 * PC.mem_latency_ns),
+}
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_derived_quantities_follow_from_the_figures(name):
+    """Every derived figure recomputed from the declared ones, on machines other than the
+    Power Challenge too, so a wrong formula cannot hide behind the one machine's numbers."""
+    m = VARIANTS[name]
+    b = m.bus
+    assert m.cycle_s == pytest.approx(1 / m.cpu_clock_hz, rel=1e-12)
+    assert m.bus_cycle_s == pytest.approx(1 / b.clock_hz, rel=1e-12)
+    assert b.address_slot_s == pytest.approx(b.address_slot_bus_cycles / b.clock_hz, rel=1e-12)
+    assert m.line_transfer_s == b.data_slot_s == pytest.approx(
+        b.data_slot_bus_cycles / b.clock_hz, rel=1e-12)
+    # unloaded miss = address slot + memory latency + data slot
+    assert m.unloaded_miss_s == pytest.approx(
+        (b.address_slot_bus_cycles + b.data_slot_bus_cycles) / b.clock_hz
+        + m.mem_latency_ns * 1e-9, rel=1e-12)
+    # raw rate = width x clock; peak = raw x (bus cycles a line needs / bus cycles of a slot)
+    assert m.raw_bus_bytes_per_s == pytest.approx(b.width_bytes * b.clock_hz, rel=1e-12)
+    ratio = (b.line_bytes / b.width_bytes) / b.data_slot_bus_cycles
+    assert m.peak_bus_bytes_per_s == pytest.approx(m.raw_bus_bytes_per_s * ratio, rel=1e-12)
+    assert 0 < ratio <= 1  # a slot can carry its line, so the peak never exceeds the raw rate
+    for k in OP_KEYS:
+        assert m.op_s(k) == pytest.approx(m.op_cycles[k] / m.cpu_clock_hz, rel=1e-12)
+    for c in (m.l1d, m.l2):
+        assert c.n_sets * c.assoc * c.line_bytes == c.size_bytes
+    assert m.l2.size_bytes >= m.l1d.size_bytes and m.l2.line_bytes % m.l1d.line_bytes == 0
+
+
+def test_what_if_changes_move_exactly_the_derived_figures_they_should():
+    fast = PC.with_(bus_clock_hz=2 * PC.bus.clock_hz)
+    assert fast.peak_bus_bytes_per_s == pytest.approx(2 * PC.peak_bus_bytes_per_s, rel=1e-12)
+    assert fast.unloaded_miss_s - PC.mem_latency_s == pytest.approx(
+        (PC.unloaded_miss_s - PC.mem_latency_s) / 2, rel=1e-12)
+    slow = PC.with_(mem_latency_ns=PC.mem_latency_ns + 100)
+    assert slow.unloaded_miss_s - PC.unloaded_miss_s == pytest.approx(100e-9, rel=1e-9)
+    assert slow.peak_bus_bytes_per_s == PC.peak_bus_bytes_per_s
+    clocked = PC.with_(cpu_clock_hz=2 * PC.cpu_clock_hz)
+    assert clocked.op_s("sample") == pytest.approx(PC.op_s("sample") / 2, rel=1e-12)
+    assert clocked.unloaded_miss_s == PC.unloaded_miss_s  # the bus and memory do not speed up
+    assert PC.with_(n_cpus=64).bus == PC.bus
+
+
 @pytest.mark.parametrize("machine", [PC, host_machine()], ids=["power_challenge", "host"])
 def test_every_numeric_field_has_a_source(machine):
     fields = machine.numeric_fields()
