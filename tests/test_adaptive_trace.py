@@ -40,9 +40,22 @@ def test_adaptive_refining_everything_equals_nonadaptive():
     every = render(vol, RenderSettings(**{**base.__dict__, "adaptive": True,
                                           "color_diff": -1.0}))
     assert np.array_equal(full.image, every.image)
-    some = render(vol, RenderSettings(**{**base.__dict__, "adaptive": True}))
+    some = render(vol, RenderSettings(**{**base.__dict__, "adaptive": True}), trace=True)
     assert some.stats["rays"] < every.stats["rays"]
-    assert np.abs(some.image - full.image).max() < 0.5
+    # exactly: the pixels adaptive sampling casts are the non-adaptive image's, bit for bit,
+    # and every other pixel is the bilinear fill of its tile's corners taken from that image
+    cast = some.trace.pix_cast.reshape(31, 31).astype(bool)
+    assert 0 < cast.sum() < 31 * 31
+    assert np.array_equal(some.image[cast], full.image[cast])
+    lat = ad.lattice(31, base.tile)
+    expected = full.image.copy()
+    ad.bilinear_fill(expected, cast, lat, lat)
+    assert np.array_equal(some.image, expected)
+    # what the fill costs against casting every ray: the corners of every tile it filled differ
+    # by at most color_diff (RGB 0-255), and on this smooth sphere so does the fill from the
+    # true pixels (measured: 5.3 of 25)
+    err = np.sqrt(((some.image[~cast] - full.image[~cast]) ** 2).sum(-1)).max() * 255
+    assert 0 < err <= base.color_diff
 
 
 def test_trace_roundtrip_and_totals(tmp_path):
