@@ -23,12 +23,23 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from .parts import (  # re-exported: the parts are part of this module's interface
+    BusSpec,
+    CacheLevelSpec,
+    FrozenDict,
+    MachineSpecError,
+    _is_pos_int,
+    _is_real,
+    _require,
+)
+
+__all__ = ["OP_KEYS", "BusSpec", "CacheLevelSpec", "FrozenDict", "Machine", "MachineSpecError"]
 
 #: Keys of ``Machine.op_cycles``: one CPU's cost, in cycles, of one operation of a kernel of
 #: the 1999 renderer, all accesses hitting in L1/L2.
@@ -52,140 +63,6 @@ OP_KEYS: dict[str, str] = {
     "pixel_skip": "one non-viable pixel skipped",
     "alarm_check": "read one shared-pixel alarm flag",
 }
-
-
-class MachineSpecError(ValueError):
-    """A machine description is inconsistent or incomplete."""
-
-
-class FrozenDict(dict):
-    """A ``dict`` that refuses mutation, hashes by content and pickles as a plain mapping."""
-
-    def _refuse(self, *args: Any, **kwargs: Any) -> None:
-        raise TypeError("machine parameters are read-only; use Machine.with_(...)")
-
-    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _refuse  # type: ignore[assignment]
-    __ior__ = _refuse  # type: ignore[assignment]
-
-    def __hash__(self) -> int:  # type: ignore[override]
-        return hash(tuple(sorted(self.items())))
-
-    def __reduce__(self) -> tuple:
-        return (FrozenDict, (dict(self),))
-
-
-def _require(cond: bool, msg: str) -> None:
-    if not cond:
-        raise MachineSpecError(msg)
-
-
-def _is_pos_int(x: Any) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool) and x > 0
-
-
-def _is_real(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
-@dataclass(frozen=True)
-class CacheLevelSpec:
-    """One cache level of one CPU.
-
-    Parameters
-    ----------
-    size_bytes : capacity in bytes.
-    assoc : ways per set.
-    line_bytes : line size in bytes (a power of two).
-    hit_cycles : load-to-use latency of a hit in this level, CPU cycles.
-    write_back : True for a write-back cache (dirty victims cause write-backs).
-    """
-
-    size_bytes: int
-    assoc: int
-    line_bytes: int
-    hit_cycles: float
-    write_back: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("size_bytes", "assoc", "line_bytes"):
-            v = getattr(self, name)
-            _require(_is_pos_int(v), f"CacheLevelSpec.{name} must be a positive int, got {v!r}")
-        _require(
-            self.line_bytes & (self.line_bytes - 1) == 0,
-            f"CacheLevelSpec.line_bytes must be a power of two, got {self.line_bytes}",
-        )
-        _require(
-            self.size_bytes % (self.assoc * self.line_bytes) == 0,
-            f"CacheLevelSpec.size_bytes={self.size_bytes} is not a multiple of "
-            f"assoc*line_bytes={self.assoc * self.line_bytes}",
-        )
-        _require(
-            _is_real(self.hit_cycles) and self.hit_cycles >= 0,
-            f"CacheLevelSpec.hit_cycles must be a finite number >= 0, got {self.hit_cycles!r}",
-        )
-        _require(isinstance(self.write_back, bool), "CacheLevelSpec.write_back must be a bool")
-
-    @property
-    def n_sets(self) -> int:
-        """Number of sets."""
-        return self.size_bytes // (self.assoc * self.line_bytes)
-
-
-@dataclass(frozen=True)
-class BusSpec:
-    """A split-transaction shared bus with separate address and data buses.
-
-    Parameters
-    ----------
-    width_bytes : data-path width, bytes per bus cycle.
-    clock_hz : bus clock.
-    address_slot_bus_cycles : bus cycles one transaction holds the address bus.
-    data_slot_bus_cycles : bus cycles one line transfer holds the data bus.
-    max_outstanding_reads : reads in flight on the whole bus at once (request to data).
-    line_bytes : bytes moved per data slot (one coherence line).
-    """
-
-    width_bytes: int
-    clock_hz: float
-    address_slot_bus_cycles: float
-    data_slot_bus_cycles: float
-    max_outstanding_reads: int
-    line_bytes: int
-
-    def __post_init__(self) -> None:
-        _require(_is_pos_int(self.width_bytes), "BusSpec.width_bytes must be a positive int")
-        _require(_is_pos_int(self.line_bytes), "BusSpec.line_bytes must be a positive int")
-        _require(
-            _is_pos_int(self.max_outstanding_reads),
-            "BusSpec.max_outstanding_reads must be a positive int",
-        )
-        _require(
-            _is_real(self.clock_hz) and self.clock_hz > 0,
-            f"BusSpec.clock_hz must be finite and > 0, got {self.clock_hz!r}",
-        )
-        for name in ("address_slot_bus_cycles", "data_slot_bus_cycles"):
-            v = getattr(self, name)
-            _require(_is_real(v) and v > 0, f"BusSpec.{name} must be finite and > 0, got {v!r}")
-        _require(
-            self.width_bytes * self.data_slot_bus_cycles >= self.line_bytes,
-            f"a data slot of {self.data_slot_bus_cycles} cycles x {self.width_bytes} B cannot "
-            f"carry a {self.line_bytes} B line",
-        )
-
-    @property
-    def cycle_s(self) -> float:
-        """One bus cycle, seconds."""
-        return 1.0 / self.clock_hz
-
-    @property
-    def address_slot_s(self) -> float:
-        """Address-bus occupancy of one transaction, seconds."""
-        return self.address_slot_bus_cycles / self.clock_hz
-
-    @property
-    def data_slot_s(self) -> float:
-        """Data-bus occupancy of one line transfer, seconds."""
-        return self.data_slot_bus_cycles / self.clock_hz
 
 
 @dataclass(frozen=True)
