@@ -33,21 +33,28 @@ import math
 import os
 import statistics
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from experiments.image_error import (  # also imported from here by the tests and peers
+    FINE_STEP,
+    _caster,
+    arrays64,
+    fine_reference,
+    max_err,
+    psnr,
+    ssim,
+)
 from renderer import datasets
 from renderer.atomic import atomic_write_bytes
 from renderer.encoding import ENCODINGS
 from renderer.parallel import parallel_frame
 from renderer.projection import project
-from renderer.render import RayCaster, RenderSettings, camera_for, render
+from renderer.render import RenderSettings, camera_for, render
 
-FINE_STEP = 1.0 / 8.0
 TOLERANCE_DB = 0.5  # "as good as the paper's": within this much of its PSNR
 NOISE = 1.05  # a new default must be this much faster (geometric mean) than the paper's
 BUDGET_S = 0.15  # at least this much one-core frame time per setting (more repeats if short)
@@ -90,69 +97,7 @@ def sweep(dataset: str) -> list[tuple[str, dict]]:
     return [(n, _norm(p)) for n, p in out]
 
 
-# ---------------------------------------------------------------------------- error measures
-def psnr(img: np.ndarray, ref: np.ndarray, peak: float = 1.0) -> float:
-    """Peak signal-to-noise ratio in dB (inf for identical images)."""
-    mse = float(np.mean((np.asarray(img, np.float64) - np.asarray(ref, np.float64)) ** 2))
-    return math.inf if mse == 0.0 else 10.0 * math.log10(peak * peak / mse)
-
-
-def max_err(img: np.ndarray, ref: np.ndarray) -> float:
-    return float(np.max(np.abs(np.asarray(img, np.float64) - np.asarray(ref, np.float64))))
-
-
-def ssim(img: np.ndarray, ref: np.ndarray, win: int = 8, peak: float = 1.0) -> float:
-    """Mean SSIM over every win x win window (box weights) and colour channel."""
-    a = np.asarray(img, np.float64)
-    b = np.asarray(ref, np.float64)
-    if a.ndim == 2:
-        a, b = a[..., None], b[..., None]
-    c1, c2 = (0.01 * peak) ** 2, (0.03 * peak) ** 2
-
-    def box(x):
-        s = np.pad(x.cumsum(0).cumsum(1), ((1, 0), (1, 0), (0, 0)))
-        return (s[win:, win:] - s[:-win, win:] - s[win:, :-win] + s[:-win, :-win]) / win**2
-
-    ma, mb = box(a), box(b)
-    va, vb, cov = box(a * a) - ma * ma, box(b * b) - mb * mb, box(a * b) - ma * mb
-    m = (2 * ma * mb + c1) * (2 * cov + c2) / ((ma * ma + mb * mb + c1) * (va + vb + c2))
-    return float(m.mean())
-
-
 # ---------------------------------------------------------------------------- frames
-def arrays64(vol) -> tuple[np.ndarray, np.ndarray]:
-    """Float64 copies of the volume and of its central-difference gradient (as the kernel's)."""
-    d = vol.data.astype(np.float64)
-    g = np.empty(d.shape + (3,), np.float64)
-    for comp, axis in ((0, 2), (1, 1), (2, 0)):
-        g[..., comp] = np.gradient(d, vol.spacing[comp], axis=axis)
-    return d, g
-
-
-def _caster(vol, tf, cam, s, a64):
-    c = RayCaster(vol, tf, cam, s)
-    if a64 is not None:
-        c.vol = a64[0]
-        if c.shading:
-            c.grad = a64[1]
-    return c
-
-
-def fine_reference(
-    vol, tf, s: RenderSettings, step: float = FINE_STEP, a64=None, threads: int = 1
-) -> np.ndarray:
-    """Brute-force float64 image (N, N, 3): every sample at ``step`` voxels, no early end."""
-    rs = replace(s, step=step, ert=1.0, adaptive=False)
-    cam = camera_for(vol, rs)
-    caster = _caster(vol, tf, cam, rs, arrays64(vol) if a64 is None else a64)
-    n = cam.image
-    rgb, st = np.zeros((n * n, 3)), np.zeros((n * n, 4), np.int64)
-    chunks = np.array_split(np.arange(n * n), 8 * threads)
-    with ThreadPoolExecutor(max_workers=threads) as pool:
-        list(pool.map(lambda p: caster.cast(p, None, None, rgb, st), chunks))
-    return np.clip(rgb.reshape(n, n, 3), 0.0, 1.0)
-
-
 def _frame(vol, tf, s, lod, a64):
     """One frame on one core: (image, thread CPU seconds, projection + traversal wall seconds).
 

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.image_error import best_shift, shift_image
+from experiments.image_error import max_err as max_error
 from renderer import datasets
 from renderer.render import RayCaster, RenderSettings, camera_for, gradients, render
 
@@ -68,52 +70,10 @@ def dataset_threshold(name: str) -> float:
 
 
 def psnr(img: np.ndarray, ref: np.ndarray) -> float:
-    """Peak signal-to-noise ratio in dB over the RGB channels, peak 1."""
+    """Peak signal-to-noise ratio in dB over the RGB channels, peak 1 (``np.log10``: it can
+    differ from ``experiments.image_error.psnr`` in the last bit, so past results stay)."""
     mse = float(np.mean((np.asarray(img, np.float64) - np.asarray(ref, np.float64)) ** 2))
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
-
-
-def max_error(img: np.ndarray, ref: np.ndarray) -> float:
-    """Largest absolute difference of any pixel's channel (the images are in [0, 1])."""
-    return float(np.max(np.abs(np.asarray(img, np.float64) - np.asarray(ref, np.float64))))
-
-
-def shift_image(img: np.ndarray, dy: float, dx: float) -> np.ndarray:
-    """``img`` moved by (dy, dx) pixels with bilinear interpolation (black enters)."""
-    n0, n1 = img.shape[:2]
-    yy, xx = np.indices((n0, n1), dtype=np.float64)
-    sy, sx = yy - dy, xx - dx
-    y0, x0 = np.floor(sy).astype(np.int64), np.floor(sx).astype(np.int64)
-    fy, fx = (sy - y0)[..., None], (sx - x0)[..., None]
-    a = np.asarray(img, np.float64)
-
-    def at(y, x):
-        inside = ((y >= 0) & (y < n0) & (x >= 0) & (x < n1))[..., None]
-        return np.where(inside, a[np.clip(y, 0, n0 - 1), np.clip(x, 0, n1 - 1)], 0.0)
-
-    return (
-        at(y0, x0) * (1 - fy) * (1 - fx)
-        + at(y0, x0 + 1) * (1 - fy) * fx
-        + at(y0 + 1, x0) * fy * (1 - fx)
-        + at(y0 + 1, x0 + 1) * fy * fx
-    )
-
-
-def best_shift(img: np.ndarray, ref: np.ndarray, reach: float = 2.0) -> tuple[float, float]:
-    """The sub-pixel translation (dy, dx) of ``img`` that best matches ``ref`` (least squares,
-    coarse to fine to 0.05 px): a check of registration, ~(0, 0) when the views agree."""
-    best = (float(np.mean((img - ref) ** 2)), 0.0, 0.0)
-    for step, span in ((0.5, reach), (0.1, 0.5), (0.05, 0.1)):
-        cy, cx = best[1], best[2]
-        offs = np.arange(-span, span + 1e-9, step)
-        for dy in offs:
-            for dx in offs:
-                if dy == 0 and dx == 0:
-                    continue
-                e = float(np.mean((shift_image(img, cy + dy, cx + dx) - ref) ** 2))
-                if e < best[0] - 1e-15:
-                    best = (e, cy + dy, cx + dx)
-    return round(float(best[1]), 3), round(float(best[2]), 3)
 
 
 def fine_reference(vol, tf, s: RenderSettings) -> tuple[np.ndarray, str]:
