@@ -339,8 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sm = sub.add_parser("simulate", help="a frame on the simulated multiprocessor",
                         description="Replay a frame's trace on a machine model with P CPUs: "
-                        "per-phase times, load balance (Table 3), speedups, bus and caches, "
-                        "shared-pixel alarms.")
+                        "per-phase times, load balance (Table 3), frame speedups (combine "
+                        "included, sim/speedup.py), bus and caches, shared-pixel alarms.")
     add_volume_args(sm)
     add_render_args(sm)
     sm.add_argument("--load-trace", help="simulate a saved trace (.npz) instead of rendering")

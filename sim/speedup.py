@@ -11,7 +11,12 @@ what-if scaling rows, the "frame speedup" columns of ``simulate`` and ``whatif``
     combine of the partial buffers on its own row (< 0.01 s). One CPU has no partial buffers
     to combine, so leaving the combine out never makes this one the smaller of the two.
 
-Both are simulated times, not wall times on this machine.
+Both are ratios of simulated times, not of wall times on this machine. Two other ratios the
+project prints are named apart from these: ``bench``'s ``speedup`` is the brute-force frame
+time over the accelerated one (one CPU, the renderer's acceleration, not a parallel
+speedup), and ``bench --host`` reports 1-thread over P-thread frame times of the threaded
+renderer measured here (``measured_speedup``, ``kernel_cpu_speedup``, ...) beside the
+simulator's prediction of the same whole frame (``predicted_speedup``), which is ``FRAME``.
 """
 
 from __future__ import annotations
