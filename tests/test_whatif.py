@@ -2,6 +2,7 @@
 consistent with the runs it made, and the Figure 2 picture is a PNG."""
 
 import argparse
+import io
 import json
 import math
 
@@ -10,6 +11,7 @@ import pytest
 
 from experiments import whatif
 from experiments.partition_picture import partition_picture
+from experiments.progress import Progress
 from machine_models import get_machine
 from renderer.render import RenderSettings, render
 from renderer.volume import Volume
@@ -216,6 +218,20 @@ def test_skipped_counts_stop_neither_scan_nor_study(traces, monkeypatch):
         whatif.Runner(traces, PC)("adaptive", 4)
 
 
+def test_progress_in_a_log_is_one_line_per_simulated_frame(traces):
+    stream = io.StringIO()
+    bar = Progress(whatif.planned_frames([1, 4]), stream)
+    run = whatif.Runner(traces, PC, bar.step)
+    for p in (1, 4, 4):  # the second 4 is cached: no frame, no line
+        run("adaptive", p)
+    bar.close()
+    text = stream.getvalue()
+    lines = text.splitlines()
+    assert "\r" not in text and len(lines) == 3 and len(run.cache) == 2
+    assert lines[0].startswith("[1/") and "adaptive paper P=4" in lines[1]
+    assert lines[2].startswith("[done]")
+
+
 def test_partition_picture_writes_a_png(tmp_path):
     info = partition_picture(tmp_path / "fig2.png", dataset="hipip", cpus=4, image=64)
     assert (tmp_path / "fig2.png").read_bytes()[:8] == PNG
@@ -240,7 +256,8 @@ def test_cli_handler_writes_json_md_png(result, tmp_path, monkeypatch, capsys):
     for name in ("whatif.json", "whatif.md", "whatif_scaling.png"):
         assert (tmp_path / "w" / name).stat().st_size > 0
     assert json.loads((tmp_path / "w" / "whatif.json").read_text())["counts"] == result["counts"]
-    assert "What-if studies" in capsys.readouterr().out
+    cap = capsys.readouterr()
+    assert "What-if studies" in cap.out and "\r" not in cap.err and "[done]" in cap.err
     pic = tmp_path / "p.png"
     a = _parser().parse_args(
         [
