@@ -180,7 +180,8 @@ def quick_note(image: int, counts) -> str | None:
     if image != FULL_IMAGE:
         parts.append(f"{image}x{image} images, not {FULL_IMAGE}x{FULL_IMAGE}: fewer tile rows "
                      "per CPU's block, so the first alarm sounds at fewer CPUs, and the "
-                     "combine's share of the frame differs, so the peak moves")
+                     "combine's share of the frame differs, so the peak speedup and the count "
+                     "it falls at can differ")
     if counts != FULL_COUNTS:
         missing = sorted(set(FULL_COUNTS) - set(counts))
         parts.append(f"CPU counts {', '.join(map(str, counts))}"
