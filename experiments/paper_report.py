@@ -28,8 +28,8 @@ ROW_NAMES = {
     "fixed_proj_high": "fixed: projection, high threshold (s)",
     "fixed_ray_high": "fixed: traversal, high threshold (s)",
     "boundary_cells_high_over_low": "boundary cells high / low (ratio)",
-    "nonadaptive_speedup": "non-adaptive speedup (x)",
-    "adaptive_speedup": "adaptive speedup (x)",
+    "nonadaptive_speedup": "non-adaptive Figure 5 speedup (x: projection + traversal)",
+    "adaptive_speedup": "adaptive Figure 5 speedup (x: projection + traversal)",
 }
 
 

@@ -2,6 +2,7 @@
 consistent with the runs it made, and the Figure 2 picture is a PNG."""
 
 import argparse
+import io
 import json
 import math
 
@@ -10,6 +11,7 @@ import pytest
 
 from experiments import whatif
 from experiments.partition_picture import partition_picture
+from experiments.progress import Progress
 from machine_models import get_machine
 from renderer.render import RenderSettings, render
 from renderer.volume import Volume
@@ -65,7 +67,7 @@ def test_every_study_has_its_counts_and_finite_numbers(result, tmp_path):
                 continue
             assert r["total_s"] > 0 and r["speedup"] > 0 and 0 <= r["bus_utilization"] <= 1
             assert set(r["phases"]) == {"projection_s", "combine_s", "traversal_s"}
-        assert rows[0]["speedup"] == pytest.approx(1.0)
+        assert rows[0]["speedup"] == 1.0
     cases = [r["case"] for r in result["sensitivity"]["rows"]]
     assert cases == ["baseline"] + [c for c, _, _ in whatif.SENSITIVITY]
     assert result["sensitivity"]["cpus"] == 16
@@ -90,8 +92,59 @@ def test_doubling_the_bus_never_slows_the_16_cpu_frame(result):
     rows = {r["case"]: r for r in result["sensitivity"]["rows"]}
     for kind in whatif.KINDS:
         fast, slow = rows["bus clock x2"][kind], rows["bus clock x0.5"][kind]
-        assert fast["total_s"] <= slow["total_s"]
-        assert fast["bus_utilization"] <= slow["bus_utilization"]
+        base = rows["baseline"][kind]
+        assert fast["total_s"] <= base["total_s"] <= slow["total_s"]
+        assert fast["bus_utilization"] <= base["bus_utilization"] <= slow["bus_utilization"]
+        # halving the bus clock changes nothing the CPUs compute: the slower frame is the bus's
+        assert slow["total_s"] > base["total_s"] and slow["change"] > 0 > fast["change"]
+        assert base["change"] == 0
+
+
+def test_frame_speedup_is_the_ratio_of_frame_times(result):
+    for kind in whatif.KINDS:
+        rows = [r for r in result["scaling"][kind] if "skipped" not in r]
+        one = rows[0]
+        assert one["cpus"] == 1 and one["speedup"] == 1.0 and one["phases"]["combine_s"] == 0
+        for r in rows:
+            assert r["speedup"] == one["total_s"] / r["total_s"]
+            assert r["total_s"] == pytest.approx(sum(r["phases"].values()), rel=1e-12)
+            # the frame speedup counts the combine, which one CPU does not have, so it is
+            # never above the projection + traversal speedup of the paper's Figure 5
+            ph = r["phases"]
+            fig5 = (one["total_s"]) / (ph["projection_s"] + ph["traversal_s"])
+            assert r["speedup"] <= fig5 * (1 + 1e-12)
+            assert (r["speedup"] < fig5) == (ph["combine_s"] > 0)
+    assert result["speedup_definition"] == whatif.FRAME_DEFINITION
+
+
+def test_bus_utilisation_grows_with_the_cpu_count(result):
+    for kind in whatif.KINDS:
+        rows = [r for r in result["scaling"][kind] if "skipped" not in r]
+        bus = [r["bus_utilization"] for r in rows]
+        assert len(bus) >= 4 and all(a < b for a, b in zip(bus, bus[1:], strict=False)), bus
+
+
+def test_alarm_scans_of_the_study_are_consistent(result):
+    for pol in whatif.POLS:
+        scan = result["alarm_scan"][pol]
+        _consistent(scan)
+        first, silent = scan["first_alarm_cpus"], scan["last_silent_cpus"]
+        assert first is not None and silent < first  # the 24 x 24 sphere's alarm does sound
+    assert result["frames_simulated"] <= whatif.planned_frames(result["counts"])
+
+
+def test_quick_says_what_it_changes(result):
+    assert whatif.quick_note(whatif.FULL_IMAGE, whatif.FULL_COUNTS) is None
+    note = result["quick_note"]
+    assert note == whatif.quick_note(128, whatif.QUICK_COUNTS)
+    assert "128x128" in note and "first alarm" in note and "not 2, 8, 32" in note
+    text, md = whatif.format_whatif(result), whatif.whatif_md(result)
+    assert "NOT THE FULL STUDY" in text and "Not the full study" in md
+    for line in text.splitlines():  # the peak and the first alarm carry the caveat
+        if "peak frame speedup" in line or "static partition: the alarm" in line:
+            assert "not the full study" in line
+    assert "not 256x256" in whatif.quick_note(128, whatif.FULL_COUNTS)
+    assert "128x128" not in whatif.quick_note(256, whatif.QUICK_COUNTS)
 
 
 def _consistent(scan):
@@ -165,6 +218,20 @@ def test_skipped_counts_stop_neither_scan_nor_study(traces, monkeypatch):
         whatif.Runner(traces, PC)("adaptive", 4)
 
 
+def test_progress_in_a_log_is_one_line_per_simulated_frame(traces):
+    stream = io.StringIO()
+    bar = Progress(whatif.planned_frames([1, 4]), stream)
+    run = whatif.Runner(traces, PC, bar.step)
+    for p in (1, 4, 4):  # the second 4 is cached: no frame, no line
+        run("adaptive", p)
+    bar.close()
+    text = stream.getvalue()
+    lines = text.splitlines()
+    assert "\r" not in text and len(lines) == 3 and len(run.cache) == 2
+    assert lines[0].startswith("[1/") and "adaptive paper P=4" in lines[1]
+    assert lines[2].startswith("[done]")
+
+
 def test_partition_picture_writes_a_png(tmp_path):
     info = partition_picture(tmp_path / "fig2.png", dataset="hipip", cpus=4, image=64)
     assert (tmp_path / "fig2.png").read_bytes()[:8] == PNG
@@ -189,7 +256,8 @@ def test_cli_handler_writes_json_md_png(result, tmp_path, monkeypatch, capsys):
     for name in ("whatif.json", "whatif.md", "whatif_scaling.png"):
         assert (tmp_path / "w" / name).stat().st_size > 0
     assert json.loads((tmp_path / "w" / "whatif.json").read_text())["counts"] == result["counts"]
-    assert "What-if studies" in capsys.readouterr().out
+    cap = capsys.readouterr()
+    assert "What-if studies" in cap.out and "\r" not in cap.err and "[done]" in cap.err
     pic = tmp_path / "p.png"
     a = _parser().parse_args(
         [
