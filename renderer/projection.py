@@ -81,10 +81,56 @@ def drift_margin(camera: Camera, enc: Encoding, vecs: np.ndarray, dtype) -> floa
     return 4.0 * ops * float(np.finfo(dtype).eps) * cmax + 1e-9
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf):
+    """Write one cell's template, centred at pixel (fx, fy) and depth z, into Zn/Zf; the
+    number of buffer pixels it updated.  ``hxm, hym, dm``: the template's half-extents with
+    the drift margin.  ``level`` > 0 tests each pixel's exact coverage (and, for high, its
+    exact depth) of the cell box."""
+    n = zn.shape[0]
+    written = 0
+    x0 = max(int(np.ceil(fx - hxm)), 0)
+    x1 = min(int(np.floor(fx + hxm)), n - 1)
+    y0 = max(int(np.ceil(fy - hym)), 0)
+    y1 = min(int(np.floor(fy + hym)), n - 1)
+    for py in range(y0, y1 + 1):
+        ry = py - fy
+        for px in range(x0, x1 + 1):
+            near = z - dm
+            far = z + dm
+            if level > 0:  # exact coverage (and, for high, exact depth) of the box
+                rx = px - fx
+                lo = -1e300
+                hi = 1e300
+                for a in range(3):
+                    pa = ta[a] * rx + tb[a] * ry
+                    ha = th[a] + margin
+                    if abs(tw[a]) > 1e-12:
+                        u0 = (-ha - pa) / tw[a]
+                        u1 = (ha - pa) / tw[a]
+                        if u0 > u1:
+                            u0, u1 = u1, u0
+                        lo = max(lo, u0)
+                        hi = min(hi, u1)
+                    elif abs(pa) > ha:
+                        lo = 1.0
+                        hi = -1.0
+                if lo > hi + margin:
+                    continue
+                if level == 2:
+                    near = z + lo - margin
+                    far = z + hi + margin
+            if near < zn[py, px]:
+                zn[py, px] = near
+            if far > zf[py, px]:
+                zf[py, px] = far
+            written += 1
+    return written
+
+
 @nb.njit(cache=True, nogil=True)
 def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn, zf,
                       run_pixels):
-    n = zn.shape[0]
     hxm = hx + margin
     hym = hy + margin
     dm = d + margin
@@ -96,42 +142,7 @@ def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn
             fy = pos[c, 1]
             z = pos[c, 2]
             c += 1
-            x0 = max(int(np.ceil(fx - hxm)), 0)
-            x1 = min(int(np.floor(fx + hxm)), n - 1)
-            y0 = max(int(np.ceil(fy - hym)), 0)
-            y1 = min(int(np.floor(fy + hym)), n - 1)
-            for py in range(y0, y1 + 1):
-                ry = py - fy
-                for px in range(x0, x1 + 1):
-                    near = z - dm
-                    far = z + dm
-                    if level > 0:  # exact coverage (and, for high, exact depth) of the box
-                        rx = px - fx
-                        lo = -1e300
-                        hi = 1e300
-                        for a in range(3):
-                            pa = ta[a] * rx + tb[a] * ry
-                            ha = th[a] + margin
-                            if abs(tw[a]) > 1e-12:
-                                u0 = (-ha - pa) / tw[a]
-                                u1 = (ha - pa) / tw[a]
-                                if u0 > u1:
-                                    u0, u1 = u1, u0
-                                lo = max(lo, u0)
-                                hi = min(hi, u1)
-                            elif abs(pa) > ha:
-                                lo = 1.0
-                                hi = -1.0
-                        if lo > hi + margin:
-                            continue
-                        if level == 2:
-                            near = z + lo - margin
-                            far = z + hi + margin
-                    if near < zn[py, px]:
-                        zn[py, px] = near
-                    if far > zf[py, px]:
-                        zf[py, px] = far
-                    written += 1
+            written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf)
         run_pixels[r] = written
 
 
@@ -185,42 +196,7 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
             z = pos[2]
             for q in range(3):
                 pos[q] = pos[q] + dxv[q]
-            x0 = max(int(np.ceil(fx - hxm)), 0)
-            x1 = min(int(np.floor(fx + hxm)), n - 1)
-            y0 = max(int(np.ceil(fy - hym)), 0)
-            y1 = min(int(np.floor(fy + hym)), n - 1)
-            for py in range(y0, y1 + 1):
-                ry = py - fy
-                for px in range(x0, x1 + 1):
-                    near = z - dm
-                    far = z + dm
-                    if level > 0:
-                        rx = px - fx
-                        lo = -1e300
-                        hi = 1e300
-                        for a in range(3):
-                            pa = ta[a] * rx + tb[a] * ry
-                            ha = th[a] + margin
-                            if abs(tw[a]) > 1e-12:
-                                u0 = (-ha - pa) / tw[a]
-                                u1 = (ha - pa) / tw[a]
-                                if u0 > u1:
-                                    u0, u1 = u1, u0
-                                lo = max(lo, u0)
-                                hi = min(hi, u1)
-                            elif abs(pa) > ha:
-                                lo = 1.0
-                                hi = -1.0
-                        if lo > hi + margin:
-                            continue
-                        if level == 2:
-                            near = z + lo - margin
-                            far = z + hi + margin
-                    if near < zn[py, px]:
-                        zn[py, px] = near
-                    if far > zf[py, px]:
-                        zf[py, px] = far
-                    written += 1
+            written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf)
         run_pixels[r] = written
     return culled
 
