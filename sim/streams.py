@@ -19,6 +19,7 @@ import numba as nb
 import numpy as np
 
 from renderer.traversal import ray_setup, sample_cell
+from sim.work import cell_box
 
 
 @nb.njit(cache=True, inline="always")
@@ -83,12 +84,7 @@ def projection_parallel(units, cpu_of_unit, run_x, run_len, run_j, run_k, vecs, 
         offsets[u] = pos
         pos = _run_head(out_a, out_w, pos, fill, l_base, t_base, gy, r, run_j[r], run_k[r])
         for i in range(run_x[r], run_x[r] + run_len[r]):
-            fx = vecs[0, 0] + i * vecs[1, 0] + run_j[r] * vecs[2, 0] + run_k[r] * vecs[3, 0]
-            fy = vecs[0, 1] + i * vecs[1, 1] + run_j[r] * vecs[2, 1] + run_k[r] * vecs[3, 1]
-            x0 = max(int(np.ceil(fx - hx)), 0)
-            x1 = min(int(np.floor(fx + hx)), n - 1)
-            y0 = max(int(np.ceil(fy - hy)), 0)
-            y1 = min(int(np.floor(fy + hy)), n - 1)
+            _, _, x0, x1, y0, y1 = cell_box(vecs, i, run_j[r], run_k[r], hx, hy, n)
             pos = _footprint(out_a, out_w, pos, fill, zn_bases[c], zf_bases[c], n, x0, x1, y0,
                              y1)
     offsets[units.shape[0]] = pos

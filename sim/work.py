@@ -15,6 +15,19 @@ import numba as nb
 import numpy as np
 
 
+@nb.njit(cache=True, inline="always")
+def cell_box(vecs, i, j, k, hx, hy, n):
+    """Projected centre (fx, fy) of parallel-view cell (i, j, k) and the image pixels its
+    template's bounding box covers, clipped to the image: (fx, fy, x0, x1, y0, y1)."""
+    fx = vecs[0, 0] + i * vecs[1, 0] + j * vecs[2, 0] + k * vecs[3, 0]
+    fy = vecs[0, 1] + i * vecs[1, 1] + j * vecs[2, 1] + k * vecs[3, 1]
+    x0 = max(int(np.ceil(fx - hx)), 0)
+    x1 = min(int(np.floor(fx + hx)), n - 1)
+    y0 = max(int(np.ceil(fy - hy)), 0)
+    y1 = min(int(np.floor(fy + hy)), n - 1)
+    return fx, fy, x0, x1, y0, y1
+
+
 @nb.njit(cache=True)
 def template_reads(units, run_x, run_len, run_j, run_k, vecs, hx, hy, n):
     """Per run of ``units``: sum over its cells of covered image pixels x surrounding template
@@ -24,12 +37,7 @@ def template_reads(units, run_x, run_len, run_j, run_k, vecs, hx, hy, n):
         r = units[u]
         total = 0
         for i in range(run_x[r], run_x[r] + run_len[r]):
-            fx = vecs[0, 0] + i * vecs[1, 0] + run_j[r] * vecs[2, 0] + run_k[r] * vecs[3, 0]
-            fy = vecs[0, 1] + i * vecs[1, 1] + run_j[r] * vecs[2, 1] + run_k[r] * vecs[3, 1]
-            x0 = max(int(np.ceil(fx - hx)), 0)
-            x1 = min(int(np.floor(fx + hx)), n - 1)
-            y0 = max(int(np.ceil(fy - hy)), 0)
-            y1 = min(int(np.floor(fy + hy)), n - 1)
+            fx, fy, x0, x1, y0, y1 = cell_box(vecs, i, run_j[r], run_k[r], hx, hy, n)
             if x1 < x0 or y1 < y0:
                 continue
             kx = 1 if abs(fx - np.round(fx)) < 1e-9 else 2
