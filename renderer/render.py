@@ -19,8 +19,9 @@ from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
-from .traversal import cast_rays, compact_voxels, gradient_int16, gradient_volume
+from .traversal import cast_rays
 from .volume import Volume
+from .voxels import compact_voxels, gradient_int16, gradient_volume
 
 PHONG = (0.15, 0.7, 0.35, 20.0)  # ambient, diffuse, specular, shininess
 LIGHT_EYE = (-0.35, -0.45, -1.0)  # towards the light, eye space (upper left, in front)
@@ -103,7 +104,7 @@ def shading_gradients(volume: Volume) -> np.ndarray:
 
 
 def voxels(volume: Volume) -> tuple[np.ndarray, float]:
-    """The voxels the caster samples (``traversal.compact_voxels``), computed once and cached."""
+    """The voxels the caster samples (``voxels.compact_voxels``), computed once and cached."""
     return _cached_gradient(volume, "voxels", compact_voxels)
 
 

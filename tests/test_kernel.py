@@ -5,6 +5,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from renderer import traversal as tv
+from renderer import voxels as vx
 from renderer.classify import TransferFunction
 from renderer.encoding import encode
 from renderer.projection import project
@@ -110,8 +111,8 @@ def test_int16_gradient_keeps_the_direction():
     vol = blob_volume((12, 13, 14), 5)
     vol = Volume(vol.data, spacing=(1.0, 0.8, 1.6))
     g = gradients(vol).astype(np.float64)
-    q = tv.gradient_int16(vol).astype(np.float64)
-    assert q.dtype == np.float64 and np.abs(q).max() == tv.GRAD_INT16_MAX
+    q = vx.gradient_int16(vol).astype(np.float64)
+    assert q.dtype == np.float64 and np.abs(q).max() == vx.GRAD_INT16_MAX
     big = np.linalg.norm(g, axis=-1) > 0.05 * np.linalg.norm(g, axis=-1).max()
     gn = g[big] / np.linalg.norm(g[big], axis=-1, keepdims=True)
     qn = q[big] / np.linalg.norm(q[big], axis=-1, keepdims=True)
@@ -204,7 +205,7 @@ def test_compact_voxels_give_the_float32_image(scene, denom, shift, stretch):
     lo, hi = float(vol.data.min()), float(vol.data.max())
     thr = float(np.clip(s.threshold * stretch + shift, lo, hi))
     tf = TransferFunction.ramp(thr, hi)
-    q, scale = tv.compact_voxels(vol)
+    q, scale = vx.compact_voxels(vol)
     if max(hi, -lo) * denom <= 32767:
         assert q.dtype == np.int16
     assert np.array_equal(q / scale, vol.data)
@@ -230,11 +231,11 @@ def test_compact_voxels_give_the_float32_image(scene, denom, shift, stretch):
 
 def test_compact_voxels_only_when_exact():
     v = Volume(np.array([[[0.5, 1.25], [3.0, 4.0]]] * 2, np.float32))
-    q, scale = tv.compact_voxels(v)
+    q, scale = vx.compact_voxels(v)
     assert scale == 4.0 and q.dtype == np.int16 and np.array_equal(q / 4.0, v.data)
     w = Volume(np.array([[[0.1, 1.0], [3.0, 4.0]]] * 2, np.float32))
-    assert tv.compact_voxels(w)[0] is w.data
+    assert vx.compact_voxels(w)[0] is w.data
     big = Volume(np.array([[[0.0, 70000.0], [3.0, 4.0]]] * 2, np.float32))
-    assert tv.compact_voxels(big)[0] is big.data
+    assert vx.compact_voxels(big)[0] is big.data
     neg = Volume(np.array([[[-3.0, 2.0], [3.0, 4.0]]] * 2, np.float32))
-    assert tv.compact_voxels(neg)[0].dtype == np.int16
+    assert vx.compact_voxels(neg)[0].dtype == np.int16

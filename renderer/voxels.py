@@ -1,0 +1,112 @@
+"""What the ray caster reads besides the transfer function: the voxels in a compact exact
+form and the shading gradient (section 2.3), each built once per volume.
+
+Kept apart from the traversal kernel: these are whole-volume preparations with their own
+exactness arguments (a power-of-two scale commutes with every rounding of the kernel; the
+int16 gradient's scale cancels when it is normalised).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .volume import Volume
+
+
+def gradient_volume(volume: Volume) -> np.ndarray:
+    """Central-difference gradient in world units at every voxel, (Z, Y, X, 3) float32 (x, y, z).
+
+    One-sided differences on the faces.  Computed once per volume and cached by the caller.
+    """
+    d = volume.data
+    g = np.empty(d.shape + (3,), np.float32)
+    for comp, axis in ((0, 2), (1, 1), (2, 0)):
+        g[..., comp] = np.gradient(d, volume.spacing[comp], axis=axis)
+    return g
+
+
+GRAD_INT16_MAX = 32767
+
+
+def gradient_int16(volume: Volume) -> np.ndarray:
+    """The central-difference gradient of :func:`gradient_volume` (one-sided on the faces),
+    in float64, scaled by one common factor and rounded to int16, (Z, Y, X, 3): half the
+    memory of float32.
+
+    Shading uses only the gradient's direction (it is normalised), so the common scale
+    cancels; the scale maps the largest component magnitude to 32767.  Two passes over
+    the voxels (the peak, then the rounded values); no float gradient is ever stored.
+    """
+    d = volume.data
+    h = np.asarray(volume.spacing, np.float64)
+    peak = _gradient_peak(d, h[0], h[1], h[2])
+    scale = GRAD_INT16_MAX / peak if peak > 0 else 1.0
+    g = np.empty(d.shape + (3,), np.int16)
+    _gradient_fill(d, h[0], h[1], h[2], scale, g)
+    return g
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _diff(d, z, y, x, axis, n, h):
+    """Central difference of d at (z, y, x) along ``axis`` (one-sided on the faces), / h."""
+    i = x if axis == 0 else (y if axis == 1 else z)
+    lo = max(i - 1, 0)
+    hi = min(i + 1, n - 1)
+    if axis == 0:
+        a, b = d[z, y, lo], d[z, y, hi]
+    elif axis == 1:
+        a, b = d[z, lo, x], d[z, hi, x]
+    else:
+        a, b = d[lo, y, x], d[hi, y, x]
+    return (np.float64(b) - np.float64(a)) / ((hi - lo) * h)
+
+
+@nb.njit(cache=True, nogil=True)
+def _gradient_peak(d, hx, hy, hz):
+    nz, ny, nx = d.shape
+    peak = 0.0
+    for z in range(nz):
+        for y in range(ny):
+            for x in range(nx):
+                peak = max(peak, abs(_diff(d, z, y, x, 0, nx, hx)),
+                           abs(_diff(d, z, y, x, 1, ny, hy)), abs(_diff(d, z, y, x, 2, nz, hz)))
+    return peak
+
+
+@nb.njit(cache=True, nogil=True)
+def _gradient_fill(d, hx, hy, hz, scale, g):
+    nz, ny, nx = d.shape
+    for z in range(nz):
+        for y in range(ny):
+            for x in range(nx):
+                g[z, y, x, 0] = np.int16(np.rint(_diff(d, z, y, x, 0, nx, hx) * scale))
+                g[z, y, x, 1] = np.int16(np.rint(_diff(d, z, y, x, 1, ny, hy) * scale))
+                g[z, y, x, 2] = np.int16(np.rint(_diff(d, z, y, x, 2, nz, hz) * scale))
+
+
+def compact_voxels(volume: Volume) -> tuple[np.ndarray, float]:
+    """The voxels as small integers when that loses nothing: (array, scale) with
+    ``volume.data == array / scale``, ``scale`` a power of two (1 ... 16), the array
+    int16 (signed: numba takes differences of unsigned integers modulo 2**64).
+    Otherwise (``volume.data``, 1.0).
+
+    Multiplying by a power of two commutes with every rounding of the kernel
+    (interpolation, threshold test, table index), so a caster that scales its
+    threshold and table origin by ``scale`` and the table's index scale by
+    ``1 / scale`` computes bit for bit what it computes on the float32 voxels; the
+    float32 differences of such voxels are exact too.  Half the memory of float32.
+    """
+    d = volume.data
+    if d.size == 0:
+        return d, 1.0
+    lo, hi = float(d.min()), float(d.max())
+    for e in range(5):
+        scale = float(2**e)
+        if lo * scale < -32768 or hi * scale > 32767:
+            break
+        q = d * np.float32(scale)
+        qi = q.astype(np.int16)
+        if np.array_equal(qi, q):
+            return qi, scale
+    return d, 1.0
