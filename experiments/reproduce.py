@@ -11,7 +11,10 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 from experiments import paper_report as pr
 from experiments.bench import format_bench, run_bench
@@ -20,11 +23,12 @@ from experiments.figures import FIGURES, render_figure
 from experiments.output import save_json
 from experiments.partition_picture import partition_picture
 from experiments.progress import Progress
-from experiments.scenes import STAND_INS, paper_scene, targets, work_of
-from experiments.tables import TABLES, figure5
+from experiments.scenes import STAND_INS, paper_scene, render_scene, targets, trace_of, work_of
+from experiments.tables import TABLES, figure5, ray_s, sim
 from experiments.whatif import plot_whatif, run_whatif, whatif_md
 from machine_models import get_machine
 from machine_models.calibrated import CALIBRATION_FILE, load_calibration
+from renderer.adaptive import RULES, corner_difference, owner_tiles
 from renderer.atomic import atomic_write_bytes
 
 _TABLE_OF = {"table1_mri_brain": "table1", "table2_ct_head": "table2",
@@ -96,16 +100,8 @@ def scenes_report(image: int) -> tuple[str, list[dict]]:
 
 def adaptive_report(machine, image: int) -> tuple[str, list[dict]]:
     """Adaptive sampling on the head and brain under both readings of the refinement test:
-    the share of the object's tiles that refine, the samples saved, the corner-colour
-    differences, and the simulated one-CPU saving against the paper's."""
-    from dataclasses import replace
-
-    import numpy as np
-
-    from experiments.scenes import trace_of
-    from experiments.tables import ray_s, sim
-    from renderer.adaptive import RULES, owner_tiles
-
+    the share of the object's tiles that refine, their corner-colour differences, the
+    samples saved, and the simulated one-CPU saving against the paper's."""
     tg = targets()
     rows = []
     for key, table in (("brain", "table1_mri_brain"), ("head", "table2_ct_head")):
@@ -120,12 +116,16 @@ def adaptive_report(machine, image: int) -> tuple[str, list[dict]]:
             lx, ly = tr.lattice_x.astype(np.int64), tr.lattice_y.astype(np.int64)
             ox, oy = owner_tiles(n, lx), owner_tiles(n, ly)
             tid = (oy[:, None] * (lx.size - 1) + ox[None, :]).ravel()
-            viable = tr.zf >= tr.zn
-            obj = np.bincount(tid[viable], minlength=tr.tile_refined.size) > 0
+            obj = np.bincount(tid[tr.zf >= tr.zn], minlength=tr.tile_refined.size) > 0
             refined = tr.tile_refined.ravel().astype(bool)
+            # corners are always cast, so the frame's corner colours are the ones tested
+            img = render_scene(sc, trace=False).image.reshape(n * n, 3)
+            diff = corner_difference(img, lx, ly, rule).ravel()[obj]
             rows.append({"scene": key, "rule": rule,
                          "object_tiles": int(obj.sum()),
                          "object_tiles_refined": float(refined[obj].mean()),
+                         "corner_difference_median": float(np.median(diff)),
+                         "corner_difference_p90": float(np.percentile(diff, 90)),
                          "samples_saved": 1 - st["samples"] / trace_of(plain)[1]["samples"],
                          "simulated_saving": 1 - ray_s(sim(machine, sc, 1)) / t_plain,
                          "paper_saving": paper_saving,
@@ -135,12 +135,15 @@ def adaptive_report(machine, image: int) -> tuple[str, list[dict]]:
           "25 (RGB 0-255).  `pairwise` (the tables' reading: a difference between two "
           "pixels, as the words say) takes the largest distance between two of the four "
           "corners; `mean` the largest distance of a corner from the corners' mean.  Neither "
-          "is tuned to the paper's savings.", "",
-          "| scene | reading | object tiles | refined | samples saved | simulated traversal "
-          "saved (1 CPU) | paper saved |", "|---|---|---|---|---|---|---|"]
+          "is tuned to the paper's savings.  Corner differences are over the tiles that "
+          "touch the object.", "",
+          "| scene | reading | object tiles | refined | corner difference median / 90th "
+          "percentile | samples saved | simulated traversal saved (1 CPU) | paper saved |",
+          "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['scene']} | {r['rule']}{' (tables)' if r['used_by_tables'] else ''} "
                   f"| {r['object_tiles']} | {100 * r['object_tiles_refined']:.0f}% | "
+                  f"{r['corner_difference_median']:.0f} / {r['corner_difference_p90']:.0f} | "
                   f"{100 * r['samples_saved']:.0f}% | {100 * r['simulated_saving']:.0f}% | "
                   f"{100 * r['paper_saving']:.0f}% |")
     return "\n".join(md), rows
