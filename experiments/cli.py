@@ -434,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     from experiments.study import add_parser as add_study
 
     add_study(sub)
+    from experiments.sweep import add_parser as add_sweep
+
+    add_sweep(sub)
     return p
 
 

@@ -1,0 +1,269 @@
+"""``presence-sim sweep``: a grid of simulated frames run on a Dask cluster, one task a point.
+
+The driver (this process) reads the spec (``experiments.sweep_spec``), skips the points its
+results file already holds, and submits one ``dask.distributed`` task per remaining point to
+a local cluster it starts (worker processes with one thread each: the renderer and the
+event simulation hold the GIL much of the time) or to an existing cluster
+(``--scheduler``).  Each worker renders the trace of a scene the first time one of its
+points needs it and keeps it (``experiments.scenes.trace_of`` caches in the process); the
+points are submitted scene by scene, so each worker renders each scene about once.
+
+As each point finishes the driver appends it to the results file and syncs it
+(``experiments.sweep_results``); when a worker dies, Dask reruns its unfinished points on the
+others, and the points already written stay written.  A rerun after an interrupted or killed
+sweep does only the points missing from the file.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+import uuid
+from functools import lru_cache
+
+from experiments.sweep_results import ResultsFile, one_cpu_totals, speedup_of
+from experiments.sweep_spec import Point
+from sim.speedup import FRAME_DEFINITION
+
+#: result keys that are measurements of this run (wall clocks), kept apart from the numbers
+#: the simulation computes, which are the same on every run and every worker
+MEASURED = ("wall_s", "timing_wall_s", "auto_prepass_s", "sim_cycles_per_wall_s")
+#: result keys left out of the file (the schedule itself: large; `simulate --timeline` has it)
+DROPPED = ("timeline",)
+
+
+class SweepError(ValueError):
+    """Points that failed (after Dask's retries); the finished ones are in the file."""
+
+
+@lru_cache(maxsize=32)
+def _machine(name: str, bus_clock_hz: float, l2_size_bytes: int):
+    from machine_models import get_machine
+
+    return get_machine(name, bus_clock_hz=bus_clock_hz, l2_size_bytes=l2_size_bytes)
+
+
+def scene_of(point: Point):
+    from experiments.scenes import paper_scene
+
+    return paper_scene(point.scene, view=point.view, adaptive=point.adaptive, image=point.image)
+
+
+def split_result(r: dict) -> tuple[dict, dict]:
+    """``simulate_frame``'s dict as (simulated numbers, wall-clock measurements)."""
+    results = {k: v for k, v in r.items() if k not in MEASURED and k not in DROPPED}
+    return results, {k: r[k] for k in MEASURED if k in r}
+
+
+def simulate_point(point: Point) -> tuple[dict, dict]:
+    """Simulate one point in this process (the scene's trace rendered once and cached)."""
+    from experiments.scenes import trace_of
+    from sim.simulate import simulate_frame
+
+    trace = trace_of(scene_of(point))[0]
+    machine = _machine(point.machine, point.bus_clock_hz, point.l2_size_bytes)
+    return split_result(simulate_frame(trace, machine, point.cpus, point.policy,
+                                       point.fidelity))
+
+
+def run_point(params: dict) -> dict:
+    """The task a worker runs: one point's results, measurements and where it ran."""
+    import socket
+
+    t0 = time.perf_counter()
+    results, measured = simulate_point(Point(**params))
+    measured["task_s"] = time.perf_counter() - t0
+    measured["host"], measured["pid"] = socket.gethostname(), os.getpid()
+    return {"results": results, "measured": measured}
+
+
+def record_of(point: Point, out: dict, base: dict[str, float]) -> dict:
+    rec = {"id": point.id, "variant": point.variant(), "params": point.params(),
+           "results": out["results"], "measured": out["measured"],
+           "speedup_definition": FRAME_DEFINITION}
+    rec["speedup"] = speedup_of(rec, {**base, **one_cpu_totals([rec])})
+    return rec
+
+
+def order(points: list[Point]) -> list[Point]:
+    """Scene by scene (a worker keeps one scene's trace while it is wanted), and within a
+    scene the 1-CPU points first (the speedups of the others are then known as they land)."""
+    first = {}
+    for p in points:
+        first.setdefault((p.scene, p.view, p.adaptive, p.image), len(first))
+    return sorted(points, key=lambda p: (first[(p.scene, p.view, p.adaptive, p.image)],
+                                         p.cpus != 1))
+
+
+class Counter:
+    """Finished points on stderr: a tqdm bar on a terminal, one plain line each in a log."""
+
+    def __init__(self, total: int, initial: int, stream=None):
+        self.stream = sys.stderr if stream is None else stream
+        self.total, self.n, self.t0 = total, initial, time.perf_counter()
+        self.bar = None
+        if getattr(self.stream, "isatty", lambda: False)():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=initial, file=self.stream, unit="point",
+                            dynamic_ncols=True)
+
+    def update(self, label: str) -> None:
+        self.n += 1
+        if self.bar is not None:
+            self.bar.set_postfix_str(label, refresh=False)
+            self.bar.update(1)
+        else:
+            self.stream.write(f"[{self.n}/{self.total}] {label} "
+                              f"({time.perf_counter() - self.t0:.1f} s)\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def local_cluster(workers: int | None):
+    """A local cluster of worker processes, one thread each, on this machine's cores."""
+    from dask.distributed import LocalCluster
+
+    from machine_models.topology import allowed_cpus
+
+    n = workers or max(1, len(allowed_cpus()))
+    return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                        dashboard_address=None, silence_logs=logging.ERROR)
+
+
+def run_sweep(points: list[Point], out, scheduler: str | None = None,
+              workers: int | None = None, stream=None, on_point=None) -> dict:
+    """Simulate every point not yet in ``out`` on Dask, appending each as it finishes.
+
+    ``scheduler``: address of a running cluster (default: start a local one with
+    ``workers`` processes).  ``on_point(record, client)`` is called after each record is on
+    disk (tests use it to kill a worker mid-sweep).  Returns counts and the wall time.
+    """
+    from dask.distributed import Client, as_completed
+
+    stream = sys.stderr if stream is None else stream
+    t0 = time.perf_counter()
+    unique = list({p.id: p for p in points}.values())
+    with ResultsFile(out) as rf:
+        todo = order([p for p in unique if p.id not in rf.done])
+        summary = {"points": len(unique), "already_done": len(unique) - len(todo),
+                   "run": 0, "dropped_torn_line": rf.dropped_torn, "failed": 0}
+        if rf.dropped_torn:
+            stream.write(f"{out}: dropped a line cut short by an earlier kill; its point is "
+                         "redone\n")
+        if not todo:
+            stream.write(f"{out}: all {len(unique)} points already done\n")
+            summary["wall_s"] = time.perf_counter() - t0
+            return summary
+        cluster = None if scheduler else local_cluster(workers)
+        client = counter = None
+        try:
+            client = Client(scheduler or cluster, timeout="30s")
+            n_workers = len(client.scheduler_info()["workers"])
+            stream.write(f"sweep: {len(todo)} points to run ({summary['already_done']} already "
+                         f"in {out}) on {n_workers} Dask worker"
+                         f"{'s' if n_workers != 1 else ''} at {client.scheduler.address}\n")
+            stream.flush()
+            run = uuid.uuid4().hex[:8]
+            by_key = {}
+            futures = []
+            for p in todo:
+                f = client.submit(run_point, p.params(), key=f"sweep-{p.id}-{run}", pure=False)
+                by_key[f.key] = p
+                futures.append(f)
+            counter = Counter(len(unique), summary["already_done"], stream)
+            base = one_cpu_totals(rf.records.values())
+            failures = []
+            for fut in as_completed(futures):
+                p = by_key[fut.key]
+                if fut.status != "finished":
+                    failures.append((p, fut.exception()))
+                    continue
+                rec = record_of(p, fut.result(), base)
+                rf.append(rec)
+                base.update(one_cpu_totals([rec]))
+                summary["run"] += 1
+                counter.update(p.label())
+                fut.release()
+                if on_point is not None:
+                    on_point(rec, client)
+            summary["failed"] = len(failures)
+            if failures:
+                p, exc = failures[0]
+                raise SweepError(f"{len(failures)} of {len(todo)} points failed (first: "
+                                 f"{p.label()}: {type(exc).__name__}: {exc}); the "
+                                 f"{summary['run']} finished are in {out}; rerun to retry")
+        finally:
+            if counter is not None:
+                counter.close()
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+    summary["wall_s"] = time.perf_counter() - t0
+    return summary
+
+
+def cmd_sweep(a) -> int:
+    """The ``sweep`` subcommand: run SPEC into --out, then --plot from --out."""
+    from experiments.signals import Terminated
+    from experiments.sweep_results import read_lines
+    from experiments.sweep_spec import load_spec
+
+    if a.spec is None and a.plot is None:
+        raise ValueError("sweep: give a SPEC.toml to run, or --plot PNG --x AXIS to draw "
+                         "--out's results")
+    if a.scheduler and a.workers is not None:
+        raise ValueError("sweep: --workers sizes the local cluster; with --scheduler the "
+                         "cluster's own workers run the points: drop --workers")
+    if a.workers is not None and not 1 <= a.workers <= 1024:
+        raise ValueError(f"sweep: --workers takes 1 to 1024, got {a.workers}")
+    if a.plot is not None:
+        from experiments.sweep_plot import check_plot_args
+
+        check_plot_args(a.plot, a.x)
+    elif a.x is not None:
+        raise ValueError("sweep: --x goes with --plot PNG; add --plot or drop --x")
+    if a.spec is not None:
+        points = load_spec(a.spec)
+        try:
+            s = run_sweep(points, a.out, scheduler=a.scheduler, workers=a.workers)
+        except (KeyboardInterrupt, Terminated) as exc:
+            n = len(read_lines(a.out)[0])
+            print(f"presence-sim: sweep stopped; the {n} points finished are kept in {a.out}; "
+                  "rerun the same command to do the rest", file=sys.stderr)
+            return 130 if isinstance(exc, KeyboardInterrupt) else 128 + exc.signum
+        print(f"sweep: {s['run']} points run, {s['already_done']} already in {a.out}, "
+              f"{s['points']} in all; {s['wall_s']:.1f} s")
+    if a.plot is not None:
+        from experiments.sweep_plot import plot_sweep
+
+        plot_sweep(a.out, a.plot, a.x)
+        print(f"wrote {a.plot}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    sw = sub.add_parser("sweep", help="a grid of simulations on a Dask cluster",
+                        description="Simulate every point of a TOML grid (data sets x CPU "
+                        "counts x policies x adaptive x bus and L2 x fidelity x image size; "
+                        "see experiments/sweeps/example.toml) on a Dask cluster, appending "
+                        "each finished point to --out as one JSON line; a rerun skips the "
+                        "points already there.  --plot draws frame speedup, bus utilisation "
+                        "and load balance against a swept axis from --out alone.")
+    sw.add_argument("spec", nargs="?", help="the sweep's TOML spec (omit to only --plot)")
+    sw.add_argument("--out", required=True, help="results file, one JSON object a line "
+                    "(appended to; points already in it are skipped)")
+    sw.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. "
+                    "tcp://host:8786 (default: a local cluster on this machine's cores)")
+    sw.add_argument("--workers", type=int, help="worker processes of the local cluster "
+                    "(default: one per CPU this process may use)")
+    sw.add_argument("--plot", help="draw the results in --out to this PNG")
+    sw.add_argument("--x", help="the swept axis on the plot's x axis: "
+                    "scene, cpus, policy, adaptive, bus, l2, fidelity, image, view")
+    sw.set_defaults(func=cmd_sweep)

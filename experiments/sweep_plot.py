@@ -1,0 +1,100 @@
+"""``sweep --plot``: frame speedup, bus utilisation and load balance against one swept axis.
+
+Reads the results file only (no simulation).  One line per combination of the other axes
+that vary in the file; the load balance is the largest CPU's busy time over the smallest's
+(``cpu_max_s / cpu_min_s``, 1 = even), the speedup ``sim.speedup.FRAME`` against the same
+variant's 1-CPU point (left out where the file has none).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from experiments.sweep_spec import AXES
+
+#: plot axis -> the params key it reads
+AXIS_PARAM = {"scene": "scene", "cpus": "cpus", "policy": "policy", "adaptive": "adaptive",
+              "bus": "bus_factor", "l2": "l2_factor", "fidelity": "fidelity", "image": "image",
+              "view": "view"}
+AXIS_LABEL = {"bus": "bus clock factor", "l2": "L2 size factor", "cpus": "CPUs"}
+METRICS = (("speedup", "frame speedup"), ("bus_utilization", "bus utilisation"),
+           ("load_balance", "load balance (max / min CPU time)"))
+
+
+def check_plot_args(png: str, x: str | None) -> None:
+    from experiments.validate import check_output
+
+    check_output(png, "--plot", (".png",))
+    if x is None:
+        raise ValueError(f"sweep --plot needs --x AXIS, one of {', '.join(AXES)}")
+    if x not in AXES:
+        raise ValueError(f"sweep --x {x}: not an axis; choose one of {', '.join(AXES)}")
+
+
+def metrics_of(rec: dict) -> dict:
+    r = rec["results"]
+    lo, hi = r["cpu_min_s"], r["cpu_max_s"]
+    return {"speedup": rec.get("speedup"), "bus_utilization": r["bus_utilization"],
+            "load_balance": hi / lo if lo > 0 else None}
+
+
+def series(records: list[dict], x: str) -> dict[str, list[tuple]]:
+    """``{line label: [(x value, metrics), ...]}`` sorted by x, one line per combination of
+    the other axes that take more than one value in ``records``."""
+    key = AXIS_PARAM[x]
+    varying = [a for a in AXES if a != x
+               and len({repr(r["params"][AXIS_PARAM[a]]) for r in records}) > 1]
+    lines: dict[str, list[tuple]] = {}
+    for r in records:
+        label = ", ".join(f"{a}={_fmt(r['params'][AXIS_PARAM[a]])}" for a in varying) or "all"
+        lines.setdefault(label, []).append((r["params"][key], metrics_of(r)))
+    for pts in lines.values():
+        pts.sort(key=lambda t: (isinstance(t[0], str), t[0]))
+    return dict(sorted(lines.items()))
+
+
+def _fmt(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def plot_sweep(results_path: str | Path, png: str | Path, x: str) -> Path:
+    """Draw the three panels from the results file to ``png`` (written atomically)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from experiments.sweep_results import load_results
+    from renderer.atomic import atomic_write_bytes
+
+    check_plot_args(str(png), x)
+    records = load_results(results_path)
+    if not records:
+        raise ValueError(f"sweep --plot: {results_path} has no results to draw")
+    lines = series(records, x)
+    xs = sorted({t[0] for pts in lines.values() for t in pts},
+                key=lambda v: (isinstance(v, str), v))
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in xs)
+    pos = (lambda v: v) if numeric else (lambda v: xs.index(v))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    for ax, (metric, title) in zip(axes, METRICS, strict=True):
+        for label, pts in lines.items():
+            got = [(pos(v), m[metric]) for v, m in pts
+                   if m[metric] is not None and math.isfinite(m[metric])]
+            if got:
+                ax.plot(*zip(*got, strict=True), marker="o", label=label)
+        ax.set_title(title)
+        ax.set_xlabel(AXIS_LABEL.get(x, x))
+        if not numeric:
+            ax.set_xticks(range(len(xs)), [str(v) for v in xs])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"sweep {Path(results_path).name}: {len(records)} points", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return atomic_write_bytes(png, buf.getvalue())
