@@ -24,7 +24,7 @@ import uuid
 from functools import lru_cache
 
 from experiments.sweep_results import ResultsFile, one_cpu_totals, speedup_of
-from experiments.sweep_spec import Point
+from experiments.sweep_spec import Point, machine_digest
 from sim.speedup import FRAME_DEFINITION
 
 #: result keys that are measurements of this run (wall clocks), kept apart from the numbers
@@ -62,8 +62,13 @@ def simulate_point(point: Point) -> tuple[dict, dict]:
     from experiments.scenes import trace_of
     from sim.simulate import simulate_frame
 
-    trace = trace_of(scene_of(point))[0]
     machine = _machine(point.machine, point.bus_clock_hz, point.l2_size_bytes)
+    if machine_digest(machine) != point.machine_digest:
+        raise SweepError(f"this process's {point.machine} model is not the one the sweep "
+                         f"was planned on (digest {machine_digest(machine)}, not "
+                         f"{point.machine_digest}): a worker with other code or another "
+                         "calibration file; install the same version everywhere")
+    trace = trace_of(scene_of(point))[0]
     return split_result(simulate_frame(trace, machine, point.cpus, point.policy,
                                        point.fidelity))
 
@@ -215,6 +220,8 @@ def cmd_sweep(a) -> int:
     from experiments.sweep_results import read_lines
     from experiments.sweep_spec import load_spec
 
+    if a.x is not None and a.plot is None:
+        raise ValueError("sweep: --x goes with --plot PNG; add --plot or drop --x")
     if a.spec is None and a.plot is None:
         raise ValueError("sweep: give a SPEC.toml to run, or --plot PNG --x AXIS to draw "
                          "--out's results")
@@ -227,8 +234,6 @@ def cmd_sweep(a) -> int:
         from experiments.sweep_plot import check_plot_args
 
         check_plot_args(a.plot, a.x)
-    elif a.x is not None:
-        raise ValueError("sweep: --x goes with --plot PNG; add --plot or drop --x")
     if a.spec is not None:
         points = load_spec(a.spec)
         try:

@@ -146,7 +146,77 @@ def test_speedups_and_plot_series_from_the_file(tmp_path):
     assert list(series(load_results(path), "policy")) == ["cpus=1", "cpus=4"]
 
 
+def test_plot_from_the_file_alone_and_its_checks(tmp_path, capsys):
+    from experiments.cli import main
+
+    test_speedups_and_plot_series_from_the_file(tmp_path)  # writes tmp_path / "r.jsonl"
+    out, png = str(tmp_path / "r.jsonl"), tmp_path / "p.png"
+    assert main(["sweep", "--out", out, "--plot", str(png), "--x", "policy"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for argv, words in ((["--plot", str(png), "--x", "colour"], "not an axis"),
+                        (["--plot", str(png)], "needs --x"),
+                        (["--plot", str(tmp_path / "p.jpg"), "--x", "cpus"], ".png"),
+                        (["--x", "cpus"], "--x goes with --plot"),
+                        ([], "give a SPEC.toml"),
+                        (["--scheduler", "tcp://h:8786", "--workers", "2", "--plot", str(png),
+                          "--x", "cpus"], "drop --workers")):
+        capsys.readouterr()
+        assert main(["sweep", "--out", out, *argv]) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], (argv, err)
+    empty = tmp_path / "e.jsonl"
+    assert main(["sweep", "--out", str(empty), "--plot", str(png), "--x", "cpus"]) == 2
+
+
+def test_counter_is_a_bar_on_a_terminal_and_lines_in_a_log():
+    import io
+
+    from experiments.sweep import Counter as Bar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    log, tty = io.StringIO(), Tty()
+    for stream in (log, tty):
+        c = Bar(3, 1, stream)
+        c.update("a")
+        c.update("b")
+        c.close()
+    assert log.getvalue().splitlines()[0].startswith("[2/3] a") and "\r" not in log.getvalue()
+    assert "\r" in tty.getvalue() and "3/3" in tty.getvalue()
+
+
+def test_worker_with_another_machine_model_refuses(monkeypatch):
+    import dataclasses
+
+    from experiments.sweep import SweepError, run_point
+
+    p = parse_spec(TINY)[0]
+    with pytest.raises(SweepError, match="not the one the sweep was planned on"):
+        run_point(dataclasses.replace(p, machine_digest="0" * 16).params())
+
+
 # ---------------------------------------------------------------- on a real LocalCluster
+@pytest.fixture(autouse=True)
+def _deadline(request):
+    """A cluster test that hangs fails after 300 s instead of blocking the suite."""
+    if "cluster" not in request.fixturenames:
+        yield
+        return
+
+    def stop(signum, frame):
+        raise TimeoutError("cluster test took more than 300 s")
+
+    old = signal.signal(signal.SIGALRM, stop)
+    signal.alarm(300)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
 @pytest.fixture(scope="module")
 def cluster():
     distributed = pytest.importorskip("dask.distributed")
