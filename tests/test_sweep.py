@@ -307,7 +307,8 @@ def test_worker_killed_mid_sweep_loses_nothing(cluster, tmp_path):
 
 
 @pytest.mark.slow
-def test_killed_driver_rerun_gives_every_point_once(cluster, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_killed_driver_rerun_gives_every_point_once(cluster, tmp_path, sig):
     from experiments.sweep import run_sweep
 
     spec = tmp_path / "s.toml"
@@ -323,12 +324,16 @@ def test_killed_driver_rerun_gives_every_point_once(cluster, tmp_path):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the sweep wrote no point in 120 s"
             time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-        proc.communicate(timeout=30)
+            proc.communicate(timeout=30)
     first = _ids(out)
+    if sig == signal.SIGTERM:  # stopped cleanly: says what it kept, exit 128 + 15
+        assert proc.returncode == 128 + signal.SIGTERM
+        assert f"the {sum(first.values())} points finished are kept" in err.decode()
     pts = parse_spec(SLOW)
     assert 2 <= sum(first.values()) < len(pts) and set(first.values()) == {1}
     s = run_sweep(pts, out, scheduler=cluster.scheduler_address)
