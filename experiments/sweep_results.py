@@ -68,7 +68,7 @@ def read_lines(path: str | Path) -> tuple[list[dict], int, bool]:
                                "with an id); not appending to a file this sweep did not write")
         records.append(rec)
         good += len(raw) + 1
-    return records, good, False  # pragma: no cover - split always yields a last element
+    return records, good, False  # not reached: split() always yields a last element
 
 
 class ResultsFile:
@@ -77,7 +77,7 @@ class ResultsFile:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.fh = open(self.path, "ab")  # noqa: SIM115 - held for the sweep's duration
+        self.fh = open(self.path, "ab")  # held (and locked) for the sweep's duration
         try:
             fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
