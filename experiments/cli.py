@@ -270,6 +270,7 @@ def scene_of_args(a):
 
 
 def cmd_simulate(a) -> int:
+    from experiments.plugins import resolve_policies
     from experiments.scenes import trace_of
     from experiments.validate import parse_cpus
     from machine_models import get_machine
@@ -303,7 +304,7 @@ def cmd_simulate(a) -> int:
                            low_lod=lod).trace
             what = f"volume {vol.name}, {s.view}, threshold {s.threshold:g} (not a paper scene)"
     cpus = parse_cpus(a.cpus)
-    policies = tuple(a.policy.split(","))
+    policies = resolve_policies(a.policy)
     result = simulate(trace, machine, cpus, policies, a.fidelity)
     if a.timeline:
         report.write_timeline(a.timeline, result)
@@ -399,7 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--machine", default="power_challenge", help=_machine_help())
     sm.add_argument("--cpus", default="1,4,8,12,16", help="CPU counts, comma-separated")
     sm.add_argument("--policy", default="paper", help="comma-separated: paper, interleaved, "
-                    "shared-buffers, stealing")
+                    "shared-buffers, stealing, or module:function, your own traversal "
+                    "partition (a plug-in, see sim/plugin.py; the module is imported from the "
+                    "current directory or sys.path)")
     sm.add_argument("--fidelity", default="unit",
                     choices=["analytic", "unit", "transaction", "auto"],
                     help="analytic: no events; unit: one event per work unit; transaction: "

@@ -141,12 +141,17 @@ def check_args(a, defaults) -> None:
         parse_cpus(a.cpus)
         check_output(a.timeline, "--timeline", (".json",))
         check_output(a.gantt, "--gantt", (".png",))
+        from experiments.plugins import is_plugin_spec, load_policy
         from sim.simulate import POLICIES
 
-        bad = [p for p in a.policy.split(",") if p not in POLICIES]
+        bad = [p for p in a.policy.split(",") if p not in POLICIES and not is_plugin_spec(p)]
         if bad:
             raise UsageError(f"--policy {a.policy}: {', '.join(bad)} not known; choose from "
-                             f"{', '.join(POLICIES)}")
+                             f"{', '.join(POLICIES)} or name a plug-in partition as "
+                             "module:function")
+        for p in a.policy.split(","):
+            if is_plugin_spec(p):
+                load_policy(p)  # a missing module or function is refused before any work
     elif getattr(a, "out", None) and a.cmd in ("reproduce", "whatif", "stability", "study",
                                                 "peers"):
         check_output(a.out, "--out", None)

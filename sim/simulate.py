@@ -7,7 +7,9 @@ parallel combine of the partial buffers by blocks of buffer scanlines, and ray t
 sampling, blocks of tile rows whose bottom tiles read the shared pixels their neighbour
 computes, checked by the alarm).  Policies beyond the paper: ``interleaved`` partitions,
 ``shared-buffers`` (one Zn/Zf pair under exclusive access, no combine) and ``stealing``
-(dynamic task stealing during traversal).
+(dynamic task stealing during traversal).  A policy may also be a plug-in traversal
+partition (a function, see :mod:`sim.plugin`): the paper's projection and combine, the
+plug-in's blocks of pixels (or, adaptive, of tile rows) for the traversal.
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ from sim import streams as st
 from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
 from sim.layout import make_layout
 from sim.phases import PhaseRun, run_phase
+from sim.plugin import BUILT_IN, PartitionPolicy, as_policy, policy_name
 from sim.speedup import FRAME_DEFINITION, frame_speedup
 from sim.work import template_reads
 
-POLICIES = ("paper", "interleaved", "shared-buffers", "stealing")
+POLICIES = BUILT_IN  # and plug-in partitions (sim.plugin)
 #: Work estimates g for the image partition: ``feedback`` prices each pixel by the work its
 #: ray took (the paper's "load balancing feedback", as from the previous frame of an
 #: interactive session); ``length`` uses the bounded ray length d = Zf - Zn alone (eq. 7).
@@ -53,16 +56,17 @@ def _split(bounds: np.ndarray, ids: np.ndarray | None = None) -> list[np.ndarray
 class FrameModel:
     """Per-unit operation counts and address streams of one traced frame on one machine."""
 
-    def __init__(self, trace: Trace, machine, n_cpus: int, policy: str,
+    def __init__(self, trace: Trace, machine, n_cpus: int, policy,
                  balance: str = "feedback"):
         if trace.meta.get("reference"):
             raise ValueError("a brute-force trace has no boundary cells to project; record "
                              "the trace of a presence-accelerated frame")
-        if policy not in POLICIES:
-            raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+        policy = as_policy(policy)
         if balance not in BALANCE:
             raise ValueError(f"balance must be one of {BALANCE}, got {balance!r}")
-        self.t, self.m, self.P, self.policy = trace, machine, int(n_cpus), policy
+        #: a plug-in traversal partition (sim.plugin), or None for the built-in policies
+        self.plugin = policy if isinstance(policy, PartitionPolicy) else None
+        self.t, self.m, self.P, self.policy = trace, machine, int(n_cpus), policy_name(policy)
         self.balance = balance
         self.n = trace.image
         self.oc = machine.op_cycles
@@ -157,6 +161,8 @@ class FrameModel:
         return pt.g_of_d(t.zn, t.zf, dz=self.dz)
 
     def pixel_units(self) -> list[np.ndarray]:
+        if self.plugin is not None:
+            return self.plugin.blocks(self.P, self.g())
         if self.policy == "interleaved":
             return pt.interleaved_pixels(self.n, self.P)
         return _split(pt.image_partition(self.g(), self.n, self.P))
@@ -176,8 +182,17 @@ class FrameModel:
         if self.policy == "interleaved":
             raise ValueError("interleaved partitions are not modelled with adaptive sampling "
                              "(every tile row would share pixels); use paper or stealing")
-        rows = pt.tile_partition(work, self.P)
+        if self.plugin is not None:
+            rows = self.plugin.tile_row_bounds(self.P, work.sum(axis=1))
+        else:
+            rows = pt.tile_partition(work, self.P)
         return lx, ly, nty, ntx, rows
+
+    def check_plugin(self) -> None:
+        """Raise :class:`sim.plugin.PartitionError` now if the plug-in's traversal partition
+        of this frame is bad (a no-op for the built-in policies)."""
+        if self.plugin is not None:
+            self.tiles() if self.t.adaptive else self.pixel_units()
 
     def tile_cycles_all(self, lx, ly, nty, ntx, shared_read) -> np.ndarray:
         from renderer.adaptive import owner_tiles
@@ -247,18 +262,21 @@ def _steal(units, cycles):
     return new_u, new_c, sched.n_steals
 
 
-def simulate_frame(trace: Trace, machine, n_cpus: int, policy: str = "paper",
+def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
                    fidelity: str = "unit", balance: str = "feedback",
                    tile_rows: np.ndarray | None = None) -> dict:
     """Simulate one frame; returns per-phase times, load balance, bus and cache figures.
 
-    ``tile_rows`` overrides the adaptive tile-row partition (P + 1 bounds), for teaching and
-    for testing the alarm with a deliberately bad partition.
+    ``policy``: a name of ``POLICIES`` or a plug-in traversal partition (:mod:`sim.plugin`),
+    checked before any phase is simulated.  ``tile_rows`` overrides the adaptive tile-row
+    partition (P + 1 bounds), for teaching and for testing the alarm with a deliberately bad
+    partition.
     """
     t0 = time.perf_counter()
     if n_cpus > machine.n_cpus:
         machine = machine.with_(n_cpus=n_cpus)
     fm = FrameModel(trace, machine, n_cpus, policy, balance)
+    fm.check_plugin()
     caches = _caches(machine, n_cpus)
     phases: list[PhaseRun] = []
     start = 0.0
@@ -364,7 +382,13 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
 def simulate(trace: Trace, machine, cpus=(1, 4, 8, 12, 16), policies=("paper",),
              fidelity: str = "unit", balance: str = "feedback") -> dict:
     """Runs for every CPU count and policy, each with its ``sim.speedup.FRAME`` speedup
-    against the 1-CPU paper run (combine included)."""
+    against the 1-CPU paper run (combine included).  Plug-in partitions among ``policies``
+    are checked at every CPU count before anything is simulated."""
+    policies = tuple(as_policy(p) for p in policies)
+    for policy in policies:
+        for p in cpus if isinstance(policy, PartitionPolicy) else ():
+            m = machine if p <= machine.n_cpus else machine.with_(n_cpus=p)
+            FrameModel(trace, m, p, policy, balance).check_plugin()
     base = simulate_frame(trace, machine, 1, "paper", fidelity, balance)
     runs = []
     for policy in policies:

@@ -1,0 +1,205 @@
+"""Your own traversal partition, as a plug-in policy of the simulator.
+
+A plug-in is a function ``partition(P, work)``: the CPU count and the estimated work of every
+unit in, the P blocks of units out.  It replaces the paper's image-based partition of the
+ray traversal (section 3.2) and nothing else: boundary cell projection and the combine of the
+partial buffers keep the paper's object-based and scanline-block partitions, so a plug-in is
+compared with the paper's on equal terms.
+
+What a unit is depends on the frame:
+
+* **non-adaptive frames: pixels.**  ``work`` has N*N entries, g(d_i) of pixel
+  ``i = py * N + px`` (scanline order; ``work.reshape(N, N)`` is the image).  The blocks may
+  be any sets of pixels: contiguous ranges, interleaved scanlines, checkerboards.  Each CPU
+  casts its pixels in scanline order.
+* **adaptive frames: tile rows**, as in the paper's Figure 2.  ``work`` has one entry per
+  tile row (the summed work of its tiles), and the blocks must be contiguous runs of tile rows
+  in order: block 0 the top rows, block 1 the next, ..., empty blocks allowed.  The
+  shared-pixel scheme of section 3.2 (a block reads the lattice row its lower neighbour
+  computes, guarded by the alarm) is defined only for such blocks, so any other shape is
+  refused.
+
+A partition is returned either as **P + 1 bounds** (non-decreasing integers: block k holds
+units ``bounds[k]:bounds[k + 1]``, like every ``*_partition`` of :mod:`renderer.partition`) or
+as **a list of P index arrays**.  It is checked before any phase is simulated; a bad one
+raises :class:`PartitionError` with one line naming the fault: a block count that differs from
+the CPU count, units out of range, units in two blocks, units in no block, and (adaptive)
+blocks that are not contiguous tile rows in order.
+
+Example
+-------
+>>> import numpy as np
+>>> def halves(P, work):
+...     return np.linspace(0, work.size, P + 1).astype(int)
+>>> pol = as_policy(halves)
+>>> [b.tolist() for b in pol.blocks(2, np.ones(6))]
+[[0, 1, 2], [3, 4, 5]]
+>>> pol.blocks(3, np.ones(6), tile_rows=True)[2].tolist()
+[4, 5]
+>>> bad = as_policy(lambda P, w: [[0, 1], [1, 2]], name="overlap")
+>>> bad.blocks(2, np.ones(3))  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+sim.plugin.PartitionError: plug-in partition 'overlap' on 2 CPUs: pixel 1 is in block 0 and ...
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+#: The built-in policies' names (also in :data:`sim.simulate.POLICIES`); a plug-in may not
+#: take one.
+BUILT_IN = ("paper", "interleaved", "shared-buffers", "stealing")
+
+
+class PartitionError(ValueError):
+    """A plug-in partition that cannot be simulated; the message is one line."""
+
+
+@dataclass(frozen=True)
+class PartitionPolicy:
+    """A traversal partition supplied as a function ``fn(P, work) -> blocks`` (module
+    docstring); ``name`` labels its runs (the ``policy`` of each run)."""
+
+    fn: Callable
+    name: str
+
+    def __post_init__(self):
+        if not callable(self.fn):
+            raise PartitionError(f"a plug-in partition must be a function, got {self.fn!r}")
+        if not isinstance(self.name, str) or not self.name:
+            raise PartitionError(f"a plug-in partition needs a name, got {self.name!r}")
+        if self.name in BUILT_IN:
+            raise PartitionError(f"plug-in partition {self.name!r} has the name of a built-in "
+                                 f"policy; give it another (one of {', '.join(BUILT_IN)} is "
+                                 "taken)")
+
+    def blocks(self, P: int, work: np.ndarray, tile_rows: bool = False) -> list[np.ndarray]:
+        """The checked blocks of ``P`` CPUs over ``work.size`` units: P sorted int64 arrays,
+        every unit in exactly one.  ``tile_rows``: the units are tile rows (adaptive frames)
+        and the blocks must be contiguous runs of them in order."""
+        P = int(P)
+        work = np.array(work, dtype=np.float64)  # a copy: the plug-in cannot change the model's
+        work.setflags(write=False)
+        where = f"plug-in partition {self.name!r} on {P} CPU{'s' if P != 1 else ''}"
+        try:
+            out = self.fn(P, work)
+        except Exception as exc:  # a student's bug, reported as one line
+            raise PartitionError(f"{where}: the function raised {type(exc).__name__}: "
+                                 f"{exc}") from exc
+        unit = "tile row" if tile_rows else "pixel"
+        blocks = _normalise(out, P, work.size, unit, where)
+        _check_cover(blocks, work.size, unit, where)
+        if tile_rows:
+            _check_tile_rows(blocks, where)
+        return blocks
+
+    def tile_row_bounds(self, P: int, row_work: np.ndarray) -> np.ndarray:
+        """The P + 1 tile-row bounds of an adaptive frame's blocks (checked)."""
+        blocks = self.blocks(P, row_work, tile_rows=True)
+        sizes = np.array([b.size for b in blocks], np.int64)
+        return np.concatenate(([0], np.cumsum(sizes))).astype(np.int64)
+
+
+def as_policy(policy, name: str | None = None) -> str | PartitionPolicy:
+    """A built-in policy name as is, a :class:`PartitionPolicy` as is, or a function wrapped as
+    one (named ``name`` or the function's ``__name__``)."""
+    if isinstance(policy, PartitionPolicy):
+        return policy
+    if isinstance(policy, str):
+        if policy not in BUILT_IN:
+            raise ValueError(f"policy must be one of {BUILT_IN} or a partition function, got "
+                             f"{policy!r}")
+        return policy
+    if callable(policy):
+        label = name or getattr(policy, "__name__", None) or "plug-in"
+        return PartitionPolicy(policy, "plug-in" if label == "<lambda>" else label)
+    raise ValueError(f"policy must be one of {BUILT_IN} or a partition function, got "
+                     f"{policy!r}")
+
+
+def policy_name(policy) -> str:
+    """The label of a policy in results and tables."""
+    return policy.name if isinstance(policy, PartitionPolicy) else str(policy)
+
+
+def _as_ints(a, what: str, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(a)
+    except (ValueError, TypeError) as exc:
+        raise PartitionError(f"{where}: {what} is not an array of integers ({exc})") from None
+    if arr.size == 0:
+        return np.zeros(0, np.int64)
+    if arr.ndim != 1:
+        raise PartitionError(f"{where}: {what} must be one-dimensional, got shape {arr.shape}")
+    whole = np.issubdtype(arr.dtype, np.floating) and bool(
+        np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)))
+    if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or whole):
+        raise PartitionError(f"{where}: {what} must hold integers, got {arr.dtype} values")
+    return arr.astype(np.int64)
+
+
+def _normalise(out, P: int, n: int, unit: str, where: str) -> list[np.ndarray]:
+    """P + 1 bounds or P index arrays -> P int64 arrays (not yet checked for cover)."""
+    if isinstance(out, np.ndarray) and out.ndim == 1 and out.dtype != object or (
+            isinstance(out, list | tuple) and all(np.ndim(b) == 0 for b in out)):
+        b = _as_ints(out, "the bounds", where)
+        if b.size != P + 1:
+            cpus = "is 1 CPU" if P == 1 else f"are {P} CPUs"
+            raise PartitionError(f"{where}: {b.size} bounds make {max(b.size - 1, 0)} blocks, "
+                                 f"but there {cpus} (return P + 1 bounds or P blocks)")
+        if np.any(np.diff(b) < 0):
+            k = int(np.flatnonzero(np.diff(b) < 0)[0])
+            raise PartitionError(f"{where}: the bounds fall from {b[k]} to {b[k + 1]} at "
+                                 f"block {k} (bounds must not decrease)")
+        return [np.arange(b[k], b[k + 1], dtype=np.int64) for k in range(P)]
+    if isinstance(out, np.ndarray) and out.ndim == 2:
+        out = list(out)
+    if not isinstance(out, list | tuple):
+        raise PartitionError(f"{where}: returned {type(out).__name__}; return P + 1 bounds "
+                             f"or a list of P arrays of {unit} indices")
+    if len(out) != P:
+        raise PartitionError(f"{where}: returned {len(out)} blocks for {P} "
+                             f"CPU{'s' if P != 1 else ''} (one block per CPU, empty ones "
+                             "allowed)")
+    return [np.sort(_as_ints(b, f"block {k}", where)) for k, b in enumerate(out)]
+
+
+def _check_cover(blocks: list[np.ndarray], n: int, unit: str, where: str) -> None:
+    for k, b in enumerate(blocks):
+        bad = b[(b < 0) | (b >= n)]
+        if bad.size:
+            raise PartitionError(f"{where}: block {k} holds {unit} {int(bad[0])}, outside "
+                                 f"0..{n - 1} ({bad.size} such)")
+        dup = b[1:][b[1:] == b[:-1]]
+        if dup.size:
+            raise PartitionError(f"{where}: {unit} {int(dup[0])} appears twice in block {k} "
+                                 "(blocks must not overlap)")
+    owner = np.full(n, -1, np.int64)
+    for k, b in enumerate(blocks):
+        taken = b[owner[b] >= 0]
+        if taken.size:
+            u = int(taken[0])
+            raise PartitionError(f"{where}: {unit} {u} is in block {int(owner[u])} and in block "
+                                 f"{k} (blocks must not overlap)")
+        owner[b] = k
+    missing = np.flatnonzero(owner < 0)
+    if missing.size:
+        raise PartitionError(f"{where}: {missing.size} {unit}{'s' if missing.size > 1 else ''} "
+                             f"of {n} in no block (the first: {int(missing[0])}); every "
+                             f"{unit} must belong to one CPU")
+
+
+def _check_tile_rows(blocks: list[np.ndarray], where: str) -> None:
+    nxt = 0
+    for k, b in enumerate(blocks):
+        if b.size and (b[0] != nxt or b[-1] - b[0] + 1 != b.size):
+            raise PartitionError(
+                f"{where}: block {k} holds tile rows {b[:6].tolist()}{'...' if b.size > 6 else ''}"
+                f", not rows {nxt}..{nxt + b.size - 1}; with adaptive sampling a plug-in "
+                "partitions tile rows into contiguous blocks in order, block k above block "
+                "k + 1 (Figure 2)")
+        nxt += b.size

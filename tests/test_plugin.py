@@ -1,0 +1,214 @@
+"""Plug-in traversal partitions (sim/plugin.py): wired into the simulator, the API and the CLI,
+and refused with one line before anything is simulated when they are bad."""
+
+from __future__ import annotations
+
+import doctest
+import textwrap
+
+import numpy as np
+import pytest
+
+import sim.plugin
+import sim.simulate
+from experiments.cli import main
+from machine_models import get_machine
+from renderer import partition as pt
+from renderer.render import RenderSettings, render
+from renderer.volume import Volume
+from sim.plugin import PartitionError, PartitionPolicy, as_policy
+from sim.simulate import FrameModel, simulate, simulate_frame
+
+PC = get_machine("power_challenge")
+
+
+def sphere_volume(n=28):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n]
+    d = np.sqrt((x - n / 2) ** 2 + (y - n / 2) ** 2 + (z - n / 2) ** 2)
+    return Volume((250 * np.exp(-((d / (n / 4)) ** 2))).astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def traces():
+    vol = sphere_volume()
+    out = {}
+    for adaptive in (False, True):
+        s = RenderSettings(image=40, rotate=(20, 30, 0), threshold=60.0, adaptive=adaptive)
+        out[adaptive] = render(vol, s, trace=True).trace
+    return out
+
+
+def paper_like(P, work):
+    """The paper's own contiguous split, as a plug-in (pixels or tile rows alike)."""
+    return pt.contiguous_split(work, P)
+
+
+def test_doctests():
+    assert doctest.testmod(sim.plugin).failed == 0
+
+
+@pytest.mark.parametrize("adaptive", [False, True])
+def test_paper_as_a_plugin_gives_the_paper_run_bit_for_bit(traces, adaptive):
+    t = traces[adaptive]
+    a = simulate_frame(t, PC, 4, "paper")
+    b = simulate_frame(t, PC, 4, paper_like)
+    assert b["policy"] == "paper_like"
+    for k in ("total_s", "per_cpu_s", "phases", "cache", "timeline", "alarms"):
+        assert a[k] == b[k], k
+
+
+def test_a_plugin_changes_only_the_traversal(traces):
+    t = traces[False]
+    n = t.image * t.image
+
+    def one_cpu(P, work):  # every pixel to CPU 0
+        return [np.arange(n)] + [[] for _ in range(P - 1)]
+
+    a = simulate_frame(t, PC, 4, "paper")
+    b = simulate_frame(t, PC, 4, one_cpu)
+    assert a["per_cpu_s"]["projection"] == b["per_cpu_s"]["projection"]
+    assert b["per_cpu_s"]["traversal"][1:] == [0.0, 0.0, 0.0]
+    assert b["phases"]["traversal_s"] > 2 * a["phases"]["traversal_s"]
+
+
+def test_plugin_sees_the_work_and_blocks_may_be_any_pixels(traces):
+    t = traces[False]
+    seen = {}
+
+    def checker(P, work):
+        seen["work"] = work
+        return [np.arange(k, work.size, P) for k in range(P)]  # pixel-interleaved
+
+    r = simulate(t, PC, cpus=(1, 3), policies=("paper", checker))
+    fm = FrameModel(t, PC, 3, "paper")
+    assert np.array_equal(seen["work"], fm.g()) and not seen["work"].flags.writeable
+    assert [(x["policy"], x["cpus"]) for x in r["runs"]] == [
+        ("paper", 1), ("paper", 3), ("checker", 1), ("checker", 3)]
+    assert r["runs"][3]["speedup"] > 1.0
+
+
+def n_pixels(t):
+    return t.image * t.image
+
+
+BAD = {
+    "overlap": (lambda P, w: [np.arange(0, w.size // 2 + 1), np.arange(w.size // 2, w.size)],
+                "pixel 800 is in block 0 and in block 1"),
+    "left_out": (lambda P, w: [np.arange(0, 10), np.arange(20, w.size)],
+                 "10 pixels of 1600 in no block (the first: 10)"),
+    "out_of_range": (lambda P, w: [np.arange(0, 800), np.arange(800, w.size + 1)],
+                     "block 1 holds pixel 1600, outside 0..1599"),
+    "too_few_blocks": (lambda P, w: [np.arange(w.size)], "returned 1 blocks for 2 CPUs"),
+    "too_many_bounds": (lambda P, w: [0, 10, 20, w.size], "4 bounds make 3 blocks, but there "
+                        "are 2 CPUs"),
+    "falling_bounds": (lambda P, w: [0, 900, 800], "the bounds fall from 900 to 800"),
+    "not_integers": (lambda P, w: [np.linspace(0, 10, 5), np.arange(10)],
+                     "block 0 must hold integers"),
+    "raises": (lambda P, w: 1 / 0, "the function raised ZeroDivisionError"),
+    "wrong_type": (lambda P, w: 7, "returned int"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(BAD))
+def test_bad_plugins_get_one_line_before_anything_is_simulated(traces, kind, monkeypatch):
+    fn, msg = BAD[kind]
+    calls = []
+    real = sim.simulate.run_phase
+    monkeypatch.setattr(sim.simulate, "run_phase",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    with pytest.raises(PartitionError) as exc:
+        simulate(traces[False], PC, cpus=(2,), policies=("paper", as_policy(fn, kind)))
+    text = str(exc.value)
+    assert msg in text and "\n" not in text
+    assert text.startswith(f"plug-in partition {kind!r} on 2 CPUs:")
+    assert calls == [], "the bad plug-in was found only after simulating"
+
+
+def test_duplicate_inside_a_block_is_an_overlap(traces):
+    bad = as_policy(lambda P, w: [np.r_[0, np.arange(w.size)], []], "dup")
+    with pytest.raises(PartitionError, match="pixel 0 appears twice in block 0"):
+        simulate_frame(traces[False], PC, 2, bad)
+
+
+def test_adaptive_plugins_partition_tile_rows_in_order(traces):
+    t = traces[True]
+    nty = t.tile_refined.shape[0]
+    seen = {}
+
+    def rows(P, work):
+        seen["n"] = work.size
+        return pt.contiguous_split(work, P)
+
+    simulate_frame(t, PC, 3, rows)
+    assert seen["n"] == nty
+    swapped = as_policy(lambda P, w: [np.arange(nty // 2, nty), np.arange(nty // 2)], "swap")
+    with pytest.raises(PartitionError, match="contiguous blocks in order"):
+        simulate_frame(t, PC, 2, swapped)
+    gappy = as_policy(lambda P, w: [np.arange(0, nty, 2), np.arange(1, nty, 2)], "gappy")
+    with pytest.raises(PartitionError, match="block 0 holds tile rows \\[0, 2, 4"):
+        simulate_frame(t, PC, 2, gappy)
+    pixels = as_policy(lambda P, w: [np.arange(1600), []], "pixels")
+    with pytest.raises(PartitionError, match=f"tile row {nty}, outside 0..{nty - 1}"):
+        simulate_frame(t, PC, 2, pixels)
+
+
+def test_a_bad_adaptive_plugin_sounds_the_alarm_like_tile_rows(traces):
+    t = traces[True]
+    nty = t.tile_refined.shape[0]
+    by_rows = simulate_frame(t, PC, 2, tile_rows=np.array([0, 1, nty]))
+    by_plugin = simulate_frame(t, PC, 2, as_policy(lambda P, w: [0, 1, w.size], "thin_top"))
+    assert by_plugin["alarms"] and by_plugin["alarms"] == by_rows["alarms"]
+
+
+def test_policy_names_and_values():
+    with pytest.raises(PartitionError, match="name of a built-in"):
+        PartitionPolicy(paper_like, "paper")
+    with pytest.raises(ValueError, match="policy must be one of"):
+        as_policy(3)
+    assert as_policy(lambda P, w: w).name == "plug-in"
+    assert as_policy(paper_like).name == "paper_like"
+    assert sim.simulate.POLICIES == sim.plugin.BUILT_IN
+
+
+# -- the command line ---------------------------------------------------------------------
+
+PLUGIN_MODULE = textwrap.dedent("""
+    import numpy as np
+
+    def halves(P, work):
+        return np.linspace(0, work.size, P + 1).astype(int)
+
+    def leaky(P, work):
+        return [np.arange(work.size - 1)] + [[] for _ in range(P - 1)]
+
+    NOT_A_FUNCTION = 3
+""")
+
+
+@pytest.fixture
+def plugin_dir(tmp_path, monkeypatch, traces):
+    (tmp_path / "student_part.py").write_text(PLUGIN_MODULE)
+    traces[False].save(tmp_path / "t.npz")
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def test_cli_simulates_a_plugin_beside_the_paper(plugin_dir, capsys):
+    assert main(["simulate", "--load-trace", "t.npz", "--cpus", "1,4",
+                 "--policy", "paper,student_part:halves"]) == 0
+    out = capsys.readouterr().out
+    assert "student_part:halves" in out and "load balance per CPU" in out
+
+
+@pytest.mark.parametrize("spec,msg", [
+    ("student_part:leaky", "plug-in partition 'student_part:leaky' on 1 CPU: 1 pixel of 1600 "
+     "in no block (the first: 1599)"),
+    ("no_such_module:f", "no module named 'no_such_module'"),
+    ("student_part:missing", "module 'student_part' has no 'missing'"),
+    ("student_part:NOT_A_FUNCTION", "'NOT_A_FUNCTION' is not a function"),
+    ("student_part:", "a plug-in is named module:function"),
+])
+def test_cli_bad_plugin_is_one_line_and_status_2(plugin_dir, capsys, spec, msg):
+    assert main(["simulate", "--load-trace", "t.npz", "--cpus", "1,2", "--policy", spec]) == 2
+    cap = capsys.readouterr()
+    assert msg in cap.err and cap.err.count("\n") == 1 and cap.out == ""
