@@ -1,0 +1,328 @@
+"""The public Python API: load a scene, render it, trace it, simulate it on P CPUs.
+
+Six functions and one result type, for notebooks, scripts and teaching:
+
+* :func:`load_scene` a paper scene (or any data set) by name, with changes;
+* :func:`render` one frame: the image, the Zn/Zf buffers, the encoding (run list L, table T);
+* :func:`trace` the frame's work trace, which the simulator replays;
+* :func:`machine` a machine model by name, with changes (a what-if);
+* :func:`simulate` the frame on P CPUs of a machine, with the paper's policy, another
+  built-in one, or your own partition function (a plug-in, :mod:`sim.plugin`);
+* :func:`partition_picture` the paper's Figure 2 on a rendered frame;
+* :class:`Result` what :func:`simulate` returns, as plain data: lists of dicts.
+
+The five lines (a 64 x 64 HiPIP frame, so that the example runs in seconds):
+
+>>> from experiments import api
+>>> scene = api.load_scene("hipip", image=64)
+>>> frame = api.render(scene)
+>>> result = api.simulate(scene, cpus=16)
+>>> print(result.table()[0]["cpus"], frame.image.shape)
+16 (64, 64, 3)
+
+Times are simulated seconds on the modelled machine, not wall times here.  The same inputs
+give the same results, bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from experiments import scenes as _scenes
+from renderer.render import Frame
+from renderer.trace import Trace
+
+__all__ = ["Result", "load_scene", "machine", "partition_picture", "render", "simulate", "trace"]
+
+Scene = _scenes.Scene
+#: The paper's scenes by name (``load_scene`` also takes any data set name).
+SCENES = _scenes.SCENE_KEYS
+
+
+def load_scene(name: str = "brain", **changes) -> Scene:
+    """A scene by name: one of the paper's (``SCENES``) or a data set's main scene.
+
+    Parameters
+    ----------
+    name : str
+        A paper scene (``"brain"``, ``"head"``, ``"hipip-low"``, ``"hipip-interactive"``,
+        ``"lobster-high"``, ``"f15"``, ...) or a data set name (``"hipip"`` is
+        ``"hipip-low"``; ``presence-sim render --list`` shows every data set).
+    **changes
+        Fields of :class:`experiments.scenes.Scene` to change: ``image`` (N of the N x N
+        image, the paper's 256 by default), ``adaptive``, ``view`` (``"parallel"`` or
+        ``"perspective"``), ``threshold``, ``rotate``, ...
+
+    Returns
+    -------
+    Scene
+        A frozen dataclass; ``scene.title()`` describes it in words.
+
+    Examples
+    --------
+    >>> s = load_scene("brain", image=64, adaptive=True)
+    >>> s.dataset, s.image, s.adaptive
+    ('brain', 64, True)
+    """
+    if name in SCENES:
+        return _scenes.paper_scene(name, **changes)
+    return _scenes.scene_for(name, **changes)
+
+
+def _scene(scene: Scene | str) -> Scene:
+    return load_scene(scene) if isinstance(scene, str) else scene
+
+
+def render(scene: Scene | str) -> Frame:
+    """Render one frame of a scene, with its trace.
+
+    Parameters
+    ----------
+    scene : Scene or str
+        From :func:`load_scene` (a name is loaded with the defaults, a 256 x 256 image).
+
+    Returns
+    -------
+    renderer.render.Frame
+        ``image`` (N, N, 3) float32 RGB in [0, 1]; ``zn``, ``zf`` the near and far buffers
+        (N, N; a pixel with no boundary cell behind it has ``zf < zn``); ``encoding`` the
+        boundary cells as the run list L (``run_x``, ``run_len``, ``run_j``, ``run_k``) and
+        the table T (``table_t[k, j]``, boundary cells per scanline); ``trace`` the work
+        trace; ``stats`` counts (rays, samples, boundary cells, runs); ``timings`` wall
+        times of this machine.
+
+    Examples
+    --------
+    >>> f = render(load_scene("hipip", image=64))
+    >>> f.image.shape, f.zn.shape
+    ((64, 64, 3), (64, 64))
+    >>> int(f.encoding.run_len.sum()) == int(f.encoding.table_t.sum())
+    True
+    """
+    return _scenes.render_scene(_scene(scene))
+
+
+def trace(scene: Scene | str) -> Trace:
+    """The work trace of a scene's frame (rendered once, then cached in this process).
+
+    Examples
+    --------
+    >>> t = trace(load_scene("hipip", image=64))
+    >>> t.image, t.pix_samples.shape
+    (64, (4096,))
+    """
+    return _scenes.trace_of(_scene(scene))[0]
+
+
+def machine(name: str = "power_challenge", **changes):
+    """A machine model by name, with changes for a what-if.
+
+    Parameters
+    ----------
+    name : str
+        ``"power_challenge"`` (the calibrated 16-CPU SGI Power Challenge, the default),
+        ``"power_challenge_estimates"`` (first-principles op costs) or ``"host"``.
+    **changes
+        Fields of :meth:`machine_models.base.Machine.with_`: ``n_cpus``, ``bus_clock_hz``,
+        ``l2_size_bytes``, ``cpu_clock_hz``, ...
+
+    Examples
+    --------
+    >>> pc = machine()
+    >>> slow = machine(bus_clock_hz=pc.bus.clock_hz / 2)
+    >>> pc.n_cpus, slow.bus.clock_hz / pc.bus.clock_hz
+    (16, 0.5)
+    """
+    from machine_models import get_machine
+
+    try:
+        return get_machine(name, **changes)
+    except KeyError as exc:
+        raise ValueError(str(exc.args[0] if exc.args else exc)) from None
+
+
+_machine_named = machine  # simulate()'s ``machine`` argument shadows the function
+
+
+@dataclass(frozen=True)
+class Result:
+    """What :func:`simulate` returns: one run per (policy, CPU count), as plain data.
+
+    ``runs`` holds the simulator's record of each run (a dict: ``cpus``, ``policy``,
+    ``total_s``, ``phases``, ``per_cpu_s``, ``load_balance``, ``alarms``, ``speedup``,
+    ``bus_utilization``, ``cache``, ``timeline``, ...).  The methods give tables of it as
+    lists of dicts, one dict per row, ready for ``pandas.DataFrame`` or ``json.dumps``.
+    """
+
+    machine: str
+    fidelity: str
+    speedup_definition: str
+    runs: tuple
+
+    def table(self) -> list[dict]:
+        """One row per run: phase times (s), frame speedup, bus use, miss rates, alarms."""
+        out = []
+        for r in self.runs:
+            lb = r["load_balance"].get("traversal", {})
+            out.append({
+                "cpus": r["cpus"], "policy": r["policy"], "total_s": r["total_s"],
+                "projection_s": r["phases"]["projection_s"],
+                "combine_s": r["phases"]["combine_s"],
+                "traversal_s": r["phases"]["traversal_s"], "speedup": r["speedup"],
+                "bus_utilization": r["bus_utilization"],
+                "l1_miss_rate": r["cache"]["l1_miss_rate"],
+                "l2_miss_rate": r["cache"]["l2_miss_rate"],
+                "traversal_variation_s": lb.get("variation_s", 0.0),
+                "alarms": len(r["alarms"]), "steals": r["steals"]})
+        return out
+
+    def load_balance(self) -> list[dict]:
+        """One row per run and CPU: the CPU's busy time in each phase (s) (Table 3's form
+        is the min, max and their difference over a run's rows)."""
+        out = []
+        for r in self.runs:
+            per = r["per_cpu_s"]
+            for c in range(r["cpus"]):
+                row = {"cpus": r["cpus"], "policy": r["policy"], "cpu": c}
+                row.update({f"{ph}_s": per[ph][c] for ph in per})
+                out.append(row)
+        return out
+
+    def alarms(self) -> list[dict]:
+        """One row per alarm of every run: the shared pixel read before it was set."""
+        return [{"cpus": r["cpus"], "policy": r["policy"], **a}
+                for r in self.runs for a in r["alarms"]]
+
+    def speedup(self) -> list[dict]:
+        """One row per run: ``cpus``, ``policy``, ``speedup`` (``speedup_definition``)."""
+        return [{"cpus": r["cpus"], "policy": r["policy"], "speedup": r["speedup"]}
+                for r in self.runs]
+
+    def run(self, cpus: int, policy: str = "paper") -> dict:
+        """The record of one run (``policy`` a name, or a plug-in's name)."""
+        for r in self.runs:
+            if r["cpus"] == cpus and r["policy"] == policy:
+                return r
+        have = sorted({(r["policy"], r["cpus"]) for r in self.runs})
+        raise KeyError(f"no run of {policy!r} on {cpus} CPUs; the runs are {have}")
+
+    def as_dict(self) -> dict:
+        """The result as the simulator's dict (what ``sim.report`` functions take)."""
+        return {"machine": self.machine, "fidelity": self.fidelity,
+                "speedup_definition": self.speedup_definition, "runs": list(self.runs)}
+
+    def text(self) -> str:
+        """The ``presence-sim simulate`` table: runs, then Table 3's load balance, alarms."""
+        from sim.report import format_table
+
+        return format_table(self.as_dict())
+
+    def __str__(self) -> str:
+        return self.text()
+
+    def gantt(self, path: str | os.PathLike, cpus: int | Iterable[int] | None = None) -> Path:
+        """Draw the simulated timeline (a Gantt chart per run, alarms as red crosses) to a
+        PNG; ``cpus`` picks the runs by CPU count (default: up to 4 multi-CPU runs)."""
+        from sim.report import gantt
+
+        sel = None
+        if cpus is not None:
+            want = {cpus} if isinstance(cpus, int) else set(cpus)
+            sel = [i for i, r in enumerate(self.runs) if r["cpus"] in want]
+        return gantt(path, self.as_dict(), sel)
+
+    def timeline(self, path: str | os.PathLike) -> Path:
+        """Write the timeline as Chrome trace JSON (open it in https://ui.perfetto.dev)."""
+        from sim.report import write_timeline
+
+        return write_timeline(path, self.as_dict())
+
+
+def _policies(policy) -> tuple:
+    if isinstance(policy, str) or callable(policy):
+        return (policy,)
+    return tuple(policy)
+
+
+def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16,
+             machine: str | object = "power_challenge",
+             policy: str | Callable | Iterable = "paper", fidelity: str = "unit",
+             balance: str = "feedback") -> Result:
+    """Simulate a frame on ``cpus`` CPUs of a machine.
+
+    Parameters
+    ----------
+    scene_or_trace : Scene, Trace or str
+        What to simulate (a scene is rendered once and its trace cached).
+    cpus : int or iterable of int
+        CPU counts; each gets its own run.
+    machine : str or Machine
+        A name (see :func:`machine`) or a machine model (e.g. ``machine(bus_clock_hz=...)``).
+    policy : str, function, or a list of them
+        ``"paper"`` (the default), ``"interleaved"``, ``"shared-buffers"``, ``"stealing"``,
+        or your own traversal partition ``f(P, work) -> blocks`` (:mod:`sim.plugin`); a list
+        simulates each beside the others.  A plug-in is checked at every CPU count before
+        anything is simulated and a bad one raises ``sim.plugin.PartitionError``.
+    fidelity : str
+        ``"unit"`` (one event per work unit), ``"analytic"``, ``"transaction"`` or ``"auto"``.
+    balance : str
+        The work estimate g the image partition balances: ``"feedback"`` (each pixel's cost
+        in the traced frame) or ``"length"`` (the bounded ray length of eq. 7).
+
+    Returns
+    -------
+    Result
+        Every run, each with its frame speedup against the 1-CPU paper run.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> def halves(P, work):          # contiguous blocks of equal pixel counts
+    ...     return np.linspace(0, work.size, P + 1).astype(int)
+    >>> r = simulate(load_scene("hipip", image=64), cpus=[4], policy=["paper", halves])
+    >>> [(row["policy"], row["cpus"]) for row in r.table()]
+    [('paper', 4), ('halves', 4)]
+    >>> len(r.load_balance())
+    8
+    """
+    from sim.simulate import simulate as _simulate
+
+    m = _machine_named(machine) if isinstance(machine, str) else machine
+    t = scene_or_trace if isinstance(scene_or_trace, Trace) else trace(scene_or_trace)
+    counts = (cpus,) if isinstance(cpus, int | float) else tuple(cpus)
+    if not counts or any(isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 1
+                         for c in counts):
+        raise ValueError(f"cpus must be a positive integer or a list of them, got {cpus!r}")
+    res = _simulate(t, m, tuple(int(c) for c in counts), _policies(policy), fidelity, balance)
+    return Result(res["machine"], res["fidelity"], res["speedup_definition"],
+                  tuple(res["runs"]))
+
+
+def partition_picture(path: str | os.PathLike, dataset: str = "brain", cpus: int = 4,
+                      image: int = 256, tile: int = 3) -> dict:
+    """Draw the paper's Figure 2 on a rendered adaptive frame: the tile-row blocks of
+    ``cpus`` CPUs, each block's top tiles (dark: they compute the shared pixels) and bottom
+    tiles (light: they read them).
+
+    Returns
+    -------
+    dict
+        ``path``, ``row_bounds`` (P + 1 tile-row bounds), ``tile_rows``, ``classes`` (top,
+        regular and bottom tile rows of every block), ...
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = tempfile.mkdtemp()
+    >>> info = partition_picture(pathlib.Path(d) / "fig2.png", "hipip", cpus=4, image=64)
+    >>> len(info["row_bounds"]), pathlib.Path(info["path"]).exists()
+    (5, True)
+    """
+    from experiments.partition_picture import partition_picture as _picture
+
+    return _picture(path, dataset=dataset, cpus=cpus, image=image, tile=tile)
