@@ -157,6 +157,18 @@ class Result:
     ``total_s``, ``phases``, ``per_cpu_s``, ``load_balance``, ``alarms``, ``speedup``,
     ``bus_utilization``, ``cache``, ``timeline``, ...).  The methods give tables of it as
     lists of dicts, one dict per row, ready for ``pandas.DataFrame`` or ``json.dumps``.
+
+    Examples
+    --------
+    >>> r = simulate(load_scene("hipip", image=64), cpus=[1, 2])
+    >>> [(row["cpus"], row["policy"]) for row in r.table()]
+    [(1, 'paper'), (2, 'paper')]
+    >>> r.speedup()[0]["speedup"], r.run(2)["cpus"], r.alarms()
+    (1.0, 2, [])
+    >>> [(row["cpus"], row["cpu"]) for row in r.load_balance()]
+    [(1, 0), (2, 0), (2, 1)]
+    >>> sorted(r.load_balance()[0])
+    ['combine_s', 'cpu', 'cpus', 'policy', 'projection_s', 'traversal_s']
     """
 
     machine: str
@@ -182,13 +194,15 @@ class Result:
         return out
 
     def load_balance(self) -> list[dict]:
-        """One row per run and CPU: the CPU's busy time in each phase (s) (Table 3's form
-        is the min, max and their difference over a run's rows)."""
+        """One row per run and CPU: the CPU's busy time in each phase (s; 0 in a phase the
+        run does not have, such as the combine on one CPU).  Table 3's form is the min, max
+        and their difference over a run's rows."""
         out = []
         for r in self.runs:
             per = r["per_cpu_s"]
             for c in range(r["cpus"]):
-                row = {"cpus": r["cpus"], "policy": r["policy"], "cpu": c}
+                row = {"cpus": r["cpus"], "policy": r["policy"], "cpu": c,
+                       "projection_s": 0.0, "combine_s": 0.0, "traversal_s": 0.0}
                 row.update({f"{ph}_s": per[ph][c] for ph in per})
                 out.append(row)
         return out
@@ -304,10 +318,11 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
 
 
 def partition_picture(path: str | os.PathLike, dataset: str = "brain", cpus: int = 4,
-                      image: int = 256, tile: int = 3) -> dict:
+                      image: int = 256, tile: int = 3, policy: str | Callable = "paper") -> dict:
     """Draw the paper's Figure 2 on a rendered adaptive frame: the tile-row blocks of
     ``cpus`` CPUs, each block's top tiles (dark: they compute the shared pixels) and bottom
-    tiles (light: they read them).
+    tiles (light: they read them).  ``policy``: a plug-in partition of tile rows to draw
+    instead of the paper's.
 
     Returns
     -------
@@ -322,7 +337,11 @@ def partition_picture(path: str | os.PathLike, dataset: str = "brain", cpus: int
     >>> info = partition_picture(pathlib.Path(d) / "fig2.png", "hipip", cpus=4, image=64)
     >>> len(info["row_bounds"]), pathlib.Path(info["path"]).exists()
     (5, True)
+    >>> mine = partition_picture(pathlib.Path(d) / "mine.png", "hipip", cpus=2, image=64,
+    ...                          policy=lambda P, rows: [0, 1, rows.size])
+    >>> mine["row_bounds"]
+    [0, 1, 32]
     """
     from experiments.partition_picture import partition_picture as _picture
 
-    return _picture(path, dataset=dataset, cpus=cpus, image=image, tile=tile)
+    return _picture(path, dataset=dataset, cpus=cpus, image=image, tile=tile, policy=policy)

@@ -137,10 +137,12 @@ def draw_partition(path, image, lx, ly, row_bounds, title: str = "") -> Path:
 
 
 def partition_picture(
-    path, dataset: str = "brain", cpus: int = 4, image: int = 256, tile: int = 3, machine=None
+    path, dataset: str = "brain", cpus: int = 4, image: int = 256, tile: int = 3, machine=None,
+    policy="paper",
 ) -> dict:
     """Render ``dataset`` (adaptive, parallel view) and draw its tile-row partition on
-    ``cpus`` CPUs to ``path`` (.png). Returns the partition drawn."""
+    ``cpus`` CPUs to ``path`` (.png). Returns the partition drawn. ``policy`` may be a plug-in
+    partition of tile rows (``sim.plugin``) to draw instead of the paper's."""
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"the partition picture must be a .png file, got {path.name!r}")
@@ -157,10 +159,12 @@ def partition_picture(
     s = dataclasses.replace(scene.settings(), tile=tile)
     frame = render(vol, s, tf=datasets.transfer_function(vol, scene.threshold), trace=True)
     m = machine if machine is not None else get_machine("power_challenge")
-    lx, ly, nty, ntx, rows = FrameModel(frame.trace, m, int(cpus), "paper").tiles()
+    fm = FrameModel(frame.trace, m, int(cpus), policy)
+    lx, ly, nty, ntx, rows = fm.tiles()
+    how = "blocks of about equal work" if fm.plugin is None else f"blocks by {fm.policy}"
     title = (
         f"Figure 2 on {dataset} (threshold {scene.threshold:g}, {image}x{image}): "
-        f"{cpus} CPUs, {nty} tile rows of {tile}x{tile} px, blocks of about equal work"
+        f"{cpus} CPUs, {nty} tile rows of {tile}x{tile} px, {how}"
     )
     draw_partition(path, frame.image, lx, ly, rows, title)
     cls = classify_tiles(rows, nty)

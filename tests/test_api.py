@@ -21,9 +21,7 @@ def test_doctests():
 
 def test_every_public_function_has_an_example():
     for name in api.__all__:
-        doc = getattr(api, name).__doc__ or ""
-        if name != "Result":
-            assert ">>> " in doc, f"{name} has no runnable example"
+        assert ">>> " in (getattr(api, name).__doc__ or ""), f"{name} has no runnable example"
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,8 @@ import textwrap
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import sim.plugin
 import sim.simulate
@@ -212,3 +214,27 @@ def test_cli_bad_plugin_is_one_line_and_status_2(plugin_dir, capsys, spec, msg):
     assert main(["simulate", "--load-trace", "t.npz", "--cpus", "1,2", "--policy", spec]) == 2
     cap = capsys.readouterr()
     assert msg in cap.err and cap.err.count("\n") == 1 and cap.out == ""
+
+
+# -- the checks, on random partitions -------------------------------------------------------
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 40), st.data())
+def test_any_exact_cover_is_accepted_and_any_fault_refused(P, n, data):
+    owner = np.array(data.draw(st.lists(st.integers(0, P - 1), min_size=n, max_size=n)))
+    blocks = [np.flatnonzero(owner == k) for k in range(P)]
+    got = as_policy(lambda P_, w: blocks, "cover").blocks(P, np.ones(n))
+    assert all(np.array_equal(a, b) for a, b in zip(got, blocks, strict=True))
+    fault = data.draw(st.sampled_from(["drop", "dup", "range", "count"]))
+    bad = [b.copy() for b in blocks]
+    k = int(owner[0])
+    if fault == "drop":
+        bad[k] = bad[k][1:]
+    elif fault == "dup":
+        bad[(k + 1) % P] = np.r_[bad[(k + 1) % P], 0]
+    elif fault == "range":
+        bad[k] = np.r_[bad[k], n]
+    else:
+        bad = bad + [np.zeros(0, int)]
+    with pytest.raises(PartitionError):
+        as_policy(lambda P_, w: bad, "faulty").blocks(P, np.ones(n))
