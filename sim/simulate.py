@@ -191,8 +191,10 @@ class FrameModel:
     def check_plugin(self) -> None:
         """Raise :class:`sim.plugin.PartitionError` now if the plug-in's traversal partition
         of this frame is bad (a no-op for the built-in policies)."""
-        if self.plugin is not None:
-            self.tiles() if self.t.adaptive else self.pixel_units()
+        if self.plugin is not None and self.t.adaptive:
+            self.tiles()
+        elif self.plugin is not None:
+            self.pixel_units()
 
     def tile_cycles_all(self, lx, ly, nty, ntx, shared_read) -> np.ndarray:
         from renderer.adaptive import owner_tiles
