@@ -101,3 +101,14 @@ def test_template_reads_count_two_to_four_template_pixels():
     a = template_reads(np.arange(1), *runs, aligned, 0.9, 0.9, n)[0]
     b = template_reads(np.arange(1), *runs, shifted, 0.9, 0.9, n)[0]
     assert a == 4 * 1 and b == 4 * 4 * 4  # 4 cells: 1 px x 1 read; 2x2 px x 4 reads
+
+
+def test_doctests_of_scenes_and_adaptive():
+    import doctest
+
+    import experiments.scenes
+    import renderer.adaptive
+
+    for mod in (experiments.scenes, renderer.adaptive):
+        res = doctest.testmod(mod)
+        assert res.failed == 0 and res.attempted > 0, mod.__name__
