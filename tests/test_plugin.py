@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from volumes import sphere_volume
 
 import sim.plugin
 import sim.simulate
@@ -17,17 +18,10 @@ from experiments.cli import main
 from machine_models import get_machine
 from renderer import partition as pt
 from renderer.render import RenderSettings, render
-from renderer.volume import Volume
 from sim.plugin import PartitionError, PartitionPolicy, as_policy
 from sim.simulate import FrameModel, simulate, simulate_frame
 
 PC = get_machine("power_challenge")
-
-
-def sphere_volume(n=28):
-    z, y, x = np.mgrid[0:n, 0:n, 0:n]
-    d = np.sqrt((x - n / 2) ** 2 + (y - n / 2) ** 2 + (z - n / 2) ** 2)
-    return Volume((250 * np.exp(-((d / (n / 4)) ** 2))).astype(np.float32))
 
 
 @pytest.fixture(scope="module")

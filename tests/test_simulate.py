@@ -2,21 +2,15 @@
 
 import numpy as np
 import pytest
+from volumes import sphere_volume
 
 from machine_models import get_machine
 from renderer import datasets
 from renderer.projection import empty_buffers, project
 from renderer.render import RenderSettings, camera_for, render
-from renderer.volume import Volume
 from sim.simulate import FrameModel, simulate, simulate_frame
 
 PC = get_machine("power_challenge")
-
-
-def sphere_volume(n=28):
-    z, y, x = np.mgrid[0:n, 0:n, 0:n]
-    d = np.sqrt((x - n / 2) ** 2 + (y - n / 2) ** 2 + (z - n / 2) ** 2)
-    return Volume((250 * np.exp(-((d / (n / 4)) ** 2))).astype(np.float32))
 
 
 @pytest.fixture(scope="module")

@@ -6,25 +6,18 @@ import io
 import json
 import math
 
-import numpy as np
 import pytest
+from volumes import sphere_volume
 
 from experiments import whatif
 from experiments.partition_picture import partition_picture
 from experiments.progress import Progress
 from machine_models import get_machine
 from renderer.render import RenderSettings, render
-from renderer.volume import Volume
 from sim.simulate import simulate_frame
 
 PC = get_machine("power_challenge")
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def sphere_volume(n=28):
-    z, y, x = np.mgrid[0:n, 0:n, 0:n]
-    d = np.sqrt((x - n / 2) ** 2 + (y - n / 2) ** 2 + (z - n / 2) ** 2)
-    return Volume((250 * np.exp(-((d / (n / 4)) ** 2))).astype(np.float32))
 
 
 @pytest.fixture(scope="module")
