@@ -3,6 +3,7 @@
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from volumes import blob_volume
 
 from renderer import traversal as tv
 from renderer import voxels as vx
@@ -11,15 +12,6 @@ from renderer.encoding import encode
 from renderer.projection import project
 from renderer.render import RayCaster, RenderSettings, camera_for, gradients
 from renderer.volume import Volume
-
-
-def blob_volume(shape, seed=0, smooth=True):
-    rng = np.random.default_rng(seed)
-    data = rng.random(shape).astype(np.float32) * 255
-    if smooth:
-        for ax in range(3):
-            data = (data + np.roll(data, 1, ax) + np.roll(data, -1, ax)) / 3
-    return Volume(data.astype(np.float32))
 
 
 @st.composite

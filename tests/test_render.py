@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from volumes import blob_volume
 
 from renderer.camera import make_camera
 from renderer.classify import TransferFunction
@@ -11,15 +12,6 @@ from renderer.encoding import encode
 from renderer.render import RenderSettings, camera_for, render
 from renderer.verify import presence_violations
 from renderer.volume import Volume, VolumeError
-
-
-def blob_volume(shape, seed=0, smooth=True):
-    rng = np.random.default_rng(seed)
-    data = rng.random(shape).astype(np.float32) * 255
-    if smooth:
-        for ax in range(3):
-            data = (data + np.roll(data, 1, ax) + np.roll(data, -1, ax)) / 3
-    return Volume(data.astype(np.float32))
 
 
 def check_equal(vol, s, low_lod=None):
