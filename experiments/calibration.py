@@ -2,29 +2,31 @@
 paper's own, and one scene parameter per stand-in data set.
 
 Hardware figures (clock, caches, bus, memory) are never fitted.  The per-operation cycle
-costs come in four groups, each scaled by one factor from its first-principles estimate
-(``machine_models.power_challenge.R10K_OP_DERIVATION``).  The factors are fitted on the CT
-head's one-CPU column (Table 2): the head is the same UNC scan the paper rendered, so its
-work is the paper's work.  Every other cell of every table is a prediction.
+costs come in five groups, each scaled by one factor from its first-principles estimate
+(``machine_models.power_challenge.R10K_OP_DERIVATION``).  They are fitted where the data is
+the paper's: the CT head's one-CPU column (Table 2; the same UNC scan the paper rendered)
+and HiPIP's one-CPU projection (Table 4; the paper's protein, VTK's copy).  Every other
+cell of every table is a prediction.
 
-* parallel projection (per run, scanline and cell of eq. 3-6, per covered pixel, per
-  template pixel of section 2.2) and the combine of the partial buffers (the same
-  compare-and-store per pixel; no one-CPU cell holds a combine to fit it on)
-  <- parallel projection;
-* perspective cell projection                 <- perspective projection;
+* projection per cell (per run, scanline and cell of eq. 3-6) and projection per pixel
+  (per covered pixel, per template pixel of section 2.2, and the combine of the partial
+  buffers: the same compare-and-store, with no one-CPU cell to fit it on) <- together, on
+  the head's parallel projection (about 4 pixels a macrocell) and HiPIP's (about 55): one
+  cell alone cannot tell the two apart;
+* perspective projection (per cell, and the run's first cell) <- perspective projection;
 * ray traversal (per ray, sample, shaded sample, skipped pixel) <- non-adaptive traversal;
 * adaptive sampling (per tile, filled pixel, flag check) <- adaptive traversal (the part of
   it the adaptive costs add; a negative remainder is clamped at zero and reported).
 
-HiPIP, the paper's protein in VTK's copy, was tried as a second calibration data set, to
-tell the per-cell from the per-pixel projection cost (its cells cover seven times the
-head's pixels): the per-cell scale then came out at x12, far outside its estimate, so the
-two data sets disagree about the projection's pixel work and HiPIP stays a prediction.
+Evidence for the split: the head and HiPIP alone fix the two projection scales, and the
+brain, not fitted, then lands within a few percent on both its parallel and perspective
+projection, where one projection group fitted on the head alone was 27% over.  The
+per-cell scale lies far above its estimate; the report names the work it may stand for.
 
 Then, on the calibrated machine, each stand-in's declared scene parameter
 (``experiments.scenes.STAND_INS``) is fitted on its data set's one-CPU non-adaptive
-traversal cell.  A cross-check fits the machine on the brain instead and predicts the head:
-the gap between the two fits is the model's transfer error.
+traversal cell.  A cross-check fits the machine on the brain (with the same HiPIP cell)
+instead and predicts the head: the gap between the two fits is the model's transfer error.
 
 ``presence-sim reproduce --calibrate`` writes the result to the committed calibration file
 (``machine_models.calibrated.CALIBRATION_FILE``).
@@ -36,6 +38,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from experiments.scenes import STAND_INS, paper_scene, targets
 from experiments.tables import proj_s, ray_s, sim
 from machine_models.calibrated import CALIBRATION_FILE
@@ -43,26 +47,33 @@ from machine_models.power_challenge import R10K_OP_CYCLES, power_challenge
 from renderer.atomic import atomic_write_bytes
 
 GROUPS = {
-    "parallel_projection": ("proj_run", "proj_scanline", "proj_cell_parallel", "proj_pixel",
-                            "proj_template_pixel", "combine_pixel"),
-    "perspective_projection": ("proj_cell_perspective",),
+    "projection_cell": ("proj_run", "proj_scanline", "proj_cell_parallel"),
+    "projection_pixel": ("proj_pixel", "proj_template_pixel", "combine_pixel"),
+    "perspective_projection": ("proj_cell_perspective", "proj_run_perspective"),
     "nonadaptive_traversal": ("ray_setup", "sample", "sample_shaded", "pixel_skip"),
     "adaptive_traversal": ("tile", "pixel_fill", "alarm_check"),
 }
 GROUP_OF = {k: g for g, keys in GROUPS.items() for k in keys}
+#: The two projection groups are fitted together on two cells whose cells cover very
+#: different numbers of pixels (the head's about 4 a macrocell, HiPIP's about 55).
+JOINT = ("projection_cell", "projection_pixel")
 CALIBRATION_TABLE = "table2"
 CALIBRATION_SET = ("table2 (CT head, the paper's own scan), 1 CPU: parallel projection, "
-                   "perspective projection, non-adaptive and adaptive traversal")
+                   "perspective projection, non-adaptive and adaptive traversal; and table4 "
+                   "(HiPIP, the paper's protein), 1 CPU: projection at threshold 10")
+CROSS_SET = "table1 (MRI brain stand-in), 1 CPU, and table4 (HiPIP), 1 CPU: projection"
 _TABLE_KEY = {"table1": ("table1_mri_brain", "brain"), "table2": ("table2_ct_head", "head")}
 TOLERANCE = 0.002  # relative: a fit stops when every fitted cell is this close
 CREDIBLE = (0.5, 5.0)  # a fitted scale outside this range of its estimate is a finding
 #: What the model may lack where a group's scale leaves ``CREDIBLE`` (named in the report).
 MISSING_COST = {
     "perspective_projection": "work of the 1999 code beyond the arithmetic counted in the "
-    "estimate: a general 4x4 homogeneous transform with a divide per coordinate, all 8 "
-    "vertices projected where 4 could be reused, and a call per vertex",
-    "parallel_projection": "per-cell work beyond eq. 3 and the template reads (float-to-int "
-    "conversions, clipping, the loop over the template's rows)",
+    "estimate: a general 4x4 homogeneous transform with a divide per coordinate, and a call "
+    "per vertex",
+    "projection_cell": "per-cell work beyond eq. 3 and the template placement (the loop and "
+    "call overhead of each cell, float-to-int conversions, clipping against the image, the "
+    "template's row loop set-up and its mispredicted exits)",
+    "projection_pixel": "per-pixel work beyond the compare-and-store of Zn and Zf",
     "nonadaptive_traversal": "stalls the 32-entry window cannot overlap across samples "
     "(dependent misses, the write-back buffer, TLB refills)",
 }
@@ -75,16 +86,41 @@ def scaled(machine, scales: dict):
 
 
 def _cells(table: str, image: int, params: dict | None) -> dict:
-    """group -> (scene, getter, paper seconds) of the one-CPU cell it is fitted on."""
+    """group -> (cell name, scene, getter, paper seconds) of the one-CPU cell it is fitted on."""
     key = _TABLE_KEY[table][1]
     tg = targets()[_TABLE_KEY[table][0]]
-    out = {"parallel_projection": (paper_scene(key, image=image, params=params), proj_s),
-            "perspective_projection": (paper_scene(key, "perspective", image=image,
-                                                   params=params), proj_s),
-            "nonadaptive_traversal": (paper_scene(key, image=image, params=params), ray_s),
-            "adaptive_traversal": (paper_scene(key, adaptive=True, image=image,
-                                               params=params), ray_s)}
-    return {g: (sc, get, tg[g][0]) for g, (sc, get) in out.items()}
+    sc = {"parallel": paper_scene(key, image=image, params=params),
+          "perspective": paper_scene(key, "perspective", image=image, params=params),
+          "adaptive": paper_scene(key, adaptive=True, image=image, params=params)}
+    return {"projection_cell": (f"{table}.parallel_projection", sc["parallel"], proj_s,
+                                tg["parallel_projection"][0]),
+            "projection_pixel": ("table4.interactive_proj_low",
+                                 paper_scene("hipip-low", image=image, params=params), proj_s,
+                                 targets()["table4_hipip"]["interactive_proj_low"][0]),
+            "perspective_projection": (f"{table}.perspective_projection", sc["perspective"],
+                                       proj_s, tg["perspective_projection"][0]),
+            "nonadaptive_traversal": (f"{table}.nonadaptive_traversal", sc["parallel"], ray_s,
+                                      tg["nonadaptive_traversal"][0]),
+            "adaptive_traversal": (f"{table}.adaptive_traversal", sc["adaptive"], ray_s,
+                                   tg["adaptive_traversal"][0])}
+
+
+def _fit_joint(base, scales: dict, cells: dict, fidelity: str) -> None:
+    """One Newton step for the ``JOINT`` groups: each of their cells' times is linear in
+    the two scales about the current point (each group's share found by zeroing it)."""
+    a, b = np.zeros((2, 2)), np.zeros(2)
+    for i, g in enumerate(JOINT):
+        _, scene, get, want = cells[g]
+        t = get(sim(scaled(base, scales), scene, 1, fidelity))
+        rest = t
+        for j, h in enumerate(JOINT):
+            a[i, j] = (t - get(sim(scaled(base, {**scales, h: 0.0}), scene, 1, fidelity))) \
+                / scales[h]
+            rest -= a[i, j] * scales[h]
+        b[i] = want - rest
+    new = np.linalg.solve(a, b)
+    for j, h in enumerate(JOINT):
+        scales[h] = max(float(new[j]), 1e-3)
 
 
 def fit_machine(table: str = CALIBRATION_TABLE, image: int = 256, fidelity: str = "unit",
@@ -97,10 +133,14 @@ def fit_machine(table: str = CALIBRATION_TABLE, image: int = 256, fidelity: str 
     for _ in range(iterations):
         worst = 0.0
         notes = []  # of the last round only
-        for g, (scene, get, want) in cells.items():
+        for g, (_, scene, get, want) in cells.items():
             got = get(sim(scaled(base, scales), scene, 1, fidelity))
             worst = max(worst, abs(got - want) / want)
-            if g == "adaptive_traversal":  # scale only the part the adaptive costs add
+            if g == JOINT[0]:
+                _fit_joint(base, scales, cells, fidelity)
+            elif g == JOINT[1]:
+                continue
+            elif g == "adaptive_traversal":  # scale only the part the adaptive costs add
                 rest = get(sim(scaled(base, {**scales, g: 0.0}), scene, 1, fidelity))
                 extra = get(sim(scaled(base, {**scales, g: 1.0}), scene, 1, fidelity)) - rest
                 fitted = (want - rest) / extra if extra > 0 else 0.0
@@ -157,13 +197,16 @@ def calibrate(image: int = 256, fidelity: str = "unit") -> dict:
     cross_machine, cross_scales, cross_notes = fit_machine("table1", image, fidelity, params)
     cross = {}
     for table, m in (("table1", machine), ("table2", cross_machine)):
-        for g, (scene, get, want) in _cells(table, image, params).items():
+        for g, (cell, scene, get, want) in _cells(table, image, params).items():
+            if g == "projection_pixel":
+                continue  # the same HiPIP cell in both fits
             got = get(sim(m, scene, 1, fidelity))
-            cross[f"{table}.{g}"] = {"paper_s": want, "simulated_s": got,
-                                     "rel_error": (got - want) / want}
+            cross[cell] = {"paper_s": want, "simulated_s": got,
+                           "rel_error": (got - want) / want}
     fit = {}
-    for g, (scene, get, want) in _cells(CALIBRATION_TABLE, image, params).items():
-        fit[g] = {"paper_s": want, "simulated_s": get(sim(machine, scene, 1, fidelity))}
+    for g, (cell, scene, get, want) in _cells(CALIBRATION_TABLE, image, params).items():
+        fit[g] = {"cell": cell, "paper_s": want,
+                  "simulated_s": get(sim(machine, scene, 1, fidelity))}
     return {
         "calibration_set": CALIBRATION_SET, "image": image, "fidelity": fidelity,
         "scales": scales, "group_of": GROUP_OF,
@@ -172,7 +215,7 @@ def calibrate(image: int = 256, fidelity: str = "unit") -> dict:
         "scene_parameters": params,
         "scene_parameter_cells": {k: {"parameter": n, "fitted_on": f"{c[0]}.{c[1]}, 1 CPU"}
                                   for k, (n, c) in STAND_INS.items()},
-        "cross_check": {"fitted_on": "table1 (MRI brain stand-in), 1 CPU", "scales": cross_scales,
+        "cross_check": {"fitted_on": CROSS_SET, "scales": cross_scales,
                         "notes": cross_notes,
                         "predictions": cross,
                         "scale_ratio_brain_over_head": {g: cross_scales[g] / scales[g]

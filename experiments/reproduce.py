@@ -18,7 +18,7 @@ import numpy as np
 
 from experiments import paper_report as pr
 from experiments.bench import format_bench, run_bench
-from experiments.calibration import CALIBRATION_TABLE, calibrate, write_calibration
+from experiments.calibration import calibrate, write_calibration
 from experiments.figures import FIGURES, render_figure
 from experiments.output import save_json
 from experiments.partition_picture import partition_picture
@@ -39,10 +39,11 @@ def fitted_cells(calib: dict) -> set[tuple[str, str, int]]:
     """(table, row, cpus) of every cell a fit matched: the machine's calibration cells (the
     adaptive one only if its group was not clamped) and each stand-in's cell."""
     out = set()
-    for g in calib["fit"]:
+    for g, cell in calib["fit"].items():
         if g == "adaptive_traversal" and calib["scales"][g] == 0.0:
             continue
-        out.add((CALIBRATION_TABLE, g, 1))
+        table, row = cell["cell"].split(".")
+        out.add((table, row, 1))
     for _, (table, row) in STAND_INS.values():
         out.add((_TABLE_OF[table], row, 1))
     return out

@@ -51,6 +51,8 @@ OP_KEYS: dict[str, str] = {
     "far distances into the min/max over the 2-4 template pixels around it (section 2.2)",
     "proj_cell_perspective": "one boundary cell, perspective: 4 new vertex projections "
     "(4x4 matrix, divides) + bounding box",
+    "proj_run_perspective": "per run, perspective: the first cell's 4 vertices that no "
+    "previous cell of the run shares",
     "proj_run": "per-run overhead (eq. 6)",
     "proj_scanline": "per scanline of table T",
     "combine_pixel": "min/max of one partial-buffer pixel into Zn/Zf",

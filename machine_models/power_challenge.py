@@ -35,6 +35,7 @@ R10K_OP_CYCLES: dict[str, float] = {
     "proj_pixel": 5.0,
     "proj_template_pixel": 3.0,
     "proj_cell_perspective": 290.0,
+    "proj_run_perspective": 170.0,
     "proj_run": 20.0,
     "proj_scanline": 8.0,
     "combine_pixel": 4.0,
@@ -64,6 +65,9 @@ R10K_OP_DERIVATION: dict[str, str] = {
     "compare-and-branch, ~1 in 4 mispredicted at ~4 cycles (facts §1 'Branch mispredict "
     "cost', sweep 1-6) ~48 + 48 issue ~96 on ALU1, partly overlapping the divides; 4 "
     "float-to-int conversions with clamps ~20 -> ~290",
+    "proj_run_perspective": "the first cell of a run has no previous cell to share 4 vertices "
+    "with (section 2.2.2 reuses them only along a run): its other 4 vertices x (4x4 matrix ~14 "
+    "+ 2 div.d at repeat 21 -> 42) = divider-bound ~168 -> ~170",
     "proj_run": "eq. 6: load L[t] (2), int sub, mtc1 (3) + cvt.d.w (4), 3 madd (4), "
     "run-end branch mispredict ~4 -> ~20",
     "proj_scanline": "load T[j,k] (2), test/branch (predictable), eqs. 4/5: 3 FP adds (2) -> ~8",

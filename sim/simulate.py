@@ -97,15 +97,16 @@ class FrameModel:
 
     def projection_cycles(self, units: list[np.ndarray]) -> list[np.ndarray]:
         t, oc = self.t, self.oc
-        per_cell = oc["proj_cell_parallel"] if t.meta["view"] == "parallel" else \
-            oc["proj_cell_perspective"]
+        parallel = t.meta["view"] == "parallel"
+        per_cell = oc["proj_cell_parallel"] if parallel else oc["proj_cell_perspective"]
+        per_run = oc["proj_run"] + (0.0 if parallel else oc["proj_run_perspective"])
         upd = oc["proj_pixel"] + (0.0 if self.private or self.P == 1 else EXCLUSIVE_UPDATE_CYCLES)
         out = []
         for u in units:
             line = t.run_k[u].astype(np.int64) * self.grid[1] + t.run_j[u]
             new_line = np.ones(u.size, bool)
             new_line[1:] = line[1:] != line[:-1]
-            out.append(oc["proj_run"] + new_line * oc["proj_scanline"]
+            out.append(per_run + new_line * oc["proj_scanline"]
                        + t.run_len[u] * per_cell + t.run_pixels[u] * upd
                        + self.template_reads(u) * oc["proj_template_pixel"])
         return out

@@ -44,17 +44,22 @@ def test_committed_calibration_is_a_fixed_point_of_the_fit(cal):
     """Re-simulating every fitted cell with the committed costs and scene parameters gives
     the paper's value: a fresh fit would not move (the fit stops at TOLERANCE)."""
     m = get_machine("power_challenge")
-    tg = targets()["table2_ct_head"]
     assert CALIBRATION_TABLE == "table2"
-    cells = {"parallel_projection": (paper_scene("head"), proj_s),
-             "perspective_projection": (paper_scene("head", "perspective"), proj_s),
-             "nonadaptive_traversal": (paper_scene("head"), ray_s)}
+    head, hipip = targets()["table2_ct_head"], targets()["table4_hipip"]
+    cells = {"projection_cell": (paper_scene("head"), proj_s, head["parallel_projection"][0]),
+             "projection_pixel": (paper_scene("hipip-low"), proj_s,
+                                  hipip["interactive_proj_low"][0]),
+             "perspective_projection": (paper_scene("head", "perspective"), proj_s,
+                                        head["perspective_projection"][0]),
+             "nonadaptive_traversal": (paper_scene("head"), ray_s,
+                                       head["nonadaptive_traversal"][0])}
     if cal["scales"]["adaptive_traversal"] > 0:
-        cells["adaptive_traversal"] = (paper_scene("head", adaptive=True), ray_s)
-    want = {g: tg[g][0] for g in cells}
-    for g, (scene, get) in cells.items():
+        cells["adaptive_traversal"] = (paper_scene("head", adaptive=True), ray_s,
+                                       head["adaptive_traversal"][0])
+    assert set(cal["fit"]) == set(GROUPS)
+    for g, (scene, get, want) in cells.items():
         got = get(sim(m, scene, 1))
-        assert math.isclose(got, want[g], rel_tol=5 * TOLERANCE), (g, got)
+        assert math.isclose(got, want, rel_tol=5 * TOLERANCE), (g, got)
         assert math.isclose(got, cal["fit"][g]["simulated_s"], rel_tol=1e-9), g
     for key, (_, (table, row)) in STAND_INS.items():
         scene = paper_scene({"brain": "brain", "lobster": "lobster-low"}[key])

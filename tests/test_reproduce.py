@@ -17,8 +17,11 @@ def test_reproduce_one_table(tmp_path, capsys):
     res = json.loads((tmp_path / "results.json").read_text())
     recs = res["records"]
     assert {r["table"] for r in recs} == {"table4"}
-    assert all(r["role"] == "prediction" for r in recs)  # HiPIP fits nothing
-    assert len(recs) == 4 * 5 + 1 == res["summary"]["predicted_cells"]
+    # HiPIP's one-CPU projection is a calibration cell (with the head's column); no more
+    roles = {(r["row"], r["cpus"]): r["role"] for r in recs}
+    assert roles.pop(("interactive_proj_low", 1)) == "calibration"
+    assert set(roles.values()) == {"prediction"}
+    assert len(recs) - 1 == 4 * 5 == res["summary"]["predicted_cells"]
     for r in recs:
         assert r["simulated"] > 0 and np.isfinite(r["rel_error"])
         assert r["rel_error"] == (r["simulated"] - r["paper"]) / r["paper"]
