@@ -266,7 +266,7 @@ def _policies(policy) -> tuple:
 def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16,
              machine: str | object = "power_challenge",
              policy: str | Callable | Iterable = "paper", fidelity: str = "unit",
-             balance: str = "feedback") -> Result:
+             balance: str = "fitted") -> Result:
     """Simulate a frame on ``cpus`` CPUs of a machine.
 
     Parameters
@@ -285,8 +285,9 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
     fidelity : str
         ``"unit"`` (one event per work unit), ``"analytic"``, ``"transaction"`` or ``"auto"``.
     balance : str
-        The work estimate g the image partition balances: ``"feedback"`` (each pixel's cost
-        in the traced frame) or ``"length"`` (the bounded ray length of eq. 7).
+        The work estimate g the image partition balances: ``"fitted"`` (the paper's: eq. 7's
+        g(d) of the bounded ray length, its line fitted to the traced frame's pixel costs),
+        ``"feedback"`` (each pixel's own cost: an oracle) or ``"length"`` (g = 1 + d).
 
     Returns
     -------

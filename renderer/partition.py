@@ -196,6 +196,46 @@ def g_of_d(
     return g
 
 
+def fit_g(zn: ArrayLike, zf: ArrayLike, work: ArrayLike, dz: float = 1.0) -> tuple[float, float]:
+    """Eq. 7's g(d_i) "adjusted during rendering ... according to the load balancing
+    feedback": the least-squares line ``c0 + alpha * d / dz`` through the measured work of a
+    frame's viable pixels (the previous frame; for a static view the same one), so that the
+    next partition still prices each pixel by its bounded ray length alone.  Either
+    coefficient may come out negative: through a translucent skin the grazing rays at the
+    silhouette are the short and expensive ones.  :func:`fitted_g` clamps the line at 0.
+
+    >>> [round(v, 6) for v in fit_g([0.0, 0.0, 0.0], [1.0, 2.0, -1.0], [3.0, 5.0, 9.0])]
+    [1.0, 2.0]
+    """
+    zn = np.asarray(zn, dtype=np.float64).reshape(-1)
+    zf = np.asarray(zf, dtype=np.float64).reshape(-1)
+    w = np.asarray(work, dtype=np.float64).reshape(-1)
+    if not zn.size == zf.size == w.size:
+        raise ValueError(f"zn, zf and work differ in size: {zn.size}, {zf.size}, {w.size}")
+    viable = zf >= zn
+    d, w = (zf[viable] - zn[viable]) / dz, w[viable]
+    if d.size == 0:
+        return 0.0, 0.0
+    if not np.all(np.isfinite(d)):
+        raise ValueError("infinite bounded ray length (a brute-force trace has no Zn/Zf "
+                         "bounds): balance the measured work itself")
+    if d.size < 2 or np.ptp(d) == 0:
+        return float(w.mean()), 0.0
+    alpha, c0 = np.polyfit(d, w, 1)
+    return float(c0), float(alpha)
+
+
+def fitted_g(zn: ArrayLike, zf: ArrayLike, work: ArrayLike, dz: float = 1.0) -> np.ndarray:
+    """g(d_i) per pixel from :func:`fit_g`'s line, clamped at 0; 0 for non-viable pixels."""
+    c0, alpha = fit_g(zn, zf, work, dz)
+    zn = np.asarray(zn, dtype=np.float64)
+    zf = np.asarray(zf, dtype=np.float64)
+    viable = zf >= zn
+    g = np.zeros(zn.shape, dtype=np.float64)
+    g[viable] = np.maximum(c0 + alpha * (zf[viable] - zn[viable]) / dz, 0.0)
+    return g
+
+
 def image_partition(work_per_pixel: ArrayLike, N: int, P: int) -> np.ndarray:
     """Section 3.2: contiguous pixel ranges (scanline order) with about equal sum g(d_i).
 

@@ -10,9 +10,10 @@ What a unit is depends on the frame:
 
 * **non-adaptive frames: pixels.**  ``work`` has N*N entries, the estimated work of pixel
   ``i = py * N + px`` (scanline order; ``work.reshape(N, N)`` is the image): the estimate
-  the paper's image partition balances, by the simulator's ``balance`` (``"feedback"``, the
-  default: the pixel's cycles in the traced frame, the paper's load-balancing feedback;
-  ``"length"``: eq. 7's g(d) of the bounded ray length).  The blocks may
+  the paper's image partition balances, by the simulator's ``balance`` (``"fitted"``, the
+  default: eq. 7's g(d) of the bounded ray length, its line fitted to the traced frame's
+  pixel cycles, the paper's load-balancing feedback; ``"feedback"``: each pixel's own
+  cycles; ``"length"``: g = 1 + d).  The blocks may
   be any sets of pixels: contiguous ranges, interleaved scanlines, checkerboards.  Each CPU
   casts its pixels in scanline order.
 * **adaptive frames: tile rows**, as in the paper's Figure 2.  ``work`` has one entry per

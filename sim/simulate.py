@@ -33,10 +33,14 @@ from sim.speedup import FRAME_DEFINITION, frame_speedup
 from sim.work import template_reads
 
 POLICIES = BUILT_IN  # and plug-in partitions (sim.plugin)
-#: Work estimates g for the image partition: ``feedback`` prices each pixel by the work its
-#: ray took (the paper's "load balancing feedback", as from the previous frame of an
-#: interactive session); ``length`` uses the bounded ray length d = Zf - Zn alone (eq. 7).
-BALANCE = ("feedback", "length")
+#: Work estimates g for the image partition.  ``fitted`` (the paper's): eq. 7's g(d) of the
+#: bounded ray length d = Zf - Zn, c0 + alpha d with c0 and alpha "adjusted ... according to
+#: the load balancing feedback", the least-squares line through the traced frame's per-pixel
+#: work (``renderer.partition.fit_g``; a trace without bounds, brute force, takes
+#: ``feedback``), and for adaptive frames, whose unit is the tile, the traced work per tile;
+#: ``feedback`` prices each pixel by the work its own ray took (an oracle: a bound on what
+#: any estimate could balance); ``length``: g(d) = 1 + d, not adjusted.
+BALANCE = ("fitted", "feedback", "length")
 #: Extra cycles per Zn/Zf update under exclusive access (lock acquire/release on a shared
 #: line with LL/SC; an estimate, not a published figure).
 EXCLUSIVE_UPDATE_CYCLES = 40.0
@@ -57,7 +61,7 @@ class FrameModel:
     """Per-unit operation counts and address streams of one traced frame on one machine."""
 
     def __init__(self, trace: Trace, machine, n_cpus: int, policy,
-                 balance: str = "feedback"):
+                 balance: str = "fitted"):
         if trace.meta.get("reference"):
             raise ValueError("a brute-force trace has no boundary cells to project; record "
                              "the trace of a presence-accelerated frame")
@@ -156,9 +160,12 @@ class FrameModel:
     # -- traversal ----------------------------------------------------------------------
     def g(self) -> np.ndarray:
         """g(d_i) of every pixel (eq. 7), by the chosen estimate."""
-        if self.balance == "feedback":
-            return self.pixel_cycles
         t = self.t
+        bounded = bool(np.all(np.isfinite(t.zf[t.zf >= t.zn])))
+        if self.balance == "feedback" or (self.balance == "fitted" and not bounded):
+            return self.pixel_cycles
+        if self.balance == "fitted":
+            return pt.fitted_g(t.zn, t.zf, self.pixel_cycles, self.dz)
         return pt.g_of_d(t.zn, t.zf, dz=self.dz)
 
     def pixel_units(self) -> list[np.ndarray]:
@@ -179,7 +186,12 @@ class FrameModel:
         t = self.t
         lx, ly = t.lattice_x.astype(np.int64), t.lattice_y.astype(np.int64)
         nty, ntx = t.tile_refined.shape
-        work = pt.tile_work(self.g(), lx, ly, self.n)
+        # eq. 7 prices the pixels of a non-adaptive frame; the adaptive scheme's unit is the
+        # tile, whose work (which tiles refine) no function of d can see: there "fitted"
+        # balances the traced frame's work per tile (the paper's Table 3 has its adaptive
+        # blocks within a timer tick of each other, 0.05-0.05 s on 12 CPUs)
+        g = self.pixel_cycles if self.balance == "fitted" else self.g()
+        work = pt.tile_work(g, lx, ly, self.n)
         if self.policy == "interleaved":
             raise ValueError("interleaved partitions are not modelled with adaptive sampling "
                              "(every tile row would share pixels); use paper or stealing")
@@ -266,7 +278,7 @@ def _steal(units, cycles):
 
 
 def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
-                   fidelity: str = "unit", balance: str = "feedback",
+                   fidelity: str = "unit", balance: str = "fitted",
                    tile_rows: np.ndarray | None = None) -> dict:
     """Simulate one frame; returns per-phase times, load balance, bus and cache figures.
 
@@ -383,7 +395,7 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
 
 
 def simulate(trace: Trace, machine, cpus=(1, 4, 8, 12, 16), policies=("paper",),
-             fidelity: str = "unit", balance: str = "feedback") -> dict:
+             fidelity: str = "unit", balance: str = "fitted") -> dict:
     """Runs for every CPU count and policy, each with its ``sim.speedup.FRAME`` speedup
     against the 1-CPU paper run (combine included).  Plug-in partitions among ``policies``
     are checked at every CPU count before anything is simulated."""
