@@ -150,12 +150,15 @@ def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn
 def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level, ta, tb, tw, th,
                            margin, cull, zn, zf, run_pixels):
     """:func:`_incremental_positions` and :func:`_project_parallel` in one pass, with no
-    position array, and runs whose every cell footprint lies outside the image skipped.
+    position array, and runs skipped whose cells can reach no pixel centre.
 
-    The positions are the same additions in the same precision (``vecs``' dtype), and a
-    run is skipped only when the box around its end cells, widened by the footprint, the
-    margin and ``cull`` (a bound on the drift between the two ends), misses the image, so
-    Zn, Zf and the per-run pixel counts equal the two-pass projection's bit for bit.
+    The positions are the same additions in the same precision (``vecs``' dtype), kept
+    in scalars so that they stay in registers.  A run is skipped when the box around its
+    end cells, widened by the footprint, the margin and ``cull`` (a bound on the drift
+    between the two ends), holds no pixel centre of the image: outside the image, or,
+    when cells are smaller than pixels, between two pixel rows or columns.  A skipped
+    run would have written nothing, so Zn, Zf and the per-run pixel counts equal the
+    two-pass projection's bit for bit, and the cost follows the cells that reach a pixel.
     """
     n = zn.shape[0]
     hxm = hx + margin
@@ -163,7 +166,8 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
     dm = d + margin
     p0, dxv, dyv, dzv = vecs[0], vecs[1], vecs[2], vecs[3]
     line_pos = p0.copy()
-    pos = p0.copy()
+    start = p0.copy()  # stores round to vecs' dtype, as the position array does
+    dx0, dx1, dx2 = dxv[0], dxv[1], dxv[2]
     cur_j = -1
     cur_k = -1
     reach_x = hxm + cull
@@ -179,24 +183,26 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
             cur_j = j
             cur_k = k
         for q in range(3):
-            pos[q] = line_pos[q] + run_x[r] * dxv[q]
+            start[q] = line_pos[q] + run_x[r] * dxv[q]
+        fx, fy, z = start[0], start[1], start[2]
         last = run_len[r] - 1
-        ax = float(pos[0])
-        bx = ax + last * float(dxv[0])
-        ay = float(pos[1])
-        by = ay + last * float(dxv[1])
-        if (min(ax, bx) - reach_x > n - 1 or max(ax, bx) + reach_x < 0
-                or min(ay, by) - reach_y > n - 1 or max(ay, by) + reach_y < 0):
+        ax = float(fx)
+        bx = ax + last * float(dx0)
+        ay = float(fy)
+        by = ay + last * float(dx1)
+        x0 = max(np.ceil(min(ax, bx) - reach_x), 0.0)
+        x1 = min(np.floor(max(ax, bx) + reach_x), n - 1.0)
+        y0 = max(np.ceil(min(ay, by) - reach_y), 0.0)
+        y1 = min(np.floor(max(ay, by) + reach_y), n - 1.0)
+        if x0 > x1 or y0 > y1:
             culled += 1
             continue
         written = 0
         for _ in range(run_len[r]):
-            fx = pos[0]
-            fy = pos[1]
-            z = pos[2]
-            for q in range(3):
-                pos[q] = pos[q] + dxv[q]
             written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf)
+            fx = fx + dx0
+            fy = fy + dx1
+            z = z + dx2
         run_pixels[r] = written
     return culled
 
@@ -321,8 +327,9 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
             _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a,
                               tmpl.b, tmpl.w, tmpl.h, margin, zn, zf, run_pixels)
         else:
-            # drift between a run's end cells, computed by multiplication and by additions
-            cull = 1.0 + 4.0 * margin
+            # the drift between a run's end cells by multiplication and by additions is
+            # below the drift margin itself; the second term covers rounding at the box's sides
+            cull = 4.0 * margin + 1e-15 * (tmpl.hx + tmpl.hy)
             culled = _project_parallel_runs(rx, rl, rj, rk, vecs, tmpl.hx,
                                             tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b,
                                             tmpl.w, tmpl.h, margin, cull, zn, zf, run_pixels)
