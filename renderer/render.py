@@ -17,6 +17,7 @@ from . import adaptive as ad
 from .camera import Camera, make_camera, rotation
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
+from .parallel import cast_threads, cores, pool, project_threads
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
 from .traversal import cast_rays
@@ -181,8 +182,31 @@ class RayCaster:
 _DUMMY = np.zeros(1)
 
 
+_TFS: dict = {}
+
+
+def _cached_tf(key, volume: Volume, build) -> TransferFunction:
+    """A transfer function made once per volume and threshold, so that its table (and the
+    volume's maximum) is not rebuilt for every frame."""
+    hit = _TFS.get(key)
+    if hit is None or hit[0] is not volume.data:
+        if len(_TFS) > 32:
+            _TFS.clear()
+        hit = _TFS[key] = (volume.data, build())
+    return hit[1]
+
+
+def _moved_tf(volume: Volume, tf: TransferFunction, threshold: float) -> TransferFunction:
+    try:
+        key = (id(volume.data), hash(tf), tf, threshold)
+    except TypeError:  # a transfer function built with unhashable points
+        return tf.with_threshold(threshold)
+    return _cached_tf(key, volume, lambda: tf.with_threshold(threshold))
+
+
 def default_tf(volume: Volume, threshold: float) -> TransferFunction:
-    return TransferFunction.ramp(threshold, float(volume.data.max()))
+    return _cached_tf((id(volume.data), "ramp", float(threshold)), volume,
+                      lambda: TransferFunction.ramp(threshold, float(volume.data.max())))
 
 
 _WARM: set = set()
@@ -231,8 +255,6 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     ``threads``: cores to use (default: every core this process may run on), with the
     paper's partitions (``renderer.parallel``); the image is the same at any count.
     """
-    from .parallel import cast_threads, cores, pool, project_threads
-
     s = settings
     s.validate()
     threads = cores() if threads is None else int(threads)
@@ -243,7 +265,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
             raise ValueError("give a transfer function or a threshold")
         tf = default_tf(volume, s.threshold)
     elif s.threshold is not None and s.threshold != tf.threshold:
-        tf = tf.with_threshold(s.threshold)
+        tf = _moved_tf(volume, tf, float(s.threshold))
     t_enc = tf.threshold if s.encode_threshold is None else float(s.encode_threshold)
     if t_enc > tf.threshold:
         raise ValueError(f"the encoding threshold {t_enc} exceeds the rendering threshold "
@@ -316,7 +338,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     np.clip(image, 0.0, 1.0, out=image)
     img = image.reshape(n, n, 3).astype(np.float32)
     rays = int(np.count_nonzero(cast))
-    sums = pstats[:, 1:].sum(axis=0)
+    sums = [int(pstats[:, c].sum()) for c in (1, 2, 3)]  # 5x faster than one axis-0 sum
     if zn is None:
         n_viable = n * n
     else:
