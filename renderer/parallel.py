@@ -19,6 +19,7 @@ from renderer import partition as pt
 
 from .camera import Camera
 from .encoding import Encoding
+from .frame_work import cells
 from .projection import empty_buffers, project
 
 _POOLS: dict = {}
@@ -54,7 +55,7 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
     boundary cells) into private buffers, then the buffers are combined by blocks of
     scanlines.  Min and max are exact, so Zn, Zf and the per-run pixel counts equal the
     serial projection's bit for bit.  Returns (zn, zf, run_pixels)."""
-    if threads <= 1 or enc.n_cells < MIN_PARALLEL_CELLS:
+    if threads <= 1 or cells(enc) < MIN_PARALLEL_CELLS:
         return project(camera, enc, template, dtype, counts=counts)
     n = camera.image
     bounds = pt.object_partition(enc.run_len, threads)

@@ -313,9 +313,10 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
     """
     if template not in LEVELS:
         raise ValueError(f"template must be one of {sorted(LEVELS)}, got {template!r}")
-    sel = slice(None) if runs is None else runs
-    rx, rl, rj, rk = (np.ascontiguousarray(a[sel]) for a in
-                      (enc.run_x, enc.run_len, enc.run_j, enc.run_k))
+    rx, rl, rj, rk = enc.run_x, enc.run_len, enc.run_j, enc.run_k
+    if runs is not None or not all(a.flags.c_contiguous for a in (rx, rl, rj, rk)):
+        sel = slice(None) if runs is None else runs
+        rx, rl, rj, rk = (np.ascontiguousarray(a[sel]) for a in (rx, rl, rj, rk))
     zn, zf = empty_buffers(camera.image) if buffers is None else buffers
     run_pixels = np.zeros(rx.size, np.int64)
     culled = 0

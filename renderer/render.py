@@ -17,6 +17,7 @@ from . import adaptive as ad
 from .camera import Camera, make_camera, rotation
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
+from .frame_work import cells, finish, hashable, memo
 from .parallel import cast_threads, cores, pool, project_threads
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
@@ -134,6 +135,20 @@ def eye_in_object(volume: Volume, camera: Camera, threshold: float, reach: float
     return bool(block.size and block.max() >= threshold)
 
 
+_EYES: dict = {}
+
+
+def _eye_inside(volume: Volume, camera: Camera, frame: np.ndarray, threshold: float) -> bool:
+    """:func:`eye_in_object` around the eye's near-plane square, once per volume, camera
+    and threshold."""
+    def build():
+        reach = camera.z_near * float(np.abs(frame[3:]).sum(0).max()) * 2 + 1
+        return eye_in_object(volume, camera, threshold, reach)
+
+    return memo(_EYES, (id(volume.data), id(camera), float(threshold)), build, volume.data,
+                camera)
+
+
 _NO_GRADIENT = np.zeros((1, 1, 1, 3), np.int16)
 
 
@@ -182,31 +197,33 @@ class RayCaster:
 _DUMMY = np.zeros(1)
 
 
+# Transfer functions and ray casters made once per volume, view and classification, so
+# that a frame rebuilds no table (~1.3 ms at 64x64) and re-reads no cache.
 _TFS: dict = {}
-
-
-def _cached_tf(key, volume: Volume, build) -> TransferFunction:
-    """A transfer function made once per volume and threshold, so that its table (and the
-    volume's maximum) is not rebuilt for every frame."""
-    hit = _TFS.get(key)
-    if hit is None or hit[0] is not volume.data:
-        if len(_TFS) > 32:
-            _TFS.clear()
-        hit = _TFS[key] = (volume.data, build())
-    return hit[1]
+_CASTERS: dict = {}
 
 
 def _moved_tf(volume: Volume, tf: TransferFunction, threshold: float) -> TransferFunction:
-    try:
-        key = (id(volume.data), hash(tf), tf, threshold)
-    except TypeError:  # a transfer function built with unhashable points
+    if not hashable(tf):  # a transfer function built with unhashable points
         return tf.with_threshold(threshold)
-    return _cached_tf(key, volume, lambda: tf.with_threshold(threshold))
+    return memo(_TFS, (id(volume.data), tf, threshold), lambda: tf.with_threshold(threshold),
+                volume.data)
 
 
 def default_tf(volume: Volume, threshold: float) -> TransferFunction:
-    return _cached_tf((id(volume.data), "ramp", float(threshold)), volume,
-                      lambda: TransferFunction.ramp(threshold, float(volume.data.max())))
+    return memo(_TFS, (id(volume.data), "ramp", float(threshold)),
+                lambda: TransferFunction.ramp(threshold, float(volume.data.max())), volume.data)
+
+
+def _caster(volume: Volume, tf: TransferFunction, camera: Camera, s: RenderSettings, frame,
+            light) -> RayCaster:
+    def build():
+        return RayCaster(volume, tf, camera, s, frame=frame, light=light)
+
+    if not hashable(tf):
+        return build()
+    return memo(_CASTERS, (id(volume.data), tf, s, id(camera), id(frame)), build, volume.data,
+                camera, frame)
 
 
 _WARM: set = set()
@@ -243,6 +260,7 @@ def _warm_up(caster: RayCaster, camera: Camera, enc: Encoding | None, s: RenderS
                 np.zeros((1, 4), np.int64))
     if enc is not None:
         project(camera, enc, s.template, np.dtype(s.proj_dtype), slice(0, 0))
+    finish(np.zeros((0, 3)), np.zeros((0, 4), np.int64))
     _WARM.add(key)
     return time.perf_counter() - t
 
@@ -279,7 +297,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     enc = None if reference else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
     t0 = time.perf_counter()
     # the gradient and compact voxels are built once per volume, then cached
-    caster = RayCaster(volume, tf, camera, s, frame=frame, light=light)
+    caster = _caster(volume, tf, camera, s, frame, light)
     timings["caster_setup_s"] = time.perf_counter() - t0
     timings["compile_s"] = _warm_up(caster, camera, enc, s)
     if threads > 1:
@@ -297,10 +315,8 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         t0 = time.perf_counter()
         zn, zf, run_pixels = project_threads(camera, enc, s.template, np.dtype(s.proj_dtype),
                                              threads, projected)
-        if camera.kind == "perspective":
-            reach = camera.z_near * float(np.abs(frame[3:]).sum(0).max()) * 2 + 1
-            if eye_in_object(volume, camera, t_enc, reach):
-                zn[zf >= zn] = camera.z_near
+        if camera.kind == "perspective" and _eye_inside(volume, camera, frame, t_enc):
+            zn[zf >= zn] = camera.z_near
         timings["projection_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
 
@@ -319,7 +335,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
             viable = np.flatnonzero((zf >= zn).ravel())
             pix = viable
         cast_pixels(pix)
-        cast = pstats[:, 0] >= 0
+        cast = None  # the pixels with a ray: pstats[:, 0] >= 0
     else:
         cast = np.zeros(n * n, bool)
         lx = ly = ad.lattice(n, s.tile)
@@ -335,10 +351,12 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         tiles = (lx, ly, refine) + ad.tile_counts(n, lx, ly, cast.reshape(n, n))
     timings["traversal_s"] = time.perf_counter() - t1
     timings["total_s"] = timings["projection_s"] + timings["traversal_s"]
-    np.clip(image, 0.0, 1.0, out=image)
-    img = image.reshape(n, n, 3).astype(np.float32)
-    rays = int(np.count_nonzero(cast))
-    sums = [int(pstats[:, c].sum()) for c in (1, 2, 3)]  # 5x faster than one axis-0 sum
+    img, (rays, *sums) = finish(image, pstats)
+    img = img.reshape(n, n, 3)
+    if s.adaptive:
+        rays = int(np.count_nonzero(cast))  # the corner and refined pixels, with a ray or not
+    elif trace:
+        cast = pstats[:, 0] >= 0
     if zn is None:
         n_viable = n * n
     else:
@@ -351,7 +369,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         "viable_pixels": n_viable,
     }
     if enc is not None:
-        stats.update(boundary_cells=enc.n_cells, boundary_cells_found=enc.boundary_cells_found,
+        stats.update(boundary_cells=cells(enc), boundary_cells_found=enc.boundary_cells_found,
                      runs=enc.n_runs, volume_cells=enc.volume_cells, **projected,
                      boundary_fraction=enc.boundary_cells_found / enc.volume_cells)
     tr = None

@@ -69,3 +69,16 @@ def test_the_transfer_function_of_a_frame_is_made_once():
     a, b = render(vol, s, tf=base), render(vol, s, tf=base)
     assert np.array_equal(a.image, b.image)
     assert np.array_equal(a.image, render(vol, s, tf=base.with_threshold(110.0)).image)
+
+
+def test_finish_is_numpys_clip_and_sums():
+    from renderer.frame_work import finish
+
+    rng = np.random.default_rng(4)
+    image = rng.random((300, 3)) * 1.6 - 0.3
+    image[3, 1], image[4, 2] = np.nan, -0.0
+    pstats = rng.integers(-1, 40, (300, 4))
+    want = np.clip(image, 0.0, 1.0).astype(np.float32)
+    got, counts = finish(image.copy(), pstats)
+    assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+    assert counts == (np.count_nonzero(pstats[:, 0] >= 0), *pstats[:, 1:].sum(axis=0).tolist())

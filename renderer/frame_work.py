@@ -1,0 +1,68 @@
+"""What a frame does besides projection and traversal, made cheap enough for small frames.
+
+A 64x64 frame's projection and rays take about a millisecond, so the rest must take
+little: whatever depends only on the volume, the view and the classification is made
+once and kept (:func:`memo`), and the image and its counts are finished in one compiled
+pass (:func:`finish`) instead of half a dozen array operations.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+def memo(store: dict, key, build, *held):
+    """``build()``, once per ``key``; ``held`` are the objects the key names by id, kept
+    with the value so that an id is not reused by another object while it is cached."""
+    hit = store.get(key)
+    if hit is None or any(a is not b for a, b in zip(hit[0], held, strict=True)):
+        if len(store) > 32:
+            store.clear()
+        hit = store[key] = (held, build())
+    return hit[1]
+
+
+_CELLS: dict = {}
+
+
+def cells(enc) -> int:
+    """``enc.n_cells`` (a sum over the run list), once per encoding."""
+    return memo(_CELLS, id(enc), lambda: enc.n_cells, enc)
+
+
+def hashable(x) -> bool:
+    try:
+        hash(x)
+    except TypeError:
+        return False
+    return True
+
+
+@nb.njit(cache=True, nogil=True)
+def _finish(image, pstats, out):
+    a = image.reshape(image.size)
+    o = out.reshape(out.size)
+    for i in range(a.size):  # np.clip's result (NaN and -0.0 kept), rounded to float32
+        v = a[i]
+        v = 0.0 if v < 0.0 else v
+        v = 1.0 if v > 1.0 else v
+        o[i] = v
+    rays = 0
+    samples = 0
+    shaded = 0
+    early = 0
+    for p in range(pstats.shape[0]):
+        rays += pstats[p, 0] >= 0
+        samples += pstats[p, 1]
+        shaded += pstats[p, 2]
+        early += pstats[p, 3]
+    return rays, samples, shaded, early
+
+
+def finish(image: np.ndarray, pstats: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The image clipped to [0, 1] as float32 (N*N, 3), and the counts
+    (pixels with a ray, samples, shaded samples, early terminations) of ``pstats``."""
+    out = np.empty(image.shape, np.float32)
+    counts = _finish(image, pstats, out)
+    return out, tuple(int(c) for c in counts)
