@@ -361,7 +361,10 @@ def format_suite(r: dict) -> str:
             lines.append(f"  ours (1 thread) / VolPack: {e['ours_1t_over_volpack']:.2f}")
     if "hipip_64" in r:
         for k, v in r["hipip_64"].items():
-            lines.append(f"hipip 64x64, {k}: render() {_ms(v['render_call'])}")
+            inner = v["projection_plus_traversal"]["median_s"]
+            lines.append(f"hipip 64x64, {k}: render() {_ms(v['render_call'])}; projection + "
+                         f"traversal {inner * 1e3:.2f} ms, the rest "
+                         f"{(v['render_call']['median_s'] - inner) * 1e3:.2f} ms")
     if "first_frame" in r:
         ff = r["first_frame"]
         lines.append(f"first render (fresh processes, median of {ff['pairs']}): "
