@@ -194,9 +194,15 @@ def _notes(records: list[dict], calib: dict, scene_rows: list[dict],
     if "table4" in summ:
         lo, hi = by["hipip-low"], by["hipip-high"]
         notes.append(
-            f"Table 4 (median signed {med('table4')}): HiPIP, the paper's protein; "
-            f"{lo['rays']} rays x {lo['samples_per_ray']:.1f} samples at threshold 10, "
-            f"{hi['rays']} x {hi['samples_per_ray']:.1f} at 120; no parameter is fitted.")
+            f"Table 4 (median signed {med('table4')}): HiPIP, the paper's protein in VTK's "
+            f"copy; its one-CPU projection at threshold 10 is a calibration cell (with the "
+            f"head's, it fixes the per-pixel projection cost); the traversal runs under with "
+            f"{lo['rays']} rays x {lo['samples_per_ray']:.1f} samples at threshold 10 and "
+            f"{hi['rays']} x {hi['samples_per_ray']:.1f} at 120, and the 66^3 volume stays in "
+            f"the caches where the head's misses; the copy keeps "
+            f"{hi['boundary_fraction'] / lo['boundary_fraction']:.2f} of its boundary cells at "
+            f"120 where the paper found 0.67, so the fixed-classification cells run the "
+            f"farthest under.")
     if "table5" in summ:
         lo = by["lobster-low"]
         notes.append(
