@@ -165,13 +165,13 @@ def cmd_simulate(a) -> int:
             what = f"volume {vol.name}, {s.view}, threshold {s.threshold:g} (not a paper scene)"
     cpus = parse_cpus(a.cpus)
     policies = resolve_policies(a.policy)
-    result = simulate(trace, machine, cpus, policies, a.fidelity)
+    result = simulate(trace, machine, cpus, policies, a.fidelity, a.balance)
     if a.timeline:
         report.write_timeline(a.timeline, result)
     if a.gantt:
         report.gantt(a.gantt, result)
     cal = machine.sources.get("op_cycles.sample", "")
-    header = {"what": what, "machine": machine.name,
+    header = {"what": what, "machine": machine.name, "balance": a.balance,
               "op_costs": "fitted (calibrated)" if cal.startswith("fitted") else
               "first-principles estimates (not calibrated)",
               "scene": None if scene is None else scene.describe()}
@@ -181,7 +181,8 @@ def cmd_simulate(a) -> int:
                          for r in result["runs"]]}
         print(json.dumps(slim))
     else:
-        print(f"{what}; machine {machine.name}, op costs {header['op_costs']}")
+        print(f"{what}; machine {machine.name}, op costs {header['op_costs']}, "
+              f"image partition balanced by {a.balance}")
         print(report.format_table(result))
     return 0
 
@@ -268,6 +269,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="analytic: no events; unit: one event per work unit; transaction: "
                     "one per bus transaction; auto: analytic where the bus is idle enough, "
                     "transaction elsewhere (the output says which and why)")
+    sm.add_argument("--balance", default="fitted", choices=["fitted", "feedback", "length"],
+                    help="the work estimate the image partition balances: fitted (the "
+                    "paper's eq. 7, g(d) a line through the frame's (ray length, work) "
+                    "points), feedback (each pixel's own work: an oracle), length (1 + d)")
     sm.add_argument("--json", action="store_true", help="print one JSON object")
     sm.add_argument("--timeline", help="write the schedule as Chrome trace JSON (Perfetto)")
     sm.add_argument("--gantt", help="draw the schedule to a PNG")

@@ -65,18 +65,24 @@ def test_simulate_cli(tmp_path, capsys):
 
 
 def test_simulate_a_file_on_the_calibrated_machine(capsys):
-    """A volume the project never saw, only --threshold given: the calibrated machine, and a
-    16-CPU speedup the paper's near-linear scaling makes plausible."""
+    """A volume the project never saw, only --threshold given: the calibrated machine.  With
+    each pixel priced by its own work the machine scales near-linearly, as the paper's does
+    (8-16 on 16 CPUs); eq. 7's g(d), the default, balances no better than that."""
     raw = Path(__file__).resolve().parents[1] / "data" / \
         "mri_brain_unc_small_128x128x84_uint8.raw.gz"
     if not raw.is_file():
         pytest.skip("bundled data not present")
-    code = main(["simulate", str(raw), "--dims", "128", "128", "84", "--dtype", "uint8",
-                 "--threshold", "25", "--cpus", "1,16", "--json"])
-    out = json.loads(capsys.readouterr().out)
-    assert code == 0 and out["header"]["op_costs"] == "fitted (calibrated)"
-    assert "not a paper scene" in out["header"]["what"]
-    assert 8 <= out["runs"][1]["speedup"] <= 16
+    speedup = {}
+    for balance in ("fitted", "feedback"):
+        code = main(["simulate", str(raw), "--dims", "128", "128", "84", "--dtype", "uint8",
+                     "--threshold", "25", "--cpus", "1,16", "--json", "--balance", balance])
+        out = json.loads(capsys.readouterr().out)
+        assert code == 0 and out["header"]["op_costs"] == "fitted (calibrated)"
+        assert "not a paper scene" in out["header"]["what"]
+        assert out["header"]["balance"] == balance
+        speedup[balance] = out["runs"][1]["speedup"]
+    assert 8 <= speedup["feedback"] <= 16
+    assert 1 < speedup["fitted"] <= speedup["feedback"] * 1.02
 
 
 def test_simulate_brain_header_names_scene_and_machine(capsys):
