@@ -49,15 +49,15 @@ def _shuffle(builder, a, b, lanes):
 
 
 def _lerp_elems(builder, nbty, lo, hi, f):
-    """lo + f * (hi - lo) lane-wise in float64, the difference taken in the element's
-    type (int64 for integers, as numba widens them) as the scalar code takes it."""
+    """lo + f * (hi - lo) lane-wise in float64, the difference taken in float32 for
+    float32 elements, as the scalar code takes it."""
     n = lo.type.count
     vd = ir.VectorType(_F64, n)
     if isinstance(nbty, types.Integer):
-        v64 = ir.VectorType(_I64, n)
-        lo64 = builder.sext(lo, v64)
-        d = builder.sitofp(builder.sub(builder.sext(hi, v64), lo64), vd)
-        lo_d = builder.sitofp(lo64, vd)
+        # int16/int32 convert exactly, and so does their difference (|d| < 2**32 < 2**53):
+        # the float64 difference equals numba's int64 one converted, with no int64 vectors
+        lo_d = builder.sitofp(lo, vd)
+        d = builder.fsub(builder.sitofp(hi, vd), lo_d)
     elif nbty == types.float32:
         d = builder.fpext(builder.fsub(hi, lo), vd)
         lo_d = builder.fpext(lo, vd)
