@@ -11,6 +11,10 @@ Per sample: trilinear resampling of the scalar, classification by the transfer
 function's table, and, for visible samples only, the trilinearly interpolated
 central-difference gradient and Phong shading with one light; front-to-back
 compositing with early ray termination.
+
+This module holds the oracle, :func:`cast_rays_reference` (one call per ray, plain
+indexing); the kernel every frame runs is ``renderer.kernel.cast_rays`` (re-exported here),
+which must equal it bit for bit.
 """
 
 from __future__ import annotations

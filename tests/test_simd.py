@@ -13,7 +13,10 @@ from renderer.classify import TransferFunction
 from renderer.render import RayCaster, RenderSettings, camera_for
 from renderer.volume import Volume
 
-DTYPES = ["int16", "int32", "float32", "float64", "uint8", "int64"]
+# (voxels, gradient, table): each vector type on each array and the scalar fallbacks, in
+# few combinations (each compiles both kernels); all-float64 is test_kernel's fine reference
+COMBOS = [("int16", "int16", "float32"), ("int32", "float32", "float64"),
+          ("float32", "int32", "float32"), ("uint8", "int64", "float64")]
 
 
 def _cast_both(caster, n, bounded=False):
@@ -26,9 +29,9 @@ def _cast_both(caster, n, bounded=False):
     return out
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(DTYPES), st.sampled_from(DTYPES), st.sampled_from(["float32", "float64"]),
-       st.integers(0, 1000), st.booleans(), st.floats(0.05, 0.95), st.sampled_from([1.0, 0.6]))
+@pytest.mark.parametrize("vdt,gdt,ldt", COMBOS)
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 1000), st.booleans(), st.floats(0.05, 0.95), st.sampled_from([1.0, 0.6]))
 def test_every_element_type_gives_the_oracle_image(vdt, gdt, ldt, seed, extreme, tfrac, step):
     rng = np.random.default_rng(seed)
     shape = tuple(int(x) for x in rng.integers(2, 9, 3))
