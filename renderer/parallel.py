@@ -10,9 +10,11 @@ the simulator's predictions against measured times.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import numba as nb
 import numpy as np
 
 from renderer import partition as pt
@@ -102,52 +104,163 @@ def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -
         range(threads)))
 
 
-def _timed(fn, *args):
-    """(wall s, this thread's CPU s) of one call: CPU time excludes time the OS ran others."""
-    t, c = time.perf_counter(), time.thread_time()
+class _Fd:
+    """A thread's open schedstat file, closed when the thread ends (its local dies)."""
+
+    def __init__(self):
+        try:
+            self.fd = os.open(f"/proc/self/task/{threading.get_native_id()}/schedstat",
+                              os.O_RDONLY)
+        except OSError:
+            self.fd = None
+
+    def __del__(self):
+        if self.fd is not None:
+            os.close(self.fd)
+
+
+_LOCAL = threading.local()
+
+
+def run_delay_s() -> float:
+    """Seconds the calling thread has sat runnable but off every CPU (the kernel's
+    schedstat run delay): time other processes, or our own threads, held the CPUs.
+    0.0 where the kernel does not report it. The file stays open: opening it costs
+    about 100 us, a read of the open file about 10."""
+    f = getattr(_LOCAL, "schedstat", None)
+    if f is None:
+        f = _LOCAL.schedstat = _Fd()
+    if f.fd is None:
+        return 0.0
+    try:
+        return int(os.pread(f.fd, 128, 0).split()[1]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def _timed(fn, *args) -> tuple[float, float, float, float]:
+    """(start, end, thread CPU s, run-queue wait s) of one call on the calling thread:
+    the CPU time leaves out time the OS gave others, the wait says how much that was."""
+    d0, c0, t0 = run_delay_s(), time.thread_time(), time.perf_counter()
     fn(*args)
-    return time.perf_counter() - t, time.thread_time() - c
+    t1, c1, d1 = time.perf_counter(), time.thread_time(), run_delay_s()
+    return t0, t1, c1 - c0, d1 - d0
+
+
+@nb.njit(cache=True, nogil=True)
+def combine_rows(pzn, pzf, zn, zf, r0, r1):  # pragma: no cover - compiled
+    """Section 3.1's combine of rows r0..r1: each pixel's min Zn and max Zf over the P
+    partial buffers, written to the complete buffers (the work the model counts: read
+    every partial row, write the complete row; row by row, so the row stays in L1 and
+    the inner loop runs in SIMD)."""
+    P, n = pzn.shape[0], pzn.shape[2]
+    for y in range(r0, r1):
+        a, b = zn[y], zf[y]
+        a[:] = pzn[0, y]
+        b[:] = pzf[0, y]
+        for k in range(1, P):
+            pa, pb = pzn[k, y], pzf[k, y]
+            for x in range(n):
+                a[x] = min(a[x], pa[x])
+                b[x] = max(b[x], pb[x])
+
+
+class FrameBuffers:
+    """The frame's buffers, made once per (image, threads, dtype) and reset before each
+    timed frame, as a renderer that draws frame after frame keeps them: the model counts
+    no allocation and no page faults of fresh memory."""
+
+    def __init__(self, n: int, threads: int, dtype):
+        self.n, self.threads = n, threads
+        p = threads if threads > 1 else 0  # one thread projects into zn, zf themselves
+        self.pzn, self.pzf = np.empty((p, n, n), dtype), np.empty((p, n, n), dtype)
+        self.zn, self.zf = np.empty((n, n), dtype), np.empty((n, n), dtype)
+        self.image, self.stats = np.empty((n * n, 3)), np.empty((n * n, 4), np.int64)
+
+    def reset(self) -> None:
+        for a in (self.pzn, self.zn):
+            a.fill(np.inf)
+        for a in (self.pzf, self.zf):
+            a.fill(-np.inf)
+        self.image.fill(0.0)
+        self.stats.fill(0)
+
+
+_BUFFERS: dict = {}
+
+
+def frame_buffers(n: int, threads: int, dtype) -> FrameBuffers:
+    key = (n, threads, np.dtype(dtype).str)
+    if key not in _BUFFERS:
+        _BUFFERS[key] = FrameBuffers(n, threads, dtype)
+    return _BUFFERS[key]
+
+
+def phase_threads(threads: int, fn) -> tuple[float, list]:
+    """Run ``fn(k)`` for k < threads: k = 0 on the calling thread (as the 1999 program's
+    master took part), the others on the persistent pool.  Returns the phase's wall time
+    from dispatch to the last join and each thread's ``_timed`` record."""
+    t0 = time.perf_counter()
+    futures = [pool(threads - 1).submit(_timed, fn, k) for k in range(1, threads)] \
+        if threads > 1 else []
+    first = _timed(fn, 0)
+    rest = [f.result() for f in futures]
+    t1 = time.perf_counter()
+    return t1 - t0, [(s - t0, e - t0, c, d) for s, e, c, d in [first, *rest]]
 
 
 def parallel_frame(caster, camera: Camera, enc: Encoding, template: str,
-                   threads: int, pixel_work: np.ndarray | None = None) -> dict:
-    """One non-adaptive frame on ``threads`` threads: image, buffers and per-phase times."""
+                   threads: int, pixel_work: np.ndarray | None = None,
+                   dtype=np.float64) -> dict:
+    """One non-adaptive frame on ``threads`` threads with the simulator's partitions and
+    exactly its phases: projection into private partial buffers (straight into the complete
+    buffers on one thread, which has nothing to combine), the combine by scanline blocks,
+    traversal by image blocks of equal ``pixel_work`` (given: computed before the frame, as
+    from the previous frame's feedback; None: g(d) of this frame's buffers, timed).
+    Buffer reset and partitions of the run list are outside the timed frame."""
     n = camera.image
+    buf = frame_buffers(n, threads, dtype)
+    t_reset = time.perf_counter()
+    buf.reset()
+    reset_s = time.perf_counter() - t_reset
     bounds = pt.object_partition(enc.run_len, threads)
-    partial = [empty_buffers(n) for _ in range(threads)]
-    with ThreadPoolExecutor(max_workers=threads) as pool:
-        t0 = time.perf_counter()
-        per = list(pool.map(lambda k: _timed(project, camera, enc, template, np.float64,
-                                             np.arange(bounds[k], bounds[k + 1]), partial[k]),
-                            range(threads)))
-        t1 = time.perf_counter()
-        zn, zf = empty_buffers(n)
-        rows = pt.combine_blocks(n, threads)
+    rows = pt.combine_blocks(n, threads)
+    pix_bounds = None if pixel_work is None else pt.image_partition(pixel_work, n, threads)
+    zn, zf = buf.zn, buf.zf
+    out = (lambda k: (zn, zf)) if threads == 1 else (lambda k: (buf.pzn[k], buf.pzf[k]))
 
-        def combine(k):
-            sl = slice(rows[k], rows[k + 1])
-            for pzn, pzf in partial:
-                np.minimum(zn[sl], pzn[sl], out=zn[sl])
-                np.maximum(zf[sl], pzf[sl], out=zf[sl])
+    def proj(k):
+        project(camera, enc, template, dtype, slice(bounds[k], bounds[k + 1]), out(k))
 
-        comb = list(pool.map(lambda k: _timed(combine, k), range(threads)))
-        t2 = time.perf_counter()
-        work = pixel_work if pixel_work is not None else pt.g_of_d(zn.ravel(), zf.ravel())
-        pix_bounds = pt.image_partition(work, n, threads)
-        image = np.zeros((n * n, 3))
-        stats = np.zeros((n * n, 4), np.int64)
+    def comb(k):
+        combine_rows(buf.pzn, buf.pzf, zn, zf, rows[k], rows[k + 1])
 
-        def trace(k):
-            pix = np.arange(pix_bounds[k], pix_bounds[k + 1])
-            pix = pix[(zf.ravel()[pix] >= zn.ravel()[pix])]
-            caster.cast(pix, zn, zf, image, stats)
+    def trace(k):
+        lo, hi = pix_bounds[k], pix_bounds[k + 1]
+        pix = lo + np.flatnonzero(zf.ravel()[lo:hi] >= zn.ravel()[lo:hi])
+        caster.cast(pix, zn, zf, buf.image, buf.stats)
 
-        trav = list(pool.map(lambda k: _timed(trace, k), range(threads)))
-        t3 = time.perf_counter()
-    return {"image": np.clip(image.reshape(n, n, 3), 0, 1).astype(np.float32), "zn": zn,
-            "zf": zf, "projection_s": t1 - t0, "combine_s": t2 - t1, "traversal_s": t3 - t2,
-            "total_s": t3 - t0, "per_thread_projection_s": [w for w, _ in per],
-            "per_thread_traversal_s": [w for w, _ in trav],
-            "per_thread_cpu_s": {"projection": [c for _, c in per],
-                                 "combine": [c for _, c in comb],
-                                 "traversal": [c for _, c in trav]}}
+    walls, per = {}, {}
+    walls["projection"], per["projection"] = phase_threads(threads, proj)
+    if threads > 1:
+        walls["combine"], per["combine"] = phase_threads(threads, comb)
+    else:
+        walls["combine"], per["combine"] = 0.0, [(0.0, 0.0, 0.0, 0.0)]
+    t_part = time.perf_counter()
+    if pix_bounds is None:
+        pix_bounds = pt.image_partition(pt.g_of_d(zn.ravel(), zf.ravel()), n, threads)
+    partition_s = time.perf_counter() - t_part if pixel_work is None else 0.0
+    walls["traversal"], per["traversal"] = phase_threads(threads, trace)
+    walls["traversal"] += partition_s
+    r = {"image": np.clip(buf.image.reshape(n, n, 3), 0, 1).astype(np.float32),
+         "zn": zn.copy(), "zf": zf.copy(), "total_s": sum(walls.values()),
+         "reset_s": reset_s, "partition_s": partition_s,
+         **{f"{ph}_s": w for ph, w in walls.items()}}
+    for ph, recs in per.items():
+        r[f"per_thread_{ph}"] = [{"start_s": s, "end_s": e, "cpu_s": c, "waited_s": d}
+                                 for s, e, c, d in recs]
+    # the older keys, for callers that read them
+    r["per_thread_projection_s"] = [x["end_s"] - x["start_s"] for x in r["per_thread_projection"]]
+    r["per_thread_traversal_s"] = [x["end_s"] - x["start_s"] for x in r["per_thread_traversal"]]
+    r["per_thread_cpu_s"] = {ph: [x["cpu_s"] for x in r[f"per_thread_{ph}"]] for ph in per}
+    return r
