@@ -1,5 +1,6 @@
 """bench --host: sysfs topology on fake trees, what SMT siblings do to a prediction, the report."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -120,16 +121,51 @@ def test_parse_threads_and_spread():
     assert (s["median"], s["min"], s["max"], s["q1"], s["q3"], s["n"]) == (3, 1, 5, 2, 4, 5)
 
 
-def test_busy_cpu_s_is_tolerant(tmp_path):
-    (tmp_path / "stat").write_text("cpu  100 0 50 1000 10 0 0 0 0 0\n")
-    assert hc.busy_cpu_s(tmp_path / "stat") > 0
-    assert hc.busy_cpu_s(tmp_path / "missing") is None
+def test_read_stat_is_tolerant_and_keeps_steal_apart(tmp_path):
+    from experiments import host_load
+
+    (tmp_path / "stat").write_text("cpu  100 0 50 1000 10 0 0 30 0 0\n")
+    busy, steal = host_load.read_stat(tmp_path / "stat")
+    hz = os.sysconf("SC_CLK_TCK")
+    assert busy == pytest.approx(150 / hz) and steal == pytest.approx(30 / hz)
+    assert host_load.read_stat(tmp_path / "missing") == (None, None)
+    assert host_load.is_clean(0.0, 1.0, 0.0, 0.0)
+    assert not host_load.is_clean(0.5, 1.0, 0.0, 0.0)  # our threads waited half their time
+    assert not host_load.is_clean(0.0, 1.0, 1.0, 0.0)  # another process held a CPU
+
+
+def test_parallel_frame_is_the_serial_frame_at_every_thread_count():
+    from renderer import parallel
+    from renderer.encoding import ENCODINGS
+    from renderer.projection import project
+    from renderer.render import RayCaster, camera_for, default_tf
+
+    vol = sphere_volume()
+    s = RenderSettings(image=48, view="parallel", rotate=(20, 30, 0), threshold=60.0)
+    cam, tf = camera_for(vol, s), default_tf(vol, 60.0)
+    enc = ENCODINGS.get(vol, 60.0, s.macrocell)
+    caster = RayCaster(vol, tf, cam, s)
+    zn, zf, _ = project(cam, enc, s.template)
+    frames = [parallel.parallel_frame(caster, cam, enc, s.template, p) for p in (1, 2, 3)]
+    for f in frames:
+        assert np.array_equal(f["zn"], zn) and np.array_equal(f["zf"], zf)
+        assert np.array_equal(f["image"], frames[0]["image"])
+        assert f["total_s"] == pytest.approx(sum(f[f"{ph}_s"] for ph in hc.PHASES))
+        assert all(x["cpu_s"] >= 0 and x["waited_s"] >= 0 for x in f["per_thread_traversal"])
+    assert frames[0]["combine_s"] == 0.0  # one thread projects into the complete buffers
+    assert len(frames[2]["per_thread_combine"]) == 3
+    pzn = np.random.default_rng(1).random((3, 5, 7))
+    out = np.empty((2, 5, 7))
+    parallel.combine_rows(pzn, -pzn, out[0], out[1], 0, 5)
+    assert np.array_equal(out[0], pzn.min(0)) and np.array_equal(out[1], -pzn.min(0))
 
 
 def test_report_structure_and_fit_on_one_thread():
     threads = [1, 2]
-    r = hc.check_scene("hipip", threads, 2, host_machine(n_cpus=2), cpus=1)
-    assert r["dataset"] == "hipip" and r["op_scale_fitted_on_1_thread"] > 0
+    r = hc.check_scene("hipip", threads, 2, host_machine(n_cpus=2), cpus=1, budget_s=0.0)
+    assert r["dataset"] == "hipip" and r["repetitions"] >= 2
+    assert set(r["op_scale_fitted_on_1_thread"]) == set(hc.PHASES)
+    assert all(v > 0 for v in r["op_scale_fitted_on_1_thread"].values())
     rows = {x["threads"]: x for x in r["rows"]}
     assert sorted(rows) == threads
     one = rows[1]
@@ -138,21 +174,26 @@ def test_report_structure_and_fit_on_one_thread():
     assert one["measured_speedup"] == pytest.approx(1.0) and one["predicted_speedup"] == 1.0
     for x in r["rows"]:
         m = x["measured_s"]
-        assert m["min"] <= m["q1"] <= m["median"] <= m["q3"] <= m["max"] and m["n"] == 2
+        assert m["min"] <= m["q1"] <= m["median"] <= m["q3"] <= m["max"] and m["n"] >= 2
         assert x["speedup_error"] == pytest.approx(x["predicted_speedup"]
                                                    / x["measured_speedup"] - 1)
         assert set(x["phases"]) == set(hc.PHASES)
         for ph in x["phases"].values():
-            assert ph["predicted_s"] >= 0 and ph["measured_s"]["n"] == 2
-        assert len(x["frames"]) == 2 and x["own_cpus"]["median"] > 0
+            assert ph["predicted_s"] >= 0 and ph["measured_s"]["n"] == m["n"]
+        assert len(x["frames"]) == r["repetitions"] and x["waited_share"]["min"] >= 0
         assert x["oversubscribed"] == (x["threads"] > 1)
         k = x["kernel_cpu_s"]["median"]
         assert x["kernel_cpu_speedup"] == pytest.approx(one["kernel_cpu_s"]["median"] / k)
     two = rows[2]["phases"]["traversal"]
     assert two["predicted_speedup"] == pytest.approx(
         one["phases"]["traversal"]["predicted_s"] / two["predicted_s"])
-    # an oversubscribed count (2 threads, 1 CPU given) does not decide the verdict
-    assert r["within_target"] == (abs(one["speedup_error"]) <= hc.TARGET)
+    # the figures are the clean repetitions' when there are enough, and only then a verdict;
+    # an oversubscribed count (2 threads, 1 CPU given) does not decide it
+    enough = r["clean_repetitions"] >= 2
+    assert r["figures_from"] == ("clean repetitions" if enough else
+                                 "all repetitions (too few clean)")
+    assert r["within_target"] == ((abs(one["speedup_error"]) <= hc.TARGET) if enough else None)
+    assert r["combine_block_s"] > 0 and set(r["sync_s"]) == set(threads)
     text = hc.format_host({"topology": read_topology().to_dict(), "repeat": 2, "fit": "f",
                            "probe": None, "scenes": [r], "target": hc.TARGET,
                            "within_target": r["within_target"],
