@@ -231,9 +231,13 @@ def check_scene(dataset: str, threads: list[int], repeat: int, machine,
     for p in threads:
         sim, f = sims[p], fr[p]
         pred_sp = sims[1]["total_s"] / sim["total_s"]
-        meas_sp = t1_total / _med(f, "total_s")
+        # each frame against the same repetition's 1-thread frame, a second or less apart:
+        # the machine's speed drifts between repetitions (at no wait, a 1-thread frame here
+        # has taken 1.0x-1.75x its best CPU time), so the median of these pairs is the figure
         per_rep = [a["total_s"] / b["total_s"] for a, b in zip(fr[1], f, strict=True)]
-        cpu_sp = _med(fr[1], "kernel_cpu_s") / _med(f, "kernel_cpu_s")
+        meas_sp = statistics.median(per_rep)
+        cpu_sp = statistics.median(a["kernel_cpu_s"] / b["kernel_cpu_s"]
+                                   for a, b in zip(fr[1], f, strict=True))
         phases = {}
         for ph in PHASES:
             ps, m = sim["phases"][ph], _med(f, f"{ph}_s")
@@ -252,6 +256,7 @@ def check_scene(dataset: str, threads: list[int], repeat: int, machine,
             "predicted_s": sim["total_s"],
             "rel_error": (sim["total_s"] - _med(f, "total_s")) / _med(f, "total_s"),
             "measured_speedup": meas_sp, "speedup_per_repetition": spread(per_rep),
+            "speedup_of_medians": t1_total / _med(f, "total_s"),
             "predicted_speedup": pred_sp, "speedup_error": pred_sp / meas_sp - 1,
             "kernel_cpu_speedup": cpu_sp, "speedup_error_vs_cpu": pred_sp / cpu_sp - 1,
             "waited_share": spread([x["waited_share"] for x in every[p]]),

@@ -177,13 +177,16 @@ def test_report_structure_and_fit_on_one_thread():
         assert m["min"] <= m["q1"] <= m["median"] <= m["q3"] <= m["max"] and m["n"] >= 2
         assert x["speedup_error"] == pytest.approx(x["predicted_speedup"]
                                                    / x["measured_speedup"] - 1)
+        assert x["measured_speedup"] == pytest.approx(x["speedup_per_repetition"]["median"])
         assert set(x["phases"]) == set(hc.PHASES)
         for ph in x["phases"].values():
             assert ph["predicted_s"] >= 0 and ph["measured_s"]["n"] == m["n"]
         assert len(x["frames"]) == r["repetitions"] and x["waited_share"]["min"] >= 0
         assert x["oversubscribed"] == (x["threads"] > 1)
-        k = x["kernel_cpu_s"]["median"]
-        assert x["kernel_cpu_speedup"] == pytest.approx(one["kernel_cpu_s"]["median"] / k)
+        pairs = [a["kernel_cpu_s"] / b["kernel_cpu_s"] for a, b in zip(
+            one["frames"], x["frames"], strict=True)]
+        if r["figures_from"] == "all repetitions (too few clean)":
+            assert x["kernel_cpu_speedup"] == pytest.approx(np.median(pairs))
     two = rows[2]["phases"]["traversal"]
     assert two["predicted_speedup"] == pytest.approx(
         one["phases"]["traversal"]["predicted_s"] / two["predicted_s"])
