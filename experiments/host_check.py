@@ -272,6 +272,7 @@ def check_scene(dataset: str, threads: list[int], repeat: int, machine,
             "loadavg_start": la0, "loadavg_end": load.loadavg(), "sync_s": sync,
             "combine_block_s": t1["combine_block"],
             "gate_waited_s": sum(r["gate"]["waited_s"] for r in reps),
+            "repetition_clean": [r["clean"] for r in reps],
             "rows": rows, "within_target": verdict,
             "within_target_vs_cpu": all(abs(r["speedup_error_vs_cpu"]) <= TARGET
                                         for r in rows if not r["oversubscribed"])}
