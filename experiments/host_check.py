@@ -42,8 +42,9 @@ FIT = ("per scene, one op-cost scale each for the projection and the traversal, 
        "the median 1-thread phase times, and one for the combine, fitted on one thread "
        "combining the first block alone; each phase's dispatch/join measured with empty "
        "tasks; all in the clean repetitions; every thread count > 1 predicted")
-CLEAN_RULE = (f"a repetition is clean when our threads waited for a CPU less than "
-              f"{100 * load.CLEAN_WAIT:.0f}% of their time and other processes (and the "
+CLEAN_RULE = (f"a repetition is clean when our threads spent less than "
+              f"{100 * load.CLEAN_WAIT:.0f}% of their time off the CPU (waiting for one, "
+              "stolen by the hypervisor or blocked) and other processes (and the "
               f"hypervisor) kept fewer than {load.QUIET_CPUS} CPUs busy while it ran")
 
 
@@ -78,10 +79,15 @@ def spread(values) -> dict:
 
 
 def _phase_record(recs: list[dict]) -> dict:
-    """One phase's per-thread records -> critical-thread CPU, total wait, thread time."""
+    """One phase's per-thread records -> critical-thread CPU, total wait, thread time,
+    time off the CPU unexplained by waiting."""
     return {"cpu_s": max(x["cpu_s"] for x in recs),
             "waited_s": sum(x["waited_s"] for x in recs),
-            "thread_s": sum(x["end_s"] - x["start_s"] for x in recs)}
+            "thread_s": sum(x["end_s"] - x["start_s"] for x in recs),
+            # neither on a CPU nor waiting for one: the hypervisor ran another guest on our
+            # virtual CPU (steal), or the thread blocked (the GIL between kernels)
+            "lost_s": sum(max(0.0, x["end_s"] - x["start_s"] - x["cpu_s"] - x["waited_s"])
+                          for x in recs)}
 
 
 def _timed_frame(args, p: int, pixel_work) -> dict:
@@ -96,8 +102,9 @@ def _timed_frame(args, p: int, pixel_work) -> dict:
     r["waited_s"] = sum(x["waited_s"] for x in rec.values())
     thread_s = sum(x["thread_s"] for x in rec.values())
     r["waited_share"] = r["waited_s"] / thread_s if thread_s > 0 else 0.0
+    r["lost_share"] = sum(x["lost_s"] for x in rec.values()) / thread_s if thread_s > 0 else 0.0
     r["other_cpus"], r["steal_cpus"] = o["other_cpus"], o["steal_cpus"]
-    r["clean"] = r["waited_share"] <= load.CLEAN_WAIT
+    r["clean"] = r["waited_share"] + r["lost_share"] <= load.CLEAN_WAIT
     return r
 
 
@@ -260,6 +267,7 @@ def check_scene(dataset: str, threads: list[int], repeat: int, machine,
             "predicted_speedup": pred_sp, "speedup_error": pred_sp / meas_sp - 1,
             "kernel_cpu_speedup": cpu_sp, "speedup_error_vs_cpu": pred_sp / cpu_sp - 1,
             "waited_share": spread([x["waited_share"] for x in every[p]]),
+            "lost_share": spread([x["lost_share"] for x in every[p]]),
             "other_cpus": spread(others) if others else None,
             "sync_s": sync[p], "phases": phases, "load_balance": sim["load_balance"],
             "bus_utilization": sim["bus_utilization"],
@@ -333,20 +341,21 @@ def format_host(r: dict) -> str:
             f"{p} threads {v * 1e6:.0f} us" for p, v in s.get("sync_s", {}).items())
             + f"; first combine block on one thread {s.get('combine_block_s', 0) * 1e3:.2f} ms")
         out.append("threads  measured ms          predicted  err    speedup meas [min-max] "
-                   "/ pred  err    kernel-CPU speedup  waited  other CPUs")
+                   "/ pred  err    kernel-CPU speedup  off-CPU  other CPUs")
         for x in s["rows"]:
             sr, oc = x["speedup_per_repetition"], x["other_cpus"]
             busy = "-" if oc is None else f"{oc['median']:.2f} [max {oc['max']:.2f}]"
             pct = {k: f"{100 * x[k]:+.0f}%" for k in
                    ("rel_error", "speedup_error", "speedup_error_vs_cpu")}
-            w = x.get("waited_share")
-            waited = "-" if w is None else f"{100 * w['median']:.0f}%"
+            w, lost = x.get("waited_share"), x.get("lost_share")
+            waited = "-" if w is None else f"{100 * w['median']:.0f}%" + (
+                "" if lost is None else f"+{100 * lost['median']:.0f}%")
             out.append(
                 f"{x['threads']:>7}  {_sp(x['measured_s']):<20} {x['predicted_s'] * 1e3:7.1f}"
                 f" {pct['rel_error']:>5}  {x['measured_speedup']:.2f} [{sr['min']:.2f}-"
                 f"{sr['max']:.2f}] / {x['predicted_speedup']:.2f} {pct['speedup_error']:>5}"
                 f"  {x['kernel_cpu_speedup']:.2f} ({pct['speedup_error_vs_cpu']})"
-                f"       {waited:>5}"
+                f"       {waited:>7}"
                 f"  {busy}" + ("  (more threads than CPUs: not modelled)"
                                 if x["oversubscribed"] else ""))
             out.append("         " + "; ".join(
@@ -358,9 +367,10 @@ def format_host(r: dict) -> str:
                    f"{v['predicted_speedup']:.2f}")
                 for ph, v in x["phases"].items()))
         out.append(f"  verdict: {_verdict(s['within_target'])}")
-    out.append("\nkernel-CPU: the threads' own CPU time (critical thread per phase); waited: "
+    out.append("\nkernel-CPU: the threads' own CPU time (critical thread per phase); off-CPU: "
                "share of our threads' time spent runnable while others held the CPUs "
-               "(schedstat); other CPUs: busy with other processes (/proc/stat)")
+               "(schedstat) + neither running nor runnable (stolen by the hypervisor, or "
+               "blocked); other CPUs: busy with other processes (/proc/stat)")
     out.append(f"predicted speedup within {100 * r['target']:.0f}% of measured at every "
                "thread count up to the CPU count and every scene: wall "
                f"{_verdict(r['within_target'])}, kernel-CPU "

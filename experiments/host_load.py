@@ -10,9 +10,12 @@ Three signals, each read where Linux keeps it:
   each of our threads sat runnable while another task held its CPU. Precise per thread.
 - ``os.getloadavg()``: the run-queue length the user sees in ``uptime``.
 
+- a thread's wall time less its CPU time and its run delay: time neither on a CPU nor
+  waiting for one, which for a compute kernel is the hypervisor's steal, precisely.
+
 A timed repetition waits (up to a deadline) for a window in which other processes keep
-less than ``QUIET_CPUS`` busy; it is *clean* when, while it ran, our threads waited for a
-CPU less than ``CLEAN_WAIT`` of their time and other processes kept less than
+less than ``QUIET_CPUS`` busy; it is *clean* when, while it ran, our threads spent less
+than ``CLEAN_WAIT`` of their time off the CPU and other processes kept less than
 ``QUIET_CPUS`` busy. Only clean repetitions give a verdict.
 """
 
@@ -25,7 +28,7 @@ from pathlib import Path
 
 #: other processes' CPUs busy (whole box) below which the box counts as quiet
 QUIET_CPUS = 0.25
-#: share of our threads' time spent runnable but off every CPU, below which a frame is clean
+#: share of our threads' time spent off the CPU (waiting or stolen), below which a frame is clean
 CLEAN_WAIT = 0.03
 #: length of one look at the box while waiting for quiet
 WINDOW_S = 0.1

@@ -192,6 +192,8 @@ _BUFFERS: dict = {}
 def frame_buffers(n: int, threads: int, dtype) -> FrameBuffers:
     key = (n, threads, np.dtype(dtype).str)
     if key not in _BUFFERS:
+        if len(_BUFFERS) >= 8:  # a sweep over sizes and counts must not keep them all
+            _BUFFERS.clear()
         _BUFFERS[key] = FrameBuffers(n, threads, dtype)
     return _BUFFERS[key]
 
