@@ -22,7 +22,7 @@ from renderer import partition as pt
 from .camera import Camera
 from .encoding import Encoding
 from .frame_work import cells
-from .projection import empty_buffers, project
+from .projection import project
 
 _POOLS: dict = {}
 
@@ -51,6 +51,15 @@ def pool(threads: int) -> ThreadPoolExecutor:
     return p
 
 
+def run_shares(threads: int, fn) -> list:
+    """``fn(k)`` for k < threads, k = 0 on the calling thread and the others on the pool.
+    Measured on the head at 256^2, two halves of the traversal: 11.0 ms with the caller
+    taking one, 15.5 ms with both on pool threads (19.7 ms on one thread)."""
+    futures = [pool(threads - 1).submit(fn, k) for k in range(1, threads)]
+    first = fn(0)
+    return [first] + [f.result() for f in futures]
+
+
 def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads: int,
                     counts: dict | None = None):
     """Section 3.1: each thread projects its contiguous share of the run list (about equal
@@ -61,27 +70,38 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
         return project(camera, enc, template, dtype, counts=counts)
     n = camera.image
     bounds = pt.object_partition(enc.run_len, threads)
-    partial = [empty_buffers(n) for _ in range(threads)]
-    ex = pool(threads)
+    pzn, pzf = _partial_buffers(n, threads)
     seen = [{} for _ in range(threads)]
-    parts = list(ex.map(lambda k: project(camera, enc, template, dtype,
-                                          slice(bounds[k], bounds[k + 1]), partial[k],
-                                          counts=seen[k]),
-                        range(threads)))
+
+    def proj(k):
+        pzn[k].fill(np.inf)
+        pzf[k].fill(-np.inf)
+        return project(camera, enc, template, dtype, slice(bounds[k], bounds[k + 1]),
+                       (pzn[k], pzf[k]), counts=seen[k])
+
+    parts = run_shares(threads, proj)
     if counts is not None:
         for key in seen[0]:
             counts[key] = sum(c[key] for c in seen)
-    zn, zf = partial[0]
+    zn, zf = np.empty((n, n)), np.empty((n, n))  # every pixel written by the combine
     rows = pt.combine_blocks(n, threads)
-
-    def combine(k):
-        sl = slice(rows[k], rows[k + 1])
-        for pzn, pzf in partial[1:]:
-            np.minimum(zn[sl], pzn[sl], out=zn[sl])
-            np.maximum(zf[sl], pzf[sl], out=zf[sl])
-
-    list(ex.map(combine, range(threads)))
+    run_shares(threads, lambda k: combine_rows(pzn, pzf, zn, zf, rows[k], rows[k + 1]))
     return zn, zf, np.concatenate([p[2] for p in parts])
+
+
+_PARTIAL = threading.local()  # per calling thread: two frames at once never share them
+
+
+def _partial_buffers(n: int, threads: int) -> tuple[np.ndarray, np.ndarray]:
+    """The P partial Zn/Zf pairs, kept between frames: fresh ones page-fault in every frame
+    (the head at 256^2 projected slower on two threads than on one)."""
+    kept = _PARTIAL.__dict__.setdefault("buffers", {})
+    key = (n, threads)
+    if key not in kept:
+        if len(kept) >= 4:
+            kept.clear()
+        kept[key] = (np.empty((threads, n, n)), np.empty((threads, n, n)))
+    return kept[key]
 
 
 def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -> None:
@@ -96,13 +116,18 @@ def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -
         return
     if zn is None:  # brute force: no estimate; 8 chunks per thread, taken as threads free up
         chunks = np.array_split(pixels, 8 * threads)
-        list(pool(threads).map(lambda c: caster.cast(c, zn, zf, rgb, stats), chunks))
+        queue = iter(chunks)  # one shared iterator: next() on it is atomic under the GIL
+
+        def take(_):
+            for c in queue:
+                caster.cast(c, zn, zf, rgb, stats)
+
+        run_shares(threads, take)
         return
     work = 1.0 + np.maximum(zf.ravel()[pixels] - zn.ravel()[pixels], 0.0) / caster.dz
     bounds = pt.contiguous_split(work, threads)
-    list(pool(threads).map(
-        lambda k: caster.cast(pixels[bounds[k]:bounds[k + 1]], zn, zf, rgb, stats),
-        range(threads)))
+    run_shares(threads, lambda k: caster.cast(pixels[bounds[k]:bounds[k + 1]], zn, zf, rgb,
+                                               stats))
 
 
 class _Fd:

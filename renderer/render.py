@@ -302,7 +302,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     timings["compile_s"] = _warm_up(caster, camera, enc, s)
     if threads > 1:
         t0 = time.perf_counter()
-        pool(threads)
+        pool(threads - 1)  # the calling thread takes share 0 (parallel.run_shares)
         timings["compile_s"] += time.perf_counter() - t0
     timings["threads"] = threads
     projected: dict = {}
