@@ -229,12 +229,9 @@ def phase_threads(threads: int, fn) -> tuple[float, list]:
     master took part), the others on the persistent pool.  Returns the phase's wall time
     from dispatch to the last join and each thread's ``_timed`` record."""
     t0 = time.perf_counter()
-    futures = [pool(threads - 1).submit(_timed, fn, k) for k in range(1, threads)] \
-        if threads > 1 else []
-    first = _timed(fn, 0)
-    rest = [f.result() for f in futures]
+    recs = run_shares(threads, lambda k: _timed(fn, k))
     t1 = time.perf_counter()
-    return t1 - t0, [(s - t0, e - t0, c, d) for s, e, c, d in [first, *rest]]
+    return t1 - t0, [(s - t0, e - t0, c, d) for s, e, c, d in recs]
 
 
 def parallel_frame(caster, camera: Camera, enc: Encoding, template: str,
