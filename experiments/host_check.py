@@ -38,6 +38,7 @@ PHASES = ("projection", "combine", "traversal")
 TARGET = 0.15  # the issue's: predicted speedup within 15% of measured
 BUDGET_S = 60.0  # per scene: repetitions stop once this has passed and `repeat` were tried
 GATE_S = 3.0  # longest wait for a quiet box before one repetition
+TRIES = 10  # at most TRIES * repeat repetitions: short frames get more tries within the budget
 FIT = ("per scene, one op-cost scale each for the projection and the traversal, fitted on "
        "the median 1-thread phase times, and one for the combine, fitted on one thread "
        "combining the first block alone; each phase's dispatch/join measured with empty "
@@ -112,8 +113,10 @@ def measure(scene: Scene, threads: list[int], repeat: int,
             budget_s: float = BUDGET_S) -> list[dict]:
     """Repetitions of one frame per thread count (ascending, then descending), each begun
     in a quiet window of the box if one comes (``host_load.wait_quiet``), until ``repeat``
-    are clean, ``3 * repeat`` were tried or ``budget_s`` has passed. One untimed frame per
-    count first warms the numba kernels, the pool and the buffers."""
+    are clean, ``TRIES * repeat`` were tried or ``budget_s`` has passed (a burst of load
+    spoils a short frame's repetition as easily as a long one's, so the budget, not a count,
+    bounds a short frame's tries). One untimed frame per count first warms the numba kernels,
+    the pool and the buffers."""
     vol = datasets.load_dataset(scene.dataset)
     tf = scene.transfer_function(vol)
     s = scene.settings()
@@ -126,7 +129,7 @@ def measure(scene: Scene, threads: list[int], repeat: int,
         parallel_frame(*args, p, pixel_work=work)
     reps: list[dict] = []
     t0 = time.perf_counter()
-    while sum(r["clean"] for r in reps) < repeat and len(reps) < 3 * repeat:
+    while sum(r["clean"] for r in reps) < repeat and len(reps) < TRIES * repeat:
         left = budget_s - (time.perf_counter() - t0)
         if left <= 0 and len(reps) >= repeat:
             break
