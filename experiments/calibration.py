@@ -9,8 +9,9 @@ and HiPIP's one-CPU projection (Table 4; the paper's protein, VTK's copy).  Ever
 cell of every table is a prediction.
 
 * projection per cell (per run, scanline and cell of eq. 3-6) and projection per pixel
-  (per covered pixel, per template pixel of section 2.2, and the combine of the partial
-  buffers: the same compare-and-store, with no one-CPU cell to fit it on) <- together, on
+  (per covered pixel, per template pixel of section 2.2, per element of each cell's template
+  M_1, and the combine of the partial buffers: the same compare-and-store, with no one-CPU
+  cell to fit it on) <- together, on
   the head's parallel projection (about 4 pixels a macrocell) and HiPIP's (about 55): one
   cell alone cannot tell the two apart;
 * perspective projection (per cell, and the run's first cell) <- perspective projection;
@@ -48,7 +49,8 @@ from renderer.atomic import atomic_write_bytes
 
 GROUPS = {
     "projection_cell": ("proj_run", "proj_scanline", "proj_cell_parallel"),
-    "projection_pixel": ("proj_pixel", "proj_template_pixel", "combine_pixel"),
+    "projection_pixel": ("proj_pixel", "proj_template_pixel", "proj_template_element",
+                         "combine_pixel"),
     "perspective_projection": ("proj_cell_perspective", "proj_run_perspective"),
     "nonadaptive_traversal": ("ray_setup", "sample", "sample_shaded", "pixel_skip"),
     "adaptive_traversal": ("tile", "pixel_fill", "alarm_check"),
@@ -70,9 +72,9 @@ MISSING_COST = {
     "perspective_projection": "work of the 1999 code beyond the arithmetic counted in the "
     "estimate: a general 4x4 homogeneous transform with a divide per coordinate, and a call "
     "per vertex",
-    "projection_cell": "per-cell work beyond eq. 3 and the template placement (the loop and "
-    "call overhead of each cell, float-to-int conversions, clipping against the image, the "
-    "template's row loop set-up and its mispredicted exits)",
+    "projection_cell": "per-cell and per-run work beyond the arithmetic of eq. 3-6, the "
+    "template's placement and clipping, and M_1 (a call per cell or per template row in the "
+    "1999 code, register saves and reloads, loop set-up the compiler did not hoist)",
     "projection_pixel": "per-pixel work beyond the compare-and-store of Zn and Zf",
     "nonadaptive_traversal": "stalls the 32-entry window cannot overlap across samples "
     "(dependent misses, the write-back buffer, TLB refills)",

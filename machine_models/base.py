@@ -49,6 +49,8 @@ OP_KEYS: dict[str, str] = {
     "proj_pixel": "one covered image pixel's compare/update of Zn and Zf",
     "proj_template_pixel": "one template pixel read for a covered image pixel: its near and "
     "far distances into the min/max over the 2-4 template pixels around it (section 2.2)",
+    "proj_template_element": "one element of a cell's own template M_1, made from the generic "
+    "template M by adding the cell's distance to its near and far values (section 2.2.1)",
     "proj_cell_perspective": "one boundary cell, perspective: 4 new vertex projections "
     "(4x4 matrix, divides) + bounding box",
     "proj_run_perspective": "per run, perspective: the first cell's 4 vertices that no "

@@ -31,9 +31,10 @@ _F = "machine-facts.md"
 
 #: First estimates (cycles), see ``R10K_OP_DERIVATION``; replaced by calibration.
 R10K_OP_CYCLES: dict[str, float] = {
-    "proj_cell_parallel": 12.0,
+    "proj_cell_parallel": 24.0,
     "proj_pixel": 5.0,
     "proj_template_pixel": 3.0,
+    "proj_template_element": 4.0,
     "proj_cell_perspective": 290.0,
     "proj_run_perspective": 170.0,
     "proj_run": 20.0,
@@ -50,14 +51,24 @@ R10K_OP_CYCLES: dict[str, float] = {
 
 #: How each first estimate was obtained (latencies/repeats from facts §1 table).
 R10K_OP_DERIVATION: dict[str, str] = {
-    "proj_cell_parallel": "eq. 3: 3 independent FP adds (adder, repeat 1) ~3 + 2 cvt (2) + "
-    "mfc1 (2) to get the pixel, address y*W+x (shift/add or MULT 5), RLE/loop load+branch "
-    "~4; partly overlapped -> ~12",
+    "proj_cell_parallel": "eq. 3 and the template's placement (section 2.2.1), per cell: on the "
+    "FP adder (repeat 1) 3 adds of eq. 3, 4 adds for the covered pixel range x-hx, x+hx, "
+    "y-hy, y+hy, 4 trunc.w.d converts and 2 subtracts for the first covered pixel's offset "
+    "in the template = 13 slots; on the FP multiplier's port 4 mfc1 of the bounds; on the "
+    "ALUs ceil of the 2 low bounds (4), clip of the 4 bounds against the image (4 compares + "
+    "4 cond. moves, ALU1), the first row's address (2), the cell counter (2) = 16, ~10 on "
+    "ALU1 -> adder-bound ~13, overlapping the ALUs; the bounds' chain add 2 -> cvt 2 -> "
+    "mfc1 2 -> clip 1-2 before the row loop can start, ~6 not hidden; the number of covered "
+    "rows and columns varies from cell to cell (1-3), so about one loop exit a cell "
+    "mispredicts, ~4 (facts §1 'Branch mispredict cost', sweep 1-6) -> ~24",
     "proj_pixel": "low template: dn=z-d, df=z+d hoisted per cell; per pixel 2 FP loads (3), "
     "2 compares (2), <=2 stores -> ~4 load/store-unit slots + data-dependent branch -> ~5",
     "proj_template_pixel": "template pixel (near, far): 2 FP loads (load/store unit, 1 per "
     "cycle) + min and max against the running pair (c.lt.d + movt, adder repeat 1, "
     "overlapping the next loads) -> ~3",
+    "proj_template_element": "M_1 = M + the cell's distance (section 2.2.1, 'adding the distance "
+    "... to both near and far distance values in each viable element'): 2 FP loads, 2 adds "
+    "(adder, repeat 1), 2 stores = 4 load/store-unit slots at 1 a cycle -> ~4",
     "proj_cell_perspective": "4 new vertices (4 reused from the previous cell of the run, "
     "section 2.2.2) x (4x4 matrix: 16 mul + 12 add, on two FP ports ~14; perspective divide "
     "x/w and y/w: 2 div.d, repeat 21 on the one divider -> 42) = divider-bound ~168; "

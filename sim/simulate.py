@@ -30,7 +30,7 @@ from sim.layout import make_layout
 from sim.phases import PhaseRun, run_phase
 from sim.plugin import BUILT_IN, PartitionPolicy, as_policy, policy_name
 from sim.speedup import FRAME_DEFINITION, frame_speedup
-from sim.work import template_reads
+from sim.work import template_elements, template_reads
 
 POLICIES = BUILT_IN  # and plug-in partitions (sim.plugin)
 #: Work estimates g for the image partition.  ``fitted`` (the paper's): eq. 7's g(d) of the
@@ -105,6 +105,9 @@ class FrameModel:
         per_cell = oc["proj_cell_parallel"] if parallel else oc["proj_cell_perspective"]
         per_run = oc["proj_run"] + (0.0 if parallel else oc["proj_run_perspective"])
         upd = oc["proj_pixel"] + (0.0 if self.private or self.P == 1 else EXCLUSIVE_UPDATE_CYCLES)
+        if parallel:  # each cell's own template M_1, made from M (section 2.2.1)
+            tmpl, _ = parallel_setup(self.camera, self.enc)
+            per_cell += template_elements(tmpl.hx, tmpl.hy) * oc["proj_template_element"]
         out = []
         for u in units:
             line = t.run_k[u].astype(np.int64) * self.grid[1] + t.run_j[u]

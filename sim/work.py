@@ -6,7 +6,8 @@ centre does not fall on an image pixel, each image pixel the template covers lie
 two to four template pixels, and the nearest of their near and the farthest of their far
 distances are taken.  The renderer evaluates its template at the true offset instead (the
 same conservative bound, found another way), so the count of template-pixel reads the 1999
-program made is recomputed here from the runs and the view.
+program made is recomputed here from the runs and the view, as is the size of the template
+M_1 the program makes for each cell from M (section 2.2.1).
 """
 
 from __future__ import annotations
@@ -45,3 +46,16 @@ def template_reads(units, run_x, run_len, run_j, run_k, vecs, hx, hy, n):
             total += (x1 - x0 + 1) * (y1 - y0 + 1) * kx * ky
         out[u] = total
     return out
+
+
+def template_elements(hx: float, hy: float) -> int:
+    """Elements of the generic template M (and so of each cell's M_1): the template pixels,
+    at whole-pixel offsets from its centre, inside the cell's projected bounding box of
+    half-extents ``hx``, ``hy`` (edges included, as for the covered pixels).
+
+    >>> template_elements(1.0, 1.0), template_elements(1.7, 0.4)
+    (9, 3)
+    """
+    if not (np.isfinite(hx) and np.isfinite(hy)) or hx < 0 or hy < 0:
+        raise ValueError(f"template half-extents must be finite and >= 0, got {hx}, {hy}")
+    return (2 * int(np.floor(hx + 1e-9)) + 1) * (2 * int(np.floor(hy + 1e-9)) + 1)
