@@ -116,7 +116,7 @@ def measure(scene: Scene, threads: list[int], repeat: int,
     are clean, ``TRIES * repeat`` were tried or ``budget_s`` has passed (a burst of load
     spoils a short frame's repetition as easily as a long one's, so the budget, not a count,
     bounds a short frame's tries). One untimed frame per count first warms the numba kernels,
-    the pool and the buffers."""
+    the pool and the buffers, and one on every thread wakes the CPUs after each gate."""
     vol = datasets.load_dataset(scene.dataset)
     tf = scene.transfer_function(vol)
     s = scene.settings()
@@ -134,6 +134,10 @@ def measure(scene: Scene, threads: list[int], repeat: int,
         if left <= 0 and len(reps) >= repeat:
             break
         gate = load.wait_quiet(max(0.0, min(GATE_S, left)))
+        # the gate left the CPUs idle, and a CPU that idled runs the next frame slower (a
+        # 0.3 s sleep before each HiPIP frame: 2-thread speedup 1.41 against 1.66 back to
+        # back): one untimed frame on every thread wakes them, as a frame loop keeps them
+        parallel_frame(*args, max(threads), pixel_work=work)
         a = load.sample()
         cal = {"sync_s": sync_cost(threads), "combine_block_s": combine_block_s(
             cam.image, max(threads), np.dtype(np.float64))}
