@@ -167,8 +167,11 @@ def fit_machine(table: str = CALIBRATION_TABLE, image: int = 256, fidelity: str 
 
 
 def _fit_param(key: str, name: str, cell: tuple, machine, image: int, fidelity: str,
-               params: dict) -> float:
-    """Secant on log(parameter) against log(time) for one stand-in's parameter."""
+               params: dict, notes: list) -> float:
+    """Bisection on log(parameter) for one stand-in's parameter: the traversal time falls as
+    the opacity rises.  Where even the most transparent scene takes less than the paper's
+    time (every ray crosses the whole volume and no opacity changes the work), the most
+    opaque value that reaches that saturated time is taken, and a note says so."""
     table, row = cell
     want = targets()[table][row][0]
     scene_key = {"brain": "brain", "lobster": "lobster-low"}[key]
@@ -178,15 +181,28 @@ def _fit_param(key: str, name: str, cell: tuple, machine, image: int, fidelity: 
         sc = paper_scene(scene_key, image=image, params={**params, key: v})
         return ray_s(sim(machine, sc, 1, fidelity))
 
-    x0, x1 = math.log(0.6), math.log(0.3)
-    f0, f1 = math.log(time_at(math.exp(x0))) - math.log(want), 0.0
-    for _ in range(12):
-        f1 = math.log(time_at(math.exp(x1))) - math.log(want)
-        if abs(f1) <= TOLERANCE or f1 == f0:
+    most = time_at(lo)
+    goal = want
+    if most < want * (1 - TOLERANCE):
+        goal = most * (1 - TOLERANCE)
+    a, b = math.log(lo), math.log(hi)  # time_at(exp(a)) >= goal > time_at(exp(b)), if any
+    if time_at(hi) >= goal:
+        a = b
+    for _ in range(40):
+        if b - a <= TOLERANCE:
             break
-        x0, x1, f0 = x1, x1 - f1 * (x1 - x0) / (f1 - f0), f1
-        x1 = min(max(x1, math.log(lo)), math.log(hi))
-    return float(f"{math.exp(x1):.4g}")
+        mid = 0.5 * (a + b)
+        if time_at(math.exp(mid)) >= goal:
+            a = mid
+        else:
+            b = mid
+    value = float(f"{math.exp(a):.4g}")
+    if goal != want:
+        notes.append(f"{key}: the traversal saturates at {most:.3f} s, short of the paper's "
+                     f"{want} s ({table}.{row}, 1 CPU): below {name} {value:.3g} every ray "
+                     "crosses the whole object and no opacity adds work; the most opaque "
+                     "value that reaches the saturated time is taken")
+    return value
 
 
 def calibrate(image: int = 256, fidelity: str = "unit") -> dict:
@@ -194,7 +210,7 @@ def calibrate(image: int = 256, fidelity: str = "unit") -> dict:
     params: dict = {}
     machine, scales, notes = fit_machine(CALIBRATION_TABLE, image, fidelity, params)
     for key, (name, cell) in STAND_INS.items():
-        params[key] = _fit_param(key, name, cell, machine, image, fidelity, params)
+        params[key] = _fit_param(key, name, cell, machine, image, fidelity, params, notes)
     # the fit is independent of the stand-in parameters; recheck with them in place
     cross_machine, cross_scales, cross_notes = fit_machine("table1", image, fidelity, params)
     cross = {}

@@ -178,6 +178,7 @@ def _build(info: DatasetInfo, path: Path | None, origin: str) -> Volume:
     else:
         raw = read_raw(path, info.native_size, info.native_dtype, "little", info.native_spacing)
         data, source = raw.data, str(path)
+        meta["file_dtype"] = raw.meta["file_dtype"]  # how the voxels are stored, resampled or not
         if info.rule.startswith("crop"):
             data = np.ascontiguousarray(data[1:-1, 1:-1, 1:-1])
         elif data.shape != info.size[::-1]:

@@ -428,7 +428,13 @@ def _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles, 
 
 
 def voxel_bytes(volume: Volume) -> int:
-    """Bytes per voxel of the volume as a 1999 program would store it (its native type)."""
+    """Bytes per voxel of the volume as a 1999 program would store it: its file's type (a
+    volume resampled to the paper's grid, such as the head's interpolated slices, is stored
+    at its scan's precision, not as the float32 the renderer computes in), else the
+    narrowest type that holds its values."""
+    stored = volume.meta.get("file_dtype")
+    if stored is not None:
+        return int(np.dtype(stored).itemsize)
     d = volume.data
     lo, hi = float(d.min()), float(d.max())
     if np.array_equal(d, np.round(d)) and lo >= 0:
