@@ -11,7 +11,7 @@ from renderer import datasets
 from renderer.datasets import REGISTRY, dataset_table, list_datasets, load_dataset
 from renderer.io import read_raw
 from renderer.phantoms import PHANTOM_KINDS, phantom
-from renderer.volume import VolumeError
+from renderer.volume import Volume, VolumeError
 
 PAPER_SIZES = {
     "brain": (256, 256, 124),
@@ -254,3 +254,16 @@ def test_a_phantom_says_so_on_stderr_at_every_use(nothing, capsys):
 def test_a_found_file_prints_nothing(bundled_only, capsys):
     load_dataset("hipip")
     assert capsys.readouterr().err == ""
+
+
+def test_a_resampled_scan_is_stored_at_its_own_precision(bundled_only):
+    """The simulator's volume layout takes a data set's voxels at the type its file holds
+    (the head's interpolated slices are still a 16-bit scan), not the float32 the resampled
+    grid is computed in; a volume from no file takes the narrowest type its values fit."""
+    from renderer.render import voxel_bytes
+
+    assert load_dataset("head").data.dtype == np.float32
+    assert voxel_bytes(load_dataset("head")) == 2
+    assert voxel_bytes(load_dataset("brain")) == voxel_bytes(load_dataset("hipip")) == 1
+    grid = np.linspace(0, 1000, 64, dtype=np.float32).reshape(4, 4, 4)
+    assert voxel_bytes(Volume(np.round(grid))) == 2 and voxel_bytes(Volume(grid + 0.5)) == 4
