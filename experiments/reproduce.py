@@ -205,10 +205,15 @@ def _notes(records: list[dict], calib: dict, scene_rows: list[dict],
             f"farthest under.")
     if "table5" in summ:
         lo = by["lobster-low"]
+        sat = any(n.startswith("lobster: the traversal saturates") for n in calib["notes"])
         notes.append(
             f"Table 5 (median signed {med('table5')}): the lobster is another scan (VolVis "
             f"301x324x56, resampled) than the paper's; its opacity is fitted on Ray(L) at one "
-            f"CPU ({lo['rays']} rays x {lo['samples_per_ray']:.1f} samples).")
+            f"CPU ({lo['rays']} rays x {lo['samples_per_ray']:.1f} samples, "
+            f"{100 * lo['early_share']:.0f}% stopping early)"
+            + ("; even there its work saturates short of the paper's, every ray crossing the "
+               "whole object (see the calibration notes): the paper's scan has more or longer "
+               "rays than this copy." if sat else "."))
     if "table6" in summ:
         f = by["f15"]
         notes.append(
