@@ -101,7 +101,10 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
             cum = np.round(np.cumsum(m) / m.sum() * total).astype(np.int64)
             wb[sel] = np.diff(np.concatenate([[0], cum]))
     work = []
-    l2_hit = machine.l2.hit_cycles
+    # an L1 miss that hits in L2 holds one of the CPU's MSHRs (facts §2 "Misses outstanding
+    # per CPU: 4", §5 "at most 4 outstanding L1/L2 misses"): a unit's independent loads
+    # (a sample's 8 voxels, a cell's buffer rows) overlap their L2 latencies 4 at a time
+    l2_hit = machine.l2.hit_cycles / machine.mshr_per_cpu
     rate = machine.cpu_rates(P)  # SMT siblings share a core's issue slots (Machine.cpu_core)
     for c in range(P):
         sel = np.flatnonzero(ucpu == c)
