@@ -8,6 +8,8 @@ pass (:func:`finish`) instead of half a dozen array operations.
 
 from __future__ import annotations
 
+import threading
+
 import numba as nb
 import numpy as np
 
@@ -40,10 +42,10 @@ def hashable(x) -> bool:
 
 
 @nb.njit(cache=True, nogil=True)
-def _finish(image, pstats, out):
+def _finish(image, pstats, out, lo, hi, zn, zf, bounded):
     a = image.reshape(image.size)
     o = out.reshape(out.size)
-    for i in range(a.size):  # np.clip's result (NaN and -0.0 kept), rounded to float32
+    for i in range(3 * lo, 3 * hi):  # np.clip's result (NaN and -0.0 kept), rounded to float32
         v = a[i]
         v = 0.0 if v < 0.0 else v
         v = 1.0 if v > 1.0 else v
@@ -52,17 +54,62 @@ def _finish(image, pstats, out):
     samples = 0
     shaded = 0
     early = 0
-    for p in range(pstats.shape[0]):
+    viable = 0
+    for p in range(lo, hi):
         rays += pstats[p, 0] >= 0
         samples += pstats[p, 1]
         shaded += pstats[p, 2]
         early += pstats[p, 3]
-    return rays, samples, shaded, early
+        if bounded:
+            viable += zf[p] >= zn[p]
+    return rays, samples, shaded, early, viable
+
+
+_NONE = np.zeros(0)
+
+
+def finish_block(image: np.ndarray, pstats: np.ndarray, out: np.ndarray, lo: int, hi: int,
+                 zn: np.ndarray | None = None, zf: np.ndarray | None = None) -> tuple:
+    """Pixels lo..hi of :func:`finish` into ``out`` (N*N, 3) float32, in place, so that each
+    thread finishes the block it cast; the counts add up over blocks, and the fifth is the
+    block's viable pixels (Zf >= Zn; every pixel without buffers)."""
+    bounded = zn is not None
+    c = _finish(image, pstats, out, lo, hi, zn.reshape(-1) if bounded else _NONE,
+                zf.reshape(-1) if bounded else _NONE, bounded)
+    return c if bounded else c[:4] + (hi - lo,)
 
 
 def finish(image: np.ndarray, pstats: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
     """The image clipped to [0, 1] as float32 (N*N, 3), and the counts
     (pixels with a ray, samples, shaded samples, early terminations) of ``pstats``."""
     out = np.empty(image.shape, np.float32)
-    counts = _finish(image, pstats, out)
-    return out, tuple(int(c) for c in counts)
+    counts = finish_block(image, pstats, out, 0, image.shape[0])
+    return out, tuple(int(c) for c in counts[:4])
+
+
+_PIXELS: dict = {}
+
+
+def all_pixels(count: int) -> np.ndarray:
+    """``np.arange(count)`` (int64), made once per count: a frame casts slices of it."""
+    hit = _PIXELS.get(count)
+    if hit is None:
+        if len(_PIXELS) > 8:
+            _PIXELS.clear()
+        hit = _PIXELS[count] = np.arange(count, dtype=np.int64)
+    return hit
+
+
+_SCRATCH = threading.local()  # per calling thread: two frames at once never share them
+
+
+def scratch(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The float64 colour (count, 3) and int64 counts (count, 4) a frame casts into, kept
+    between frames by the calling thread: a frame that casts every pixel overwrites them
+    all, so they need no reset, and fresh ones would page-fault (3.5 MiB at 256^2)."""
+    kept = _SCRATCH.__dict__.setdefault("buffers", {})
+    if count not in kept:
+        if len(kept) >= 4:
+            kept.clear()
+        kept[count] = (np.empty((count, 3)), np.empty((count, 4), np.int64))
+    return kept[count]

@@ -21,7 +21,7 @@ from renderer import partition as pt
 
 from .camera import Camera
 from .encoding import Encoding
-from .frame_work import cells
+from .frame_work import all_pixels, cells, finish_block, memo
 from .projection import project
 
 _POOLS: dict = {}
@@ -39,6 +39,7 @@ def cores() -> int:
 # serial; the head at 256x256, 100,780 cells and ~16,000 rays, gains from two threads).
 MIN_PARALLEL_CELLS = 20_000
 MIN_PARALLEL_RAYS = 2_048
+MIN_PARALLEL_WORK = 20_000  # eq. 7's g summed over the image: about rays + samples
 
 
 def pool(threads: int) -> ThreadPoolExecutor:
@@ -60,16 +61,28 @@ def run_shares(threads: int, fn) -> list:
     return [first] + [f.result() for f in futures]
 
 
+_BOUNDS: dict = {}
+
+
+def run_bounds(enc: Encoding, threads: int) -> np.ndarray:
+    """Section 3.1's partition of the run list, once per encoding and thread count (it
+    depends on nothing else; in numpy it took 0.7 ms of a 17 ms head frame)."""
+    return memo(_BOUNDS, (id(enc), threads), lambda: pt.object_partition(enc.run_len, threads),
+                enc)
+
+
 def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads: int,
-                    counts: dict | None = None):
+                    counts: dict | None = None, dz: float = 1.0):
     """Section 3.1: each thread projects its contiguous share of the run list (about equal
     boundary cells) into private buffers, then the buffers are combined by blocks of
     scanlines.  Min and max are exact, so Zn, Zf and the per-run pixel counts equal the
-    serial projection's bit for bit.  Returns (zn, zf, run_pixels)."""
+    serial projection's bit for bit.  Returns (zn, zf, run_pixels, rows): ``rows`` is each
+    buffer row's eq. 7 work (``partition.row_work``, step ``dz``), priced by the combine
+    for the traversal partition, or None when the projection ran on one thread."""
     if threads <= 1 or cells(enc) < MIN_PARALLEL_CELLS:
-        return project(camera, enc, template, dtype, counts=counts)
+        return (*project(camera, enc, template, dtype, counts=counts), None)
     n = camera.image
-    bounds = pt.object_partition(enc.run_len, threads)
+    bounds = run_bounds(enc, threads)
     pzn, pzf = _partial_buffers(n, threads)
     seen = [{} for _ in range(threads)]
 
@@ -84,9 +97,11 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
         for key in seen[0]:
             counts[key] = sum(c[key] for c in seen)
     zn, zf = np.empty((n, n)), np.empty((n, n))  # every pixel written by the combine
-    rows = pt.combine_blocks(n, threads)
-    run_shares(threads, lambda k: combine_rows(pzn, pzf, zn, zf, rows[k], rows[k + 1]))
-    return zn, zf, np.concatenate([p[2] for p in parts])
+    rows = np.empty(n)
+    blocks = pt.combine_blocks(n, threads)
+    run_shares(threads, lambda k: combine_priced(pzn, pzf, zn, zf, blocks[k], blocks[k + 1],
+                                                 float(dz), rows))
+    return zn, zf, np.concatenate([p[2] for p in parts]), rows
 
 
 _PARTIAL = threading.local()  # per calling thread: two frames at once never share them
@@ -128,6 +143,45 @@ def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -
     bounds = pt.contiguous_split(work, threads)
     run_shares(threads, lambda k: caster.cast(pixels[bounds[k]:bounds[k + 1]], zn, zf, rgb,
                                                stats))
+
+
+def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int) -> tuple:
+    """Section 3.2 for a whole non-adaptive frame: the rays of every pixel, and the
+    finished image.  The pixels are cut into ``threads`` contiguous blocks of about equal
+    eq. 7 work (``partition.row_partition`` on the combine's row sums ``rows``; computed
+    here when None), and each thread casts its block, where the kernel clears the pixels
+    with no boundary cell behind them (so the buffers need no reset and no pixel list is
+    built), then finishes it into ``out`` (float32, clipped; ``frame_work.finish_block``).
+    Brute force (no Zn/Zf) casts 8 chunks per thread, each taken by the next free thread.
+    Returns the summed counts (rays, samples, shaded, early, viable pixels)."""
+    count = rgb.shape[0]
+    pixels = all_pixels(count)
+    if threads > 1 and zn is not None:
+        if rows is None:
+            rows = np.empty(zn.shape[0])
+            price_rows(zn, zf, float(caster.dz), rows)
+        if rows.sum() < MIN_PARALLEL_WORK:
+            threads = 1
+    if threads <= 1 or count < 2 * threads:
+        caster.cast(pixels, zn, zf, rgb, stats)
+        return finish_block(rgb, stats, out, 0, count, zn, zf)
+
+    def block(lo, hi):
+        caster.cast(pixels[lo:hi], zn, zf, rgb, stats)
+        return finish_block(rgb, stats, out, lo, hi, zn, zf)
+
+    if zn is None:
+        cuts = (np.arange(8 * threads + 1) * count) // (8 * threads)
+        queue = iter(range(8 * threads))  # next() on one shared iterator is atomic
+
+        def take(_):
+            return [block(cuts[c], cuts[c + 1]) for c in queue]
+
+        parts = [c for got in run_shares(threads, take) for c in got]
+    else:
+        bounds = pt.row_partition(rows, zn, zf, caster.dz, threads)
+        parts = run_shares(threads, lambda k: block(bounds[k], bounds[k + 1]))
+    return tuple(sum(c) for c in zip(*parts, strict=True))
 
 
 class _Fd:
@@ -189,6 +243,35 @@ def combine_rows(pzn, pzf, zn, zf, r0, r1):  # pragma: no cover - compiled
             for x in range(n):
                 a[x] = min(a[x], pa[x])
                 b[x] = max(b[x], pb[x])
+
+
+@nb.njit(cache=True, nogil=True)
+def combine_priced(pzn, pzf, zn, zf, r0, r1, dz, rows):
+    """:func:`combine_rows` row by row, and each combined row's eq. 7 work into ``rows``
+    (``partition.row_work``) while the row is still in L1: the traversal partition then
+    needs no serial pass over the buffers."""
+    for y in range(r0, r1):
+        combine_rows(pzn, pzf, zn, zf, y, y + 1)
+        rows[y] = pt.row_work(zn[y], zf[y], dz)
+
+
+@nb.njit(cache=True, nogil=True)
+def price_rows(zn, zf, dz, rows):
+    """Each buffer row's eq. 7 work (``partition.row_work``), for a projection that had no
+    combine."""
+    for y in range(zn.shape[0]):
+        rows[y] = pt.row_work(zn[y], zf[y], dz)
+
+
+def warm_parallel() -> None:
+    """Compile (or load) the frame's compiled helpers on empty work."""
+    z = np.zeros((1, 2, 2))
+    rows = np.zeros(2)
+    combine_priced(z, z, z[0], z[0], 0, 0, 1.0, rows)
+    price_rows(z[0], z[0], 1.0, rows)
+    pt.row_partition(rows, z[0], z[0], 1.0, 2)
+    finish_block(np.zeros((4, 3)), np.zeros((4, 4), np.int64), np.zeros((4, 3), np.float32), 0,
+                 0, z[0], z[0])
 
 
 class FrameBuffers:

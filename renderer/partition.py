@@ -30,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -253,6 +254,78 @@ def image_partition(work_per_pixel: ArrayLike, N: int, P: int) -> np.ndarray:
     if N < 1 or w.size != N * N:
         raise ValueError(f"work_per_pixel has {w.size} entries, an N={N} image has {N * N}")
     return contiguous_split(w, P)
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def g_length(near, far, dz):
+    """:func:`g_of_d` (``kind="length"``, c0 = alpha = 1) of one pixel: 0 when no boundary
+    cell lies behind it (a select, not a branch)."""
+    g = 1.0 + 1.0 * (far - near) / dz
+    return g if far >= near else 0.0
+
+
+@nb.njit(cache=True, nogil=True, fastmath=True)
+def row_work(zn_row, zf_row, dz):
+    """Sum of :func:`g_length` along one buffer row.  In any order (fastmath lets the sum
+    run in SIMD): it only prices the row for :func:`row_partition`."""
+    s = 0.0
+    for x in range(zn_row.size):
+        s += g_length(zn_row[x], zf_row[x], dz)
+    return s
+
+
+@nb.njit(cache=True, nogil=True)
+def _row_bounds(rows, zn, zf, dz, P):
+    n_rows, width = zn.shape
+    n = n_rows * width
+    bounds = np.empty(P + 1, np.int64)
+    total = 0.0
+    for y in range(n_rows):
+        total += rows[y]
+    if n < P:
+        for k in range(P + 1):
+            bounds[k] = min(k, n)
+        return bounds
+    bounds[0] = 0
+    bounds[P] = n
+    if not total > 0.0:  # no work: split by count
+        for k in range(1, P):
+            bounds[k] = (k * n) // P
+        return bounds
+    share = total / P
+    lowest = 0
+    y = 0
+    start = 0.0  # the work before row y
+    for k in range(1, P):
+        t = k * share
+        while y < n_rows - 1 and start + rows[y] < t:
+            start += rows[y]
+            y += 1
+        # the first pixel boundary i of row y with work(pixels < i) >= t, and the one before
+        prev = s = start
+        x = 0
+        while x < width and s < t:
+            prev = s
+            s += g_length(zn[y, x], zf[y, x], dz)
+            x += 1
+        i = y * width + x
+        b = i - 1 if x > 0 and t - prev <= s - t else i  # the nearer boundary
+        lowest = max(lowest, max(b - k, 0))  # no range empty: b_k >= b_(k-1) + 1
+        bounds[k] = min(lowest + k, n - P + k)
+    return bounds
+
+
+def row_partition(rows: np.ndarray, zn: np.ndarray, zf: np.ndarray, dz: float,
+                  P: int) -> np.ndarray:
+    """Section 3.2's image partition by eq. 7's length g (``image_partition(g_of_d(zn, zf,
+    dz=dz), N, P)``) from per-row sums ``rows`` (:func:`row_work`, which the combine of the
+    partial buffers computes in parallel): whole rows are skipped by their sums and only
+    the row a boundary falls in is scanned pixel by pixel, so the serial part of the
+    partition is O(N + P N), not O(N^2) (in numpy it took 0.7 ms of a 17 ms head frame).
+    The boundaries may differ from :func:`image_partition`'s by the rounding of the sums.
+    Returns ``bounds`` (int64, P + 1) over flat pixel indices."""
+    P = _check_p(P)
+    return _row_bounds(rows, zn, zf, float(dz), P)
 
 
 def interleaved_pixels(N: int, P: int, chunk_rows: int = 1) -> list[np.ndarray]:

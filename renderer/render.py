@@ -17,8 +17,8 @@ from . import adaptive as ad
 from .camera import Camera, make_camera, rotation
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
-from .frame_work import cells, finish, hashable, memo
-from .parallel import cast_threads, cores, pool, project_threads
+from .frame_work import cells, finish, hashable, memo, scratch
+from .parallel import cast_frame, cast_threads, cores, pool, project_threads, warm_parallel
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
 from .traversal import cast_rays
@@ -261,6 +261,7 @@ def _warm_up(caster: RayCaster, camera: Camera, enc: Encoding | None, s: RenderS
     if enc is not None:
         project(camera, enc, s.template, np.dtype(s.proj_dtype), slice(0, 0))
     finish(np.zeros((0, 3)), np.zeros((0, 4), np.int64))
+    warm_parallel()
     _WARM.add(key)
     return time.perf_counter() - t
 
@@ -306,6 +307,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         timings["compile_s"] += time.perf_counter() - t0
     timings["threads"] = threads
     projected: dict = {}
+    rows = None
     if reference:
         zn = zf = None
         timings["preprocess_s"] = 0.0
@@ -313,60 +315,52 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     else:
         timings["preprocess_s"] = enc.build_s
         t0 = time.perf_counter()
-        zn, zf, run_pixels = project_threads(camera, enc, s.template, np.dtype(s.proj_dtype),
-                                             threads, projected)
+        zn, zf, run_pixels, rows = project_threads(camera, enc, s.template,
+                                                   np.dtype(s.proj_dtype), threads, projected,
+                                                   dz=float(caster.dz))
         if camera.kind == "perspective" and _eye_inside(volume, camera, frame, t_enc):
             zn[zf >= zn] = camera.z_near
+            rows = None  # the buffers changed after the combine priced them
         timings["projection_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-
-    def cast_pixels(pix):
-        cast_threads(caster, pix, zn, zf, image, pstats, threads)
-
-    image = np.zeros((n * n, 3))
-    pstats = np.zeros((n * n, 4), np.int64)
-    pstats[:, 0] = -1
+    cast = None  # non-adaptive: the pixels with a ray are those with pstats[:, 0] >= 0
     tiles = None
-    viable = None
     if not s.adaptive:
-        if reference:
-            pix = np.arange(n * n)
-        else:
-            viable = np.flatnonzero((zf >= zn).ravel())
-            pix = viable
-        cast_pixels(pix)
-        cast = None  # the pixels with a ray: pstats[:, 0] >= 0
+        # every pixel is cast (the kernel clears those with no ray) and finished in threads
+        image, pstats = scratch(n * n)
+        img = np.empty((n * n, 3), np.float32)
+        rays, *sums, n_viable = cast_frame(caster, zn, zf, rows, image, pstats, img, threads)
+        timings["traversal_s"] = time.perf_counter() - t1
     else:
+        image = np.zeros((n * n, 3))
+        pstats = np.zeros((n * n, 4), np.int64)
+        pstats[:, 0] = -1
         cast = np.zeros(n * n, bool)
         lx = ly = ad.lattice(n, s.tile)
         first = ad.corner_pixels(n, lx, ly)
-        cast_pixels(first)
+        cast_threads(caster, first, zn, zf, image, pstats, threads)
         cast[first] = True
         refine = ad.refine_tiles(image, lx, ly, float(s.color_diff), s.refine_rule)
         more = ad.refined_pixels(n, lx, ly, refine, cast)
-        cast_pixels(more)
+        cast_threads(caster, more, zn, zf, image, pstats, threads)
         cast[more] = True
         img2 = image.reshape(n, n, 3)
         ad.bilinear_fill(img2, cast, lx, ly)
         tiles = (lx, ly, refine) + ad.tile_counts(n, lx, ly, cast.reshape(n, n))
-    timings["traversal_s"] = time.perf_counter() - t1
-    timings["total_s"] = timings["projection_s"] + timings["traversal_s"]
-    img, (rays, *sums) = finish(image, pstats)
-    img = img.reshape(n, n, 3)
-    if s.adaptive:
+        timings["traversal_s"] = time.perf_counter() - t1
+        img, (_, *sums) = finish(image, pstats)
         rays = int(np.count_nonzero(cast))  # the corner and refined pixels, with a ray or not
-    elif trace:
+        n_viable = n * n if zn is None else int(np.count_nonzero(zf >= zn))
+    timings["total_s"] = timings["projection_s"] + timings["traversal_s"]
+    img = img.reshape(n, n, 3)
+    if trace and cast is None:
         cast = pstats[:, 0] >= 0
-    if zn is None:
-        n_viable = n * n
-    else:
-        n_viable = viable.size if viable is not None else int(np.count_nonzero(zf >= zn))
     stats = {
-        "rays": rays,
+        "rays": int(rays),
         "samples": int(sums[0]),
         "shaded": int(sums[1]),
         "early": int(sums[2]),
-        "viable_pixels": n_viable,
+        "viable_pixels": int(n_viable),
     }
     if enc is not None:
         stats.update(boundary_cells=cells(enc), boundary_cells_found=enc.boundary_cells_found,

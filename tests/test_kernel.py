@@ -130,12 +130,13 @@ def test_image_and_counts_identical_at_every_thread_count(scene, threads, adapti
     vol, s, _, _, reference = scene
     s = replace(s, adaptive=adaptive and not reference)
     one = render(vol, s, reference=reference, trace=True, threads=1)
-    sizes = parallel.MIN_PARALLEL_CELLS, parallel.MIN_PARALLEL_RAYS
-    parallel.MIN_PARALLEL_CELLS = parallel.MIN_PARALLEL_RAYS = 0  # small scenes split too
+    sizes = parallel.MIN_PARALLEL_CELLS, parallel.MIN_PARALLEL_RAYS, parallel.MIN_PARALLEL_WORK
+    # small scenes split too
+    parallel.MIN_PARALLEL_CELLS = parallel.MIN_PARALLEL_RAYS = parallel.MIN_PARALLEL_WORK = 0
     try:
         many = render(vol, s, reference=reference, trace=True, threads=threads)
     finally:
-        parallel.MIN_PARALLEL_CELLS, parallel.MIN_PARALLEL_RAYS = sizes
+        parallel.MIN_PARALLEL_CELLS, parallel.MIN_PARALLEL_RAYS, parallel.MIN_PARALLEL_WORK = sizes
     assert many.timings["threads"] == threads
     assert np.array_equal(one.image, many.image)
     for key, arr in one.trace.arrays.items():

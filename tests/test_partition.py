@@ -18,6 +18,8 @@ from renderer.partition import (
     interleaved_pixels,
     interleaved_runs,
     object_partition,
+    row_partition,
+    row_work,
     steal_schedule,
     tile_partition,
     tile_work,
@@ -374,3 +376,39 @@ def test_steal_schedule_robs_the_most_loaded_queue_ties_to_lower_cpu():
     assert s.stolen_from.tolist() == [3, 0, 0] and s.makespan == 3.0
     s = steal_schedule([np.ones(3), np.ones(3), np.zeros(0)])
     assert s.cpu.tolist() == [0, 0, 2, 1, 1, 2]  # first steal: equal loads, CPU 0 robbed
+
+
+# --- the renderer's compiled image partition from row sums (3.2) -------------------------
+
+
+def _buffers(rng, N, viable_share, integer):
+    zn = rng.integers(0, 20, (N, N)).astype(float) if integer else rng.random((N, N)) * 20
+    d = rng.integers(0, 30, (N, N)) if integer else rng.random((N, N)) * 30
+    zf = zn + d
+    gone = rng.random((N, N)) > viable_share
+    zn[gone], zf[gone] = np.inf, -np.inf
+    return zn, zf
+
+
+def _rows(zn, zf, dz):
+    return np.array([row_work(zn[y], zf[y], dz) for y in range(zn.shape[0])])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 24), st.integers(1, 12), st.sampled_from([0.0, 0.1, 0.6, 1.0]),
+       st.sampled_from([1.0, 0.5, 0.7]), st.integers(0, 2**31))
+def test_row_partition_covers_and_balances(N, P, viable_share, dz, seed):
+    zn, zf = _buffers(np.random.default_rng(seed), N, viable_share, integer=False)
+    b = row_partition(_rows(zn, zf, dz), zn, zf, dz, P)
+    assert_bounds(b, N * N, P)
+    assert_balanced(g_of_d(zn, zf, dz=dz).ravel(), b, P)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 24), st.integers(1, 12), st.sampled_from([0.0, 0.1, 0.6, 1.0]),
+       st.integers(0, 2**31))
+def test_row_partition_is_the_image_partition_when_sums_are_exact(N, P, viable_share, seed):
+    """With integer work every prefix sum is exact, in any order: the bounds are eq. 7's."""
+    zn, zf = _buffers(np.random.default_rng(seed), N, viable_share, integer=True)
+    b = row_partition(_rows(zn, zf, 1.0), zn, zf, 1.0, P)
+    assert b.tolist() == image_partition(g_of_d(zn, zf), N, P).tolist()
