@@ -23,6 +23,7 @@ from .camera import Camera
 from .encoding import Encoding
 from .frame_work import all_pixels, cells, finish_block, memo
 from .projection import project
+from .team import team
 
 _POOLS: dict = {}
 
@@ -52,10 +53,26 @@ def pool(threads: int) -> ThreadPoolExecutor:
     return p
 
 
+def workers(threads: int) -> None:
+    """Start the workers a frame on ``threads`` threads hands its shares to."""
+    if threads > 1 and DISPATCH == "team":
+        team(threads)
+    elif threads > 1:
+        pool(threads - 1)
+
+
+DISPATCH = "team"  # "team": renderer.team's spinning hand-over; "pool": the executor
+
+
 def run_shares(threads: int, fn) -> list:
-    """``fn(k)`` for k < threads, k = 0 on the calling thread and the others on the pool.
-    Measured on the head at 256^2, two halves of the traversal: 11.0 ms with the caller
-    taking one, 15.5 ms with both on pool threads (19.7 ms on one thread)."""
+    """``fn(k)`` for k < threads, k = 0 on the calling thread and the others on the
+    workers (``renderer.team``).  Measured on the head at 256^2, two halves of the
+    traversal: 11.0 ms with the caller taking one, 15.5 ms with both on pool threads
+    (19.7 ms on one thread)."""
+    if threads <= 1:
+        return [fn(0)]
+    if DISPATCH == "team":
+        return team(threads).run(fn)
     futures = [pool(threads - 1).submit(fn, k) for k in range(1, threads)]
     first = fn(0)
     return [first] + [f.result() for f in futures]

@@ -18,7 +18,7 @@ from .camera import Camera, make_camera, rotation
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .frame_work import cells, finish, hashable, memo, scratch
-from .parallel import cast_frame, cast_threads, cores, pool, project_threads, warm_parallel
+from .parallel import cast_frame, cast_threads, cores, project_threads, warm_parallel, workers
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
 from .traversal import cast_rays
@@ -303,7 +303,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     timings["compile_s"] = _warm_up(caster, camera, enc, s)
     if threads > 1:
         t0 = time.perf_counter()
-        pool(threads - 1)  # the calling thread takes share 0 (parallel.run_shares)
+        workers(threads)  # started before the frame (the caller takes share 0)
         timings["compile_s"] += time.perf_counter() - t0
     timings["threads"] = threads
     projected: dict = {}
