@@ -92,28 +92,33 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
                     counts: dict | None = None, dz: float = 1.0):
     """Section 3.1: each thread projects its contiguous share of the run list (about equal
     boundary cells) into private buffers, then the buffers are combined by blocks of
-    scanlines.  Min and max are exact, so Zn, Zf and the per-run pixel counts equal the
-    serial projection's bit for bit.  Returns (zn, zf, run_pixels, rows): ``rows`` is each
-    buffer row's eq. 7 work (``partition.row_work``, step ``dz``), priced by the combine
-    for the traversal partition, or None when the projection ran on one thread."""
+    scanlines.  Thread 0's private buffers are the complete Zn, Zf themselves, so the
+    combine reads P - 1 partial pairs into them (measured at 256^2 on 2 threads, side by
+    side: projection and combine 4.08 -> 3.94 ms on the head, 5.16 -> 4.85 on the brain,
+    1.53 either way on HiPIP).  Min and max
+    are exact, so Zn, Zf and the per-run pixel counts equal the serial projection's bit
+    for bit.  Returns (zn, zf, run_pixels, rows): ``rows`` is each buffer row's eq. 7 work
+    (``partition.row_work``, step ``dz``), priced by the combine for the traversal
+    partition, or None when the projection ran on one thread."""
     if threads <= 1 or cells(enc) < MIN_PARALLEL_CELLS:
         return (*project(camera, enc, template, dtype, counts=counts), None)
     n = camera.image
     bounds = run_bounds(enc, threads)
-    pzn, pzf = _partial_buffers(n, threads)
+    zn, zf = np.empty((n, n)), np.empty((n, n))
+    pzn, pzf = _partial_buffers(n, threads - 1)
     seen = [{} for _ in range(threads)]
 
     def proj(k):
-        pzn[k].fill(np.inf)
-        pzf[k].fill(-np.inf)
-        return project(camera, enc, template, dtype, slice(bounds[k], bounds[k + 1]),
-                       (pzn[k], pzf[k]), counts=seen[k])
+        a, b = (zn, zf) if k == 0 else (pzn[k - 1], pzf[k - 1])
+        a.fill(np.inf)
+        b.fill(-np.inf)
+        return project(camera, enc, template, dtype, slice(bounds[k], bounds[k + 1]), (a, b),
+                       counts=seen[k])
 
     parts = run_shares(threads, proj)
     if counts is not None:
         for key in seen[0]:
             counts[key] = sum(c[key] for c in seen)
-    zn, zf = np.empty((n, n)), np.empty((n, n))  # every pixel written by the combine
     rows = np.empty(n)
     blocks = pt.combine_blocks(n, threads)
     run_shares(threads, lambda k: combine_priced(pzn, pzf, zn, zf, blocks[k], blocks[k + 1],
@@ -264,12 +269,19 @@ def combine_rows(pzn, pzf, zn, zf, r0, r1):  # pragma: no cover - compiled
 
 @nb.njit(cache=True, nogil=True)
 def combine_priced(pzn, pzf, zn, zf, r0, r1, dz, rows):
-    """:func:`combine_rows` row by row, and each combined row's eq. 7 work into ``rows``
-    (``partition.row_work``) while the row is still in L1: the traversal partition then
-    needs no serial pass over the buffers."""
+    """Rows r0..r1 of the partial buffers ``pzn``/``pzf`` combined into ``zn``/``zf``, which
+    hold thread 0's projection (min and max in place), and each combined row's eq. 7 work
+    into ``rows`` (``partition.row_work``) while the row is still in L1: the traversal
+    partition then needs no serial pass over the buffers."""
+    P, n = pzn.shape[0], pzn.shape[2]
     for y in range(r0, r1):
-        combine_rows(pzn, pzf, zn, zf, y, y + 1)
-        rows[y] = pt.row_work(zn[y], zf[y], dz)
+        a, b = zn[y], zf[y]
+        for k in range(P):
+            pa, pb = pzn[k, y], pzf[k, y]
+            for x in range(n):
+                a[x] = min(a[x], pa[x])
+                b[x] = max(b[x], pb[x])
+        rows[y] = pt.row_work(a, b, dz)
 
 
 @nb.njit(cache=True, nogil=True)
