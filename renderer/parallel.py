@@ -89,7 +89,7 @@ def run_bounds(enc: Encoding, threads: int) -> np.ndarray:
 
 
 def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads: int,
-                    counts: dict | None = None, dz: float = 1.0):
+                    counts: dict | None = None, dz: float = 1.0, line=pt.LENGTH):
     """Section 3.1: each thread projects its contiguous share of the run list (about equal
     boundary cells) into private buffers, then the buffers are combined by blocks of
     scanlines.  Thread 0's private buffers are the complete Zn, Zf themselves, so the
@@ -98,8 +98,8 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
     1.53 either way on HiPIP).  Min and max
     are exact, so Zn, Zf and the per-run pixel counts equal the serial projection's bit
     for bit.  Returns (zn, zf, run_pixels, rows): ``rows`` is each buffer row's eq. 7 work
-    (``partition.row_work``, step ``dz``), priced by the combine for the traversal
-    partition, or None when the projection ran on one thread."""
+    (``partition.row_work``, step ``dz``, g's ``line``), priced by the combine for the
+    traversal partition, or None when the projection ran on one thread."""
     if threads <= 1 or cells(enc) < MIN_PARALLEL_CELLS:
         return (*project(camera, enc, template, dtype, counts=counts), None)
     n = camera.image
@@ -121,8 +121,9 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
             counts[key] = sum(c[key] for c in seen)
     rows = np.empty(n)
     blocks = pt.combine_blocks(n, threads)
+    c0, alpha = (float(v) for v in line)
     run_shares(threads, lambda k: combine_priced(pzn, pzf, zn, zf, blocks[k], blocks[k + 1],
-                                                 float(dz), rows))
+                                                 float(dz), c0, alpha, rows))
     return zn, zf, np.concatenate([p[2] for p in parts]), rows
 
 
@@ -167,26 +168,29 @@ def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -
                                                stats))
 
 
-def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int) -> tuple:
+def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int, line=pt.LENGTH) -> tuple:
     """Section 3.2 for a whole non-adaptive frame: the rays of every pixel, and the
     finished image.  The pixels are cut into ``threads`` contiguous blocks of about equal
-    eq. 7 work (``partition.row_partition`` on the combine's row sums ``rows``; computed
-    here when None), and each thread casts its block, where the kernel clears the pixels
-    with no boundary cell behind them (so the buffers need no reset and no pixel list is
-    built), then finishes it into ``out`` (float32, clipped; ``frame_work.finish_block``).
-    Brute force (no Zn/Zf) casts 8 chunks per thread, each taken by the next free thread.
-    Returns the summed counts (rays, samples, shaded, early, viable pixels)."""
+    eq. 7 work g (``partition.row_partition`` with g's ``line`` on the combine's row sums
+    ``rows``; computed here when None), and each thread casts its block, where the kernel
+    clears the pixels with no boundary cell behind them (so the buffers need no reset and
+    no pixel list is built), then finishes it into ``out`` (float32, clipped;
+    ``frame_work.finish_block``) and sums its share of the feedback fit
+    (``partition.fit_sums``).  Brute force (no Zn/Zf) casts 8 chunks per thread, each
+    taken by the next free thread.  Returns the summed counts (rays, samples, shaded,
+    early, viable pixels) and the fit's sums (None unless the frame was partitioned)."""
     count = rgb.shape[0]
     pixels = all_pixels(count)
+    c0, alpha = (float(v) for v in line)
     if threads > 1 and zn is not None:
         if rows is None:
             rows = np.empty(zn.shape[0])
-            price_rows(zn, zf, float(caster.dz), rows)
+            price_rows(zn, zf, float(caster.dz), c0, alpha, rows)
         if rows.sum() < MIN_PARALLEL_WORK:
             threads = 1
     if threads <= 1 or count < 2 * threads:
         caster.cast(pixels, zn, zf, rgb, stats)
-        return finish_block(rgb, stats, out, 0, count, zn, zf)
+        return finish_block(rgb, stats, out, 0, count, zn, zf), None
 
     def block(lo, hi):
         caster.cast(pixels[lo:hi], zn, zf, rgb, stats)
@@ -200,10 +204,41 @@ def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int) -> tuple:
             return [block(cuts[c], cuts[c + 1]) for c in queue]
 
         parts = [c for got in run_shares(threads, take) for c in got]
-    else:
-        bounds = pt.row_partition(rows, zn, zf, caster.dz, threads)
-        parts = run_shares(threads, lambda k: block(bounds[k], bounds[k + 1]))
-    return tuple(sum(c) for c in zip(*parts, strict=True))
+        return tuple(sum(c) for c in zip(*parts, strict=True)), None
+    bounds = pt.row_partition(rows, zn, zf, caster.dz, threads, (c0, alpha))
+    flat_n, flat_f, dz = zn.reshape(-1), zf.reshape(-1), float(caster.dz)
+
+    def share(k):
+        lo, hi = bounds[k], bounds[k + 1]
+        return block(lo, hi), pt.fit_sums(flat_n, flat_f, stats, lo, hi, dz)
+
+    parts = run_shares(threads, share)
+    return (tuple(sum(c) for c in zip(*(p[0] for p in parts), strict=True)),
+            tuple(sum(c) for c in zip(*(p[1] for p in parts), strict=True)))
+
+
+_LINES: dict = {}
+
+
+def balance_line(caster) -> tuple[float, float]:
+    """Eq. 7's (c0, alpha) for the next partitioned frame of ``caster``'s view: the line
+    fitted to the last such frame's pixel work (``partition.fit_line``: the paper's
+    "load balancing feedback"; measured on the brain at 256^2, two traversal blocks by the
+    length g took 10.9 and 15.7 ms, by the fitted line 13.9 and 14.3), or the length g
+    for a view's first frame.  Pixel counts are exact, so the lines, and the partitions,
+    are the same in every run of the same frames."""
+    hit = _LINES.get(id(caster))
+    return pt.LENGTH if hit is None or hit[0] is not caster else hit[1]
+
+
+def keep_line(caster, sums) -> None:
+    """Fit and keep the line of :func:`balance_line` from a frame's :func:`cast_frame`
+    sums (None: the frame was not partitioned, the line stays)."""
+    if sums is None:
+        return
+    if len(_LINES) > 32:
+        _LINES.clear()
+    _LINES[id(caster)] = (caster, pt.fit_line(sums))
 
 
 class _Fd:
@@ -268,7 +303,7 @@ def combine_rows(pzn, pzf, zn, zf, r0, r1):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, nogil=True)
-def combine_priced(pzn, pzf, zn, zf, r0, r1, dz, rows):
+def combine_priced(pzn, pzf, zn, zf, r0, r1, dz, c0, alpha, rows):
     """Rows r0..r1 of the partial buffers ``pzn``/``pzf`` combined into ``zn``/``zf``, which
     hold thread 0's projection (min and max in place), and each combined row's eq. 7 work
     into ``rows`` (``partition.row_work``) while the row is still in L1: the traversal
@@ -281,24 +316,25 @@ def combine_priced(pzn, pzf, zn, zf, r0, r1, dz, rows):
             for x in range(n):
                 a[x] = min(a[x], pa[x])
                 b[x] = max(b[x], pb[x])
-        rows[y] = pt.row_work(a, b, dz)
+        rows[y] = pt.row_work(a, b, dz, c0, alpha)
 
 
 @nb.njit(cache=True, nogil=True)
-def price_rows(zn, zf, dz, rows):
+def price_rows(zn, zf, dz, c0, alpha, rows):
     """Each buffer row's eq. 7 work (``partition.row_work``), for a projection that had no
     combine."""
     for y in range(zn.shape[0]):
-        rows[y] = pt.row_work(zn[y], zf[y], dz)
+        rows[y] = pt.row_work(zn[y], zf[y], dz, c0, alpha)
 
 
 def warm_parallel() -> None:
     """Compile (or load) the frame's compiled helpers on empty work."""
     z = np.zeros((1, 2, 2))
     rows = np.zeros(2)
-    combine_priced(z, z, z[0], z[0], 0, 0, 1.0, rows)
-    price_rows(z[0], z[0], 1.0, rows)
+    combine_priced(z, z, z[0], z[0], 0, 0, 1.0, 1.0, 1.0, rows)
+    price_rows(z[0], z[0], 1.0, 1.0, 1.0, rows)
     pt.row_partition(rows, z[0], z[0], 1.0, 2)
+    pt.fit_sums(z[0].reshape(-1), z[0].reshape(-1), np.zeros((4, 4), np.int64), 0, 0, 1.0)
     finish_block(np.zeros((4, 3)), np.zeros((4, 4), np.int64), np.zeros((4, 3), np.float32), 0,
                  0, z[0], z[0])
 

@@ -18,7 +18,16 @@ from .camera import Camera, make_camera, rotation
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .frame_work import cells, finish, hashable, memo, scratch
-from .parallel import cast_frame, cast_threads, cores, project_threads, warm_parallel, workers
+from .parallel import (
+    balance_line,
+    cast_frame,
+    cast_threads,
+    cores,
+    keep_line,
+    project_threads,
+    warm_parallel,
+    workers,
+)
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
 from .traversal import cast_rays
@@ -308,6 +317,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     timings["threads"] = threads
     projected: dict = {}
     rows = None
+    line = balance_line(caster)  # eq. 7's g, fitted to this view's last partitioned frame
     if reference:
         zn = zf = None
         timings["preprocess_s"] = 0.0
@@ -317,7 +327,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         t0 = time.perf_counter()
         zn, zf, run_pixels, rows = project_threads(camera, enc, s.template,
                                                    np.dtype(s.proj_dtype), threads, projected,
-                                                   dz=float(caster.dz))
+                                                   dz=float(caster.dz), line=line)
         if camera.kind == "perspective" and _eye_inside(volume, camera, frame, t_enc):
             zn[zf >= zn] = camera.z_near
             rows = None  # the buffers changed after the combine priced them
@@ -329,8 +339,10 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         # every pixel is cast (the kernel clears those with no ray) and finished in threads
         image, pstats = scratch(n * n)
         img = np.empty((n * n, 3), np.float32)
-        rays, *sums, n_viable = cast_frame(caster, zn, zf, rows, image, pstats, img, threads)
+        (rays, *sums, n_viable), fit = cast_frame(caster, zn, zf, rows, image, pstats, img,
+                                                  threads, line)
         timings["traversal_s"] = time.perf_counter() - t1
+        keep_line(caster, fit)
     else:
         image = np.zeros((n * n, 3))
         pstats = np.zeros((n * n, 4), np.int64)

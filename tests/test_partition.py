@@ -13,11 +13,15 @@ from renderer.partition import (
     classify_tiles,
     combine_blocks,
     contiguous_split,
+    fit_g,
+    fit_line,
+    fit_sums,
     g_of_d,
     image_partition,
     interleaved_pixels,
     interleaved_runs,
     object_partition,
+    pixel_work,
     row_partition,
     row_work,
     steal_schedule,
@@ -391,7 +395,7 @@ def _buffers(rng, N, viable_share, integer):
 
 
 def _rows(zn, zf, dz):
-    return np.array([row_work(zn[y], zf[y], dz) for y in range(zn.shape[0])])
+    return np.array([row_work(zn[y], zf[y], dz, 1.0, 1.0) for y in range(zn.shape[0])])
 
 
 @settings(max_examples=200, deadline=None)
@@ -412,3 +416,27 @@ def test_row_partition_is_the_image_partition_when_sums_are_exact(N, P, viable_s
     zn, zf = _buffers(np.random.default_rng(seed), N, viable_share, integer=True)
     b = row_partition(_rows(zn, zf, 1.0), zn, zf, 1.0, P)
     assert b.tolist() == image_partition(g_of_d(zn, zf), N, P).tolist()
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(2, 20), st.sampled_from([0.1, 0.6, 1.0]), st.sampled_from([1.0, 0.5]),
+       st.integers(0, 2**31))
+def test_the_feedback_line_is_fit_g_and_partitions_by_it(N, viable_share, dz, seed):
+    rng = np.random.default_rng(seed)
+    zn, zf = _buffers(rng, N, viable_share, integer=False)
+    pstats = rng.integers(0, 50, (N * N, 4))
+    work = np.array([pixel_work(a, b) for a, b in pstats[:, 1:3]]).reshape(N, N)
+    half = N * N // 2  # two blocks' sums add up to the whole frame's
+    sums = [a + b for a, b in zip(fit_sums(zn.ravel(), zf.ravel(), pstats, 0, half, dz),
+                                  fit_sums(zn.ravel(), zf.ravel(), pstats, half, N * N, dz),
+                                  strict=True)]
+    c0, alpha = fit_line(sums)
+    if np.count_nonzero(zf >= zn) >= 2:
+        ref = fit_g(zn, zf, work, dz)
+        assert np.allclose((c0, alpha), ref, rtol=1e-6, atol=1e-6)
+    rows = np.array([row_work(zn[y], zf[y], dz, c0, alpha) for y in range(N)])
+    for P in (1, 2, 3, 7):
+        b = row_partition(rows, zn, zf, dz, P, (c0, alpha))
+        assert_bounds(b, N * N, P)
+        g = np.where(zf >= zn, np.maximum(c0 + alpha * (zf - zn) / dz, 0.0), 0.0)
+        assert_balanced(g.ravel(), b, P)
