@@ -25,8 +25,9 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-SPIN_S = 0.0005  # a worker spins this long for the next share before it sleeps
-JOIN_SPIN_S = 0.02  # the caller spins this long for the workers' ends, then polls
+PAUSE_S = 20e-6  # a waiter looks with pause between looks this long, then yields the CPU
+SPIN_S = 0.0005  # a worker waits this long for the next share before it sleeps
+JOIN_SPIN_S = 0.0005  # the caller waits this long for the workers' ends, then sleeps
 _X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
 _I64 = ir.IntType(64)
 
@@ -75,31 +76,56 @@ def _pause(typingctx):
     return sig, codegen
 
 
+@intrinsic
+def _yield(typingctx):
+    """libc's ``sched_yield``: the CPU to any other runnable thread (our own worker waiting
+    for this CPU, or another process), back at once when there is none."""
+    sig = types.void()
+
+    def codegen(context, builder, sig, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(
+            ir.IntType(32), []), "sched_yield")
+        builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @nb.njit(cache=True, nogil=True)
-def _wait(ctl, i, value, spins):  # pragma: no cover - compiled
-    """Whether ctl[i] reached ``value`` within ``spins`` looks."""
+def _wait(ctl, i, value, spins, yields):  # pragma: no cover - compiled
+    """Whether ctl[i] reached ``value``: ``spins`` looks with ``pause`` between them, then
+    ``yields`` with ``sched_yield``, so that a waiter never holds a CPU that a runnable
+    thread wants (measured with another process busy on one of two CPUs: a head frame on
+    two threads took 35 ms with pause alone, 31 ms on one thread)."""
     for _ in range(spins):
         if _load(ctl, i) >= value:
             return True
         _pause()
+    for _ in range(yields):
+        if _load(ctl, i) >= value:
+            return True
+        _yield()
     return _load(ctl, i) >= value
 
 
 @nb.njit(cache=True, nogil=True)
-def _done_then_wait(ctl, i, value, j, target, spins):  # pragma: no cover - compiled
+def _done_then_wait(ctl, i, value, j, target, spins, yields):  # pragma: no cover - compiled
     """ctl[i] = value (a share is done), then :func:`_wait` for ctl[j] >= target: one
     call, so the GIL is already free when the caller sees the share done."""
     _store(ctl, i, value)
-    return _wait(ctl, j, target, spins)
+    return _wait(ctl, j, target, spins, yields)
 
 
-def _spins_per_second() -> float:
+def _rates() -> tuple[float, float]:
+    """Looks per second of :func:`_wait`'s two loops on this machine."""
     ctl = np.zeros(1, np.int64)
-    _wait(ctl, 0, 1, 1)  # compiled before timing
-    n = 20_000
-    t = time.perf_counter()
-    _wait(ctl, 0, 1, n)
-    return n / max(time.perf_counter() - t, 1e-9)
+    _wait(ctl, 0, 1, 1, 1)  # compiled before timing
+    out = []
+    for spins, yields in ((20_000, 0), (0, 2_000)):
+        t = time.perf_counter()
+        _wait(ctl, 0, 1, spins, yields)
+        out.append((spins + yields) / max(time.perf_counter() - t, 1e-9))
+    return out[0], out[1]
 
 
 class Team:
@@ -114,9 +140,10 @@ class Team:
         self.threads = threads
         self.ctl = np.zeros(threads, np.int64)
         self.seq = 0
-        rate = _spins_per_second()
-        self.spins = max(1, int(SPIN_S * rate))
-        self.join_spins = max(1, int(JOIN_SPIN_S * rate))
+        pause, yields = _rates()
+        self.spins = max(1, int(PAUSE_S * pause))
+        self.yields = max(1, int((SPIN_S - PAUSE_S) * yields))
+        self.join_yields = max(1, int((JOIN_SPIN_S - PAUSE_S) * yields))
         self.task = None
         self.out: list = [None] * threads
         self.err: list = [None] * threads
@@ -131,7 +158,7 @@ class Team:
     def _work(self, k: int) -> None:
         ctl, seen = self.ctl, 0
         while True:
-            if not _done_then_wait(ctl, k, seen, 0, seen + 1, self.spins):
+            if not _done_then_wait(ctl, k, seen, 0, seen + 1, self.spins, self.yields):
                 with self.cond:
                     while ctl[0] <= seen:
                         self.cond.wait()
@@ -155,7 +182,7 @@ class Team:
                 first = fn(0)
             finally:
                 for k in range(1, self.threads):
-                    if not _wait(self.ctl, k, self.seq, self.join_spins):
+                    if not _wait(self.ctl, k, self.seq, self.spins, self.join_yields):
                         while self.ctl[k] < self.seq:
                             time.sleep(50e-6)
             for e in self.err:
