@@ -109,6 +109,15 @@ def _timed_frame(args, p: int, pixel_work) -> dict:
     return r
 
 
+def _loop_frame(args, p: int, work) -> dict:
+    """One timed frame on ``p`` threads right after an untimed one on as many, as in a
+    frame loop: a CPU or worker left idle runs the next frame slower (a 0.3 s sleep before
+    each HiPIP frame: 2-thread speedup 1.41 against 1.66 back to back), which the model,
+    whose CPUs never idle, does not price."""
+    parallel_frame(*args, p, pixel_work=work)
+    return _timed_frame(args, p, work)
+
+
 def measure(scene: Scene, threads: list[int], repeat: int,
             budget_s: float = BUDGET_S) -> list[dict]:
     """Repetitions of one frame per thread count (ascending, then descending), each begun
@@ -116,7 +125,8 @@ def measure(scene: Scene, threads: list[int], repeat: int,
     are clean, ``TRIES * repeat`` were tried or ``budget_s`` has passed (a burst of load
     spoils a short frame's repetition as easily as a long one's, so the budget, not a count,
     bounds a short frame's tries). One untimed frame per count first warms the numba kernels,
-    the pool and the buffers, and one on every thread wakes the CPUs after each gate."""
+    the workers and the buffers, and each timed frame follows an untimed one
+    (:func:`_loop_frame`)."""
     vol = datasets.load_dataset(scene.dataset)
     tf = scene.transfer_function(vol)
     s = scene.settings()
@@ -134,15 +144,11 @@ def measure(scene: Scene, threads: list[int], repeat: int,
         if left <= 0 and len(reps) >= repeat:
             break
         gate = load.wait_quiet(max(0.0, min(GATE_S, left)))
-        # the gate left the CPUs idle, and a CPU that idled runs the next frame slower (a
-        # 0.3 s sleep before each HiPIP frame: 2-thread speedup 1.41 against 1.66 back to
-        # back): one untimed frame on every thread wakes them, as a frame loop keeps them
-        parallel_frame(*args, max(threads), pixel_work=work)
         a = load.sample()
         cal = {"sync_s": sync_cost(threads), "combine_block_s": combine_block_s(
             cam.image, max(threads), np.dtype(np.float64))}
         order = threads if len(reps) % 2 == 0 else threads[::-1]
-        frames = {p: _timed_frame(args, p, work) for p in order}
+        frames = {p: _loop_frame(args, p, work) for p in order}
         o = load.sample().others_since(a)
         quiet = load.is_clean(0.0, 0.0, o["other_cpus"], o["steal_cpus"])
         reps.append({"frames": frames, "gate": gate, "loadavg": load.loadavg(), **o, **cal,
