@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba as nb
 import numpy as np
 
+from renderer import balance as bl
 from renderer import partition as pt
 
 from .camera import Camera
@@ -89,7 +90,7 @@ def run_bounds(enc: Encoding, threads: int) -> np.ndarray:
 
 
 def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads: int,
-                    counts: dict | None = None, dz: float = 1.0, line=pt.LENGTH):
+                    counts: dict | None = None, dz: float = 1.0, line=bl.LENGTH):
     """Section 3.1: each thread projects its contiguous share of the run list (about equal
     boundary cells) into private buffers, then the buffers are combined by blocks of
     scanlines.  Thread 0's private buffers are the complete Zn, Zf themselves, so the
@@ -98,7 +99,7 @@ def project_threads(camera: Camera, enc: Encoding, template: str, dtype, threads
     1.53 either way on HiPIP).  Min and max
     are exact, so Zn, Zf and the per-run pixel counts equal the serial projection's bit
     for bit.  Returns (zn, zf, run_pixels, rows): ``rows`` is each buffer row's eq. 7 work
-    (``partition.row_work``, step ``dz``, g's ``line``), priced by the combine for the
+    (``balance.row_work``, step ``dz``, g's ``line``), priced by the combine for the
     traversal partition, or None when the projection ran on one thread."""
     if threads <= 1 or cells(enc) < MIN_PARALLEL_CELLS:
         return (*project(camera, enc, template, dtype, counts=counts), None)
@@ -168,15 +169,15 @@ def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -
                                                stats))
 
 
-def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int, line=pt.LENGTH) -> tuple:
+def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int, line=bl.LENGTH) -> tuple:
     """Section 3.2 for a whole non-adaptive frame: the rays of every pixel, and the
     finished image.  The pixels are cut into ``threads`` contiguous blocks of about equal
-    eq. 7 work g (``partition.row_partition`` with g's ``line`` on the combine's row sums
+    eq. 7 work g (``balance.row_partition`` with g's ``line`` on the combine's row sums
     ``rows``; computed here when None), and each thread casts its block, where the kernel
     clears the pixels with no boundary cell behind them (so the buffers need no reset and
     no pixel list is built), then finishes it into ``out`` (float32, clipped;
     ``frame_work.finish_block``) and sums its share of the feedback fit
-    (``partition.fit_sums``).  Brute force (no Zn/Zf) casts 8 chunks per thread, each
+    (``balance.fit_sums``).  Brute force (no Zn/Zf) casts 8 chunks per thread, each
     taken by the next free thread.  Returns the summed counts (rays, samples, shaded,
     early, viable pixels) and the fit's sums (None unless the frame was partitioned)."""
     count = rgb.shape[0]
@@ -205,12 +206,12 @@ def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int, line=pt.LENG
 
         parts = [c for got in run_shares(threads, take) for c in got]
         return tuple(sum(c) for c in zip(*parts, strict=True)), None
-    bounds = pt.row_partition(rows, zn, zf, caster.dz, threads, (c0, alpha))
+    bounds = bl.row_partition(rows, zn, zf, caster.dz, threads, (c0, alpha))
     flat_n, flat_f, dz = zn.reshape(-1), zf.reshape(-1), float(caster.dz)
 
     def share(k):
         lo, hi = bounds[k], bounds[k + 1]
-        return block(lo, hi), pt.fit_sums(flat_n, flat_f, stats, lo, hi, dz)
+        return block(lo, hi), bl.fit_sums(flat_n, flat_f, stats, lo, hi, dz)
 
     parts = run_shares(threads, share)
     return (tuple(sum(c) for c in zip(*(p[0] for p in parts), strict=True)),
@@ -222,13 +223,13 @@ _LINES: dict = {}
 
 def balance_line(caster) -> tuple[float, float]:
     """Eq. 7's (c0, alpha) for the next partitioned frame of ``caster``'s view: the line
-    fitted to the last such frame's pixel work (``partition.fit_line``: the paper's
+    fitted to the last such frame's pixel work (``balance.fit_line``: the paper's
     "load balancing feedback"; measured on the brain at 256^2, two traversal blocks by the
     length g took 10.9 and 15.7 ms, by the fitted line 13.9 and 14.3), or the length g
     for a view's first frame.  Pixel counts are exact, so the lines, and the partitions,
     are the same in every run of the same frames."""
     hit = _LINES.get(id(caster))
-    return pt.LENGTH if hit is None or hit[0] is not caster else hit[1]
+    return bl.LENGTH if hit is None or hit[0] is not caster else hit[1]
 
 
 def keep_line(caster, sums) -> None:
@@ -238,7 +239,7 @@ def keep_line(caster, sums) -> None:
         return
     if len(_LINES) > 32:
         _LINES.clear()
-    _LINES[id(caster)] = (caster, pt.fit_line(sums))
+    _LINES[id(caster)] = (caster, bl.fit_line(sums))
 
 
 class _Fd:
@@ -306,7 +307,7 @@ def combine_rows(pzn, pzf, zn, zf, r0, r1):  # pragma: no cover - compiled
 def combine_priced(pzn, pzf, zn, zf, r0, r1, dz, c0, alpha, rows):
     """Rows r0..r1 of the partial buffers ``pzn``/``pzf`` combined into ``zn``/``zf``, which
     hold thread 0's projection (min and max in place), and each combined row's eq. 7 work
-    into ``rows`` (``partition.row_work``) while the row is still in L1: the traversal
+    into ``rows`` (``balance.row_work``) while the row is still in L1: the traversal
     partition then needs no serial pass over the buffers."""
     P, n = pzn.shape[0], pzn.shape[2]
     for y in range(r0, r1):
@@ -316,15 +317,15 @@ def combine_priced(pzn, pzf, zn, zf, r0, r1, dz, c0, alpha, rows):
             for x in range(n):
                 a[x] = min(a[x], pa[x])
                 b[x] = max(b[x], pb[x])
-        rows[y] = pt.row_work(a, b, dz, c0, alpha)
+        rows[y] = bl.row_work(a, b, dz, c0, alpha)
 
 
 @nb.njit(cache=True, nogil=True)
 def price_rows(zn, zf, dz, c0, alpha, rows):
-    """Each buffer row's eq. 7 work (``partition.row_work``), for a projection that had no
+    """Each buffer row's eq. 7 work (``balance.row_work``), for a projection that had no
     combine."""
     for y in range(zn.shape[0]):
-        rows[y] = pt.row_work(zn[y], zf[y], dz, c0, alpha)
+        rows[y] = bl.row_work(zn[y], zf[y], dz, c0, alpha)
 
 
 def warm_parallel() -> None:
@@ -333,8 +334,8 @@ def warm_parallel() -> None:
     rows = np.zeros(2)
     combine_priced(z, z, z[0], z[0], 0, 0, 1.0, 1.0, 1.0, rows)
     price_rows(z[0], z[0], 1.0, 1.0, 1.0, rows)
-    pt.row_partition(rows, z[0], z[0], 1.0, 2)
-    pt.fit_sums(z[0].reshape(-1), z[0].reshape(-1), np.zeros((4, 4), np.int64), 0, 0, 1.0)
+    bl.row_partition(rows, z[0], z[0], 1.0, 2)
+    bl.fit_sums(z[0].reshape(-1), z[0].reshape(-1), np.zeros((4, 4), np.int64), 0, 0, 1.0)
     finish_block(np.zeros((4, 3)), np.zeros((4, 4), np.int64), np.zeros((4, 3), np.float32), 0,
                  0, z[0], z[0])
 

@@ -9,21 +9,17 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from renderer.adaptive import lattice, owner_tiles
+from renderer.balance import fit_line, fit_sums, pixel_work, row_partition, row_work
 from renderer.partition import (
     classify_tiles,
     combine_blocks,
     contiguous_split,
     fit_g,
-    fit_line,
-    fit_sums,
     g_of_d,
     image_partition,
     interleaved_pixels,
     interleaved_runs,
     object_partition,
-    pixel_work,
-    row_partition,
-    row_work,
     steal_schedule,
     tile_partition,
     tile_work,
