@@ -128,6 +128,52 @@ def _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf):
     return written
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _splat_box(fx, fy, z, hxm, hym, dm, kx, ky, zn, zf):
+    """:func:`_splat_cell` at the low level, with no branch on the data: ``kx`` by ``ky``
+    candidate pixels, the most a footprint of half-extents ``hxm, hym`` can cover
+    (:func:`box_candidates`), are always visited.
+
+    The generic loop's trip counts (1 or 2 pixels per axis at one voxel per pixel, by
+    where the centre falls) and its compare-and-store tests are unpredictable; at 1.5
+    pixel writes per cell they cost more than the writes.  Here a candidate outside the
+    footprint is given the neutral depths (+inf, -inf) at an index clamped into the
+    image, so it changes nothing, and each update is a select.  The same depths reach
+    the same pixels as in :func:`_splat_cell`: the buffers and the written count are
+    equal bit for bit.
+    """
+    n = zn.shape[0]
+    x0 = max(int(np.ceil(fx - hxm)), 0)
+    x1 = min(int(np.floor(fx + hxm)), n - 1)
+    y0 = max(int(np.ceil(fy - hym)), 0)
+    y1 = min(int(np.floor(fy + hym)), n - 1)
+    wx = min(max(x1 - x0 + 1, 0), kx)  # footprint columns x0 .. x0 + wx - 1
+    wy = min(max(y1 - y0 + 1, 0), ky)
+    near = z - dm
+    far = z + dm
+    for j in range(ky):
+        py = min(y0 + j, n - 1)
+        for i in range(kx):
+            px = min(x0 + i, n - 1)
+            inside = (i < wx) & (j < wy)
+            a = near if inside else np.inf
+            b = far if inside else -np.inf
+            cn = zn[py, px]
+            cf = zf[py, px]
+            zn[py, px] = a if a < cn else cn
+            zf[py, px] = b if b > cf else cf
+    return wx * wy
+
+
+BOX_MAX = 16  # candidates per cell up to which the branch-free splat is used
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def box_candidates(h):
+    """The most pixel centres a closed interval of half-length ``h`` holds: floor(2h) + 1."""
+    return int(np.floor(2.0 * h)) + 1
+
+
 @nb.njit(cache=True, nogil=True)
 def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn, zf,
                       run_pixels):
@@ -172,6 +218,10 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
     cur_k = -1
     reach_x = hxm + cull
     reach_y = hym + cull
+    kx = box_candidates(hxm)
+    ky = box_candidates(hym)
+    small = level == 0 and kx * ky <= BOX_MAX
+    two = small and kx == 2 and ky == 2  # one voxel per pixel: unrolled with constants
     culled = 0
     for r in range(run_x.shape[0]):
         run_pixels[r] = 0
@@ -199,7 +249,13 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
             continue
         written = 0
         for _ in range(run_len[r]):
-            written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf)
+            if two:
+                written += _splat_box(fx, fy, z, hxm, hym, dm, 2, 2, zn, zf)
+            elif small:
+                written += _splat_box(fx, fy, z, hxm, hym, dm, kx, ky, zn, zf)
+            else:
+                written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin,
+                                       zn, zf)
             fx = fx + dx0
             fy = fy + dx1
             z = z + dx2

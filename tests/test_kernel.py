@@ -170,6 +170,32 @@ def test_one_pass_projection_with_culling_equals_two_pass(scene, zoom, sx, sy, d
         assert np.array_equal(x, y)
 
 
+def test_branch_free_splat_equals_two_pass_at_every_footprint_size():
+    """The one-pass projection splats low-level templates of up to ``BOX_MAX`` candidate
+    pixels without data-dependent branches (2 x 2 unrolled, the one-voxel-per-pixel case);
+    at every footprint size, on both sides of each switch, the buffers and per-run counts
+    equal the two-pass projection's generic splat."""
+    from dataclasses import replace as dc_replace
+
+    from renderer import projection as pj
+
+    vol = blob_volume((18, 16, 14), 5)
+    s = RenderSettings(image=24, rotate=(25.0, -40.0, 10.0), threshold=128.0, macrocell=2)
+    enc = encode(vol, s.threshold, s.macrocell)
+    cam0 = camera_for(vol, s)
+    seen = set()
+    for scale in (4.0, 2.5, 1.9, 1.6, 1.3, 1.0, 0.8, 0.6, 0.45, 0.3):
+        cam = dc_replace(cam0, pixel_size=cam0.pixel_size * scale)
+        tmpl, _ = pj.parallel_setup(cam, enc)
+        kx, ky = pj.box_candidates(tmpl.hx), pj.box_candidates(tmpl.hy)
+        seen.add("two" if (kx, ky) == (2, 2) else "box" if kx * ky <= pj.BOX_MAX else "loop")
+        a = project(cam, enc, "low")
+        b = project(cam, enc, "low", two_pass=True)
+        for x, y in zip(a, b, strict=True):
+            assert np.array_equal(x, y), scale
+    assert seen == {"two", "box", "loop"}
+
+
 def test_runs_outside_a_zoomed_view_are_culled():
     from dataclasses import replace as dc_replace
 
