@@ -103,13 +103,13 @@ def all_pixels(count: int) -> np.ndarray:
 _SCRATCH = threading.local()  # per calling thread: two frames at once never share them
 
 
-def scratch(count: int) -> tuple[np.ndarray, np.ndarray]:
-    """The float64 colour (count, 3) and int64 counts (count, 4) a frame casts into, kept
-    between frames by the calling thread: a frame that casts every pixel overwrites them
-    all, so they need no reset, and fresh ones would page-fault (3.5 MiB at 256^2)."""
+def scratch(count: int) -> np.ndarray:
+    """The int64 counts (count, 4) a frame casts into, kept between frames by the calling
+    thread: a frame that casts every pixel overwrites them all, so they need no reset,
+    and fresh ones would page-fault (2 MiB at 256^2)."""
     kept = _SCRATCH.__dict__.setdefault("buffers", {})
     if count not in kept:
         if len(kept) >= 4:
             kept.clear()
-        kept[count] = (np.empty((count, 3)), np.empty((count, 4), np.int64))
+        kept[count] = np.empty((count, 4), np.int64)
     return kept[count]

@@ -22,10 +22,16 @@ PREFETCH_AHEAD = 2  # samples; 1-4 measured, 2 and 3 best on the head
 
 @nb.njit(cache=True, nogil=True)
 def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0, lscale, thr,
-              dz, z_near, ert, light, phong, spacing, rgb, stats):
+              dz, z_near, ert, light, phong, spacing, rgb, stats, out=None):
     """Cast the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
     ``stats[p]`` (N*N, 4) in place.  ``bounded``: sample [Zn, Zf], else the whole volume.
     A pixel with no boundary cell behind it (Zf < Zn) casts no ray.
+
+    With ``out`` (N*N, 3) float32 the colour goes there, finished as
+    ``frame_work.finish`` finishes it (clipped to [0, 1], rounded to float32), and ``rgb``
+    is not touched: a frame that needs no float64 colour makes no second pass over its
+    pixels.  Returns the block's counts as ``frame_work.finish_block`` sums them: (pixels
+    with a ray, samples, shaded samples, early terminations, viable pixels).
 
     Every arithmetic operation of the oracle is kept, in the same order and precision, so
     the two give the same image and counts bit for bit on the same arrays (``vol`` and
@@ -51,11 +57,22 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
     int_shin = ishin == shin and ishin >= 0
     lx, ly, lz = light[0], light[1], light[2]
     smin = min(spacing[0], min(spacing[1], spacing[2]))
+    direct = out is not None
+    rays = 0
+    samples = 0
+    shaded_all = 0
+    early_all = 0
+    viable = 0
     for m in range(pixels.shape[0]):
         p = pixels[m]
-        rgb[p, 0] = 0.0
-        rgb[p, 1] = 0.0
-        rgb[p, 2] = 0.0
+        if direct:
+            out[p, 0] = 0.0
+            out[p, 1] = 0.0
+            out[p, 2] = 0.0
+        else:
+            rgb[p, 0] = 0.0
+            rgb[p, 1] = 0.0
+            rgb[p, 2] = 0.0
         stats[p, 0] = -1
         stats[p, 1] = 0
         stats[p, 2] = 0
@@ -63,9 +80,11 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
         if bounded:
             zlo = zn[p]
             zhi = zf[p]
+            viable += zhi >= zlo
             if zhi < zlo:
                 continue
         else:
+            viable += 1
             zlo = -1e300
             zhi = 1e300
         py = p // n_image
@@ -151,10 +170,28 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
             if acc >= ert:
                 early = 1
                 break
-        rgb[p, 0] = cr
-        rgb[p, 1] = cg
-        rgb[p, 2] = cb
+        if direct:
+            out[p, 0] = _finished(cr)
+            out[p, 1] = _finished(cg)
+            out[p, 2] = _finished(cb)
+        else:
+            rgb[p, 0] = cr
+            rgb[p, 1] = cg
+            rgb[p, 2] = cb
         stats[p, 0] = n0
         stats[p, 1] = taken
         stats[p, 2] = shaded
         stats[p, 3] = early
+        rays += n0 >= 0
+        samples += taken
+        shaded_all += shaded
+        early_all += early
+    return rays, samples, shaded_all, early_all, viable
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _finished(v):
+    """A colour channel as ``frame_work.finish`` finishes it: np.clip to [0, 1] (NaN and
+    -0.0 kept), rounded to float32 by the store."""
+    v = 0.0 if v < 0.0 else v
+    return 1.0 if v > 1.0 else v

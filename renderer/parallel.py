@@ -22,7 +22,7 @@ from renderer import partition as pt
 
 from .camera import Camera
 from .encoding import Encoding
-from .frame_work import all_pixels, cells, finish_block, memo
+from .frame_work import all_pixels, cells, memo
 from .projection import project
 from .team import team
 
@@ -169,18 +169,18 @@ def cast_threads(caster, pixels: np.ndarray, zn, zf, rgb, stats, threads: int) -
                                                stats))
 
 
-def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int, line=bl.LENGTH) -> tuple:
+def cast_frame(caster, zn, zf, rows, stats, out, threads: int, line=bl.LENGTH) -> tuple:
     """Section 3.2 for a whole non-adaptive frame: the rays of every pixel, and the
     finished image.  The pixels are cut into ``threads`` contiguous blocks of about equal
     eq. 7 work g (``balance.row_partition`` with g's ``line`` on the combine's row sums
-    ``rows``; computed here when None), and each thread casts its block, where the kernel
-    clears the pixels with no boundary cell behind them (so the buffers need no reset and
-    no pixel list is built), then finishes it into ``out`` (float32, clipped;
-    ``frame_work.finish_block``) and sums its share of the feedback fit
-    (``balance.fit_sums``).  Brute force (no Zn/Zf) casts 8 chunks per thread, each
+    ``rows``; computed here when None), and each thread casts its block straight into
+    ``out`` (float32, clipped; ``RayCaster.cast_finished``), where the kernel clears the
+    pixels with no boundary cell behind them (so the buffers need no reset, no pixel list
+    is built and no second pass finishes the image), and sums its share of the feedback
+    fit (``balance.fit_sums``).  Brute force (no Zn/Zf) casts 8 chunks per thread, each
     taken by the next free thread.  Returns the summed counts (rays, samples, shaded,
     early, viable pixels) and the fit's sums (None unless the frame was partitioned)."""
-    count = rgb.shape[0]
+    count = stats.shape[0]
     pixels = all_pixels(count)
     c0, alpha = (float(v) for v in line)
     if threads > 1 and zn is not None:
@@ -190,12 +190,10 @@ def cast_frame(caster, zn, zf, rows, rgb, stats, out, threads: int, line=bl.LENG
         if rows.sum() < MIN_PARALLEL_WORK:
             threads = 1
     if threads <= 1 or count < 2 * threads:
-        caster.cast(pixels, zn, zf, rgb, stats)
-        return finish_block(rgb, stats, out, 0, count, zn, zf), None
+        return caster.cast_finished(pixels, zn, zf, stats, out), None
 
     def block(lo, hi):
-        caster.cast(pixels[lo:hi], zn, zf, rgb, stats)
-        return finish_block(rgb, stats, out, lo, hi, zn, zf)
+        return caster.cast_finished(pixels[lo:hi], zn, zf, stats, out)
 
     if zn is None:
         cuts = (np.arange(8 * threads + 1) * count) // (8 * threads)
@@ -336,8 +334,6 @@ def warm_parallel() -> None:
     price_rows(z[0], z[0], 1.0, 1.0, 1.0, rows)
     bl.row_partition(rows, z[0], z[0], 1.0, 2)
     bl.fit_sums(z[0].reshape(-1), z[0].reshape(-1), np.zeros((4, 4), np.int64), 0, 0, 1.0)
-    finish_block(np.zeros((4, 3)), np.zeros((4, 4), np.int64), np.zeros((4, 3), np.float32), 0,
-                 0, z[0], z[0])
 
 
 class FrameBuffers:

@@ -191,19 +191,27 @@ class RayCaster:
         """Cast the rays of flat pixel indices into rgb (N*N, 3) and stats (N*N, 4), in place."""
         self._kernel(cast_rays, pixels, zn, zf, rgb, stats)
 
-    def _kernel(self, kernel, pixels, zn, zf, rgb, stats) -> None:
+    def cast_finished(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None,
+                      stats: np.ndarray, out: np.ndarray) -> tuple:
+        """:meth:`cast` with the colour finished straight into ``out`` (N*N, 3) float32, as
+        ``frame_work.finish_block`` would finish it; returns the same five counts."""
+        return self._kernel(cast_rays, pixels, zn, zf, _NO_RGB, stats, out)
+
+    def _kernel(self, kernel, pixels, zn, zf, rgb, stats, out=None):
         pixels = np.ascontiguousarray(pixels, np.int64)
         bounded = zn is not None
         # on the compact voxels (scaled by a power of two) the threshold and table scale too
         k = self._vscale if self.vol is self._compact else 1.0
-        kernel(pixels, self.n, self.frame, zn.ravel() if bounded else _DUMMY,
-               zf.ravel() if bounded else _DUMMY, bounded, np.ascontiguousarray(self.vol),
-               np.ascontiguousarray(self.grad), self.shading, self.lut, self.v0 * k,
-               self.lscale / k, self.thr * k, self.dz, self.z_near, self.ert, self.light,
-               self.phong, self.spacing, rgb, stats)
+        return kernel(pixels, self.n, self.frame, zn.ravel() if bounded else _DUMMY,
+                      zf.ravel() if bounded else _DUMMY, bounded,
+                      np.ascontiguousarray(self.vol), np.ascontiguousarray(self.grad),
+                      self.shading, self.lut, self.v0 * k, self.lscale / k, self.thr * k,
+                      self.dz, self.z_near, self.ert, self.light, self.phong, self.spacing,
+                      rgb, stats, *(() if out is None else (out,)))
 
 
 _DUMMY = np.zeros(1)
+_NO_RGB = np.zeros((1, 3))  # the unused colour buffer of a finished cast
 
 
 # Transfer functions and ray casters made once per volume, view and classification, so
@@ -264,9 +272,10 @@ def _warm_up(caster: RayCaster, camera: Camera, enc: Encoding | None, s: RenderS
         return 0.0
     t = time.perf_counter()
     n = camera.image
-    caster.cast(np.zeros(0, np.int64), None if enc is None else np.zeros((n, n)),
-                None if enc is None else np.zeros((n, n)), np.zeros((1, 3)),
-                np.zeros((1, 4), np.int64))
+    zn = None if enc is None else np.zeros((n, n))
+    caster.cast(np.zeros(0, np.int64), zn, zn, np.zeros((1, 3)), np.zeros((1, 4), np.int64))
+    caster.cast_finished(np.zeros(0, np.int64), zn, zn, np.zeros((1, 4), np.int64),
+                         np.zeros((1, 3), np.float32))
     if enc is not None:
         project(camera, enc, s.template, np.dtype(s.proj_dtype), slice(0, 0))
     finish(np.zeros((0, 3)), np.zeros((0, 4), np.int64))
@@ -337,10 +346,10 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     tiles = None
     if not s.adaptive:
         # every pixel is cast (the kernel clears those with no ray) and finished in threads
-        image, pstats = scratch(n * n)
+        pstats = scratch(n * n)
         img = np.empty((n * n, 3), np.float32)
-        (rays, *sums, n_viable), fit = cast_frame(caster, zn, zf, rows, image, pstats, img,
-                                                  threads, line)
+        (rays, *sums, n_viable), fit = cast_frame(caster, zn, zf, rows, pstats, img, threads,
+                                                  line)
         timings["traversal_s"] = time.perf_counter() - t1
         keep_line(caster, fit)
     else:

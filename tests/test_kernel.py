@@ -68,6 +68,35 @@ def test_fast_kernel_equals_reference_kernel(scene):
     assert np.all(rgb[untouched] == 7.0) and np.all(st_[untouched] == 9)
 
 
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kernel_scenes())
+def test_finished_cast_equals_cast_then_finish(scene):
+    """The frame's one-pass route (colour finished in the kernel, counts summed there)
+    gives the image and counts of casting into float64 and finishing after."""
+    from renderer.frame_work import finish_block
+
+    vol, s, _, _, bounded = scene
+    tf = TransferFunction.ramp(s.threshold, float(vol.data.max()))
+    cam = camera_for(vol, s)
+    caster = RayCaster(vol, tf, cam, s)
+    n = cam.image
+    zn = zf = None
+    if bounded:
+        zn, zf, _ = project(cam, encode(vol, s.threshold, s.macrocell), s.template)
+    pixels = np.random.default_rng(1).permutation(n * n)[: max(1, n * n - 2)]
+    rgb, st_ = np.full((n * n, 3), 7.0), np.full((n * n, 4), 9, np.int64)
+    caster.cast(pixels, zn, zf, rgb, st_)
+    want = np.full((n * n, 3), 5.0, np.float32)
+    counts = [0] * 5
+    for p in pixels:  # finish_block sums a contiguous block; here one pixel at a time
+        got = finish_block(rgb, st_, want, int(p), int(p) + 1, zn, zf)
+        counts = [a + b for a, b in zip(counts, got, strict=True)]
+    out = np.full((n * n, 3), 5.0, np.float32)
+    st2 = np.full((n * n, 4), 9, np.int64)
+    assert tuple(caster.cast_finished(pixels, zn, zf, st2, out)) == tuple(counts)
+    assert np.array_equal(out, want) and np.array_equal(st2, st_)
+
+
 def test_fast_kernel_float64_arrays_like_the_fine_reference():
     vol = blob_volume((9, 10, 11), 3)
     s = RenderSettings(image=16, rotate=(20.0, 30.0, 0.0), threshold=140.0, step=0.25, ert=1.0)
