@@ -185,12 +185,15 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
         inner = {key: [] for key in methods}
         peer_times: dict = {}
         peer_runs: dict = {}
+        by_round: list[dict] = []  # each round's median frame per method, for paired ratios
         for rnd in range(rounds):
             say(f"{name}: round {rnd + 1}/{rounds}")
+            medians = {}
             for key in methods:
                 got, frames[key] = _ours_frames(vol, tf, s, key[0] == "brute", key[1], per_round)
                 wall[key] += [w for w, _ in got]
                 inner[key] += [t for _, t in got]
+                medians[f"{key[0]}_{key[1]}t"] = statistics.median(w for w, _ in got)
             for peer in compare.PEERS:
                 if not peers or not status.get(peer, {}).get("available"):
                     continue
@@ -198,6 +201,8 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
                 peer_runs[peer] = r
                 if r["status"] == "ok":
                     peer_times.setdefault(peer, []).extend(r["times_s"])
+                    medians[peer] = statistics.median(r["times_s"])
+            by_round.append(medians)
         entry = {"dims": list(vol.dims), "threshold": thr, "source": vol.source,
                  "fine_reference_by": ref_by, "methods": {}}
         for key in methods:
@@ -244,6 +249,7 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
         if vp.get("status") == "ok":
             entry["ours_1t_over_volpack"] = (ms["presence_1t"]["frame"]["median_s"]
                                              / vp["frame"]["median_s"])
+        entry["paired_by_round"] = _paired(by_round, P)
         result["datasets"][name] = entry
     if small:
         say("hipip at 64x64")
@@ -254,6 +260,21 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
     result["machine_after"] = compare._machine()
     result["targets"] = targets(result)
     return result
+
+
+def _paired(by_round: list[dict], P: int) -> dict:
+    """The suite's ratios taken within each round, from that round's medians (the methods of
+    one round ran within seconds of each other, so a change of the shared machine's speed
+    between rounds cancels), beside the ratios of the whole run's medians."""
+    def ratios(num: str, den: str) -> list[float]:
+        return [m[num] / m[den] for m in by_round if num in m and den in m]
+
+    out = {"speedup_vs_brute_1t": ratios("brute_1t", "presence_1t"),
+           "ours_1t_over_volpack": ratios("presence_1t", "volpack")}
+    if P > 1:
+        out[f"speedup_vs_brute_{P}t"] = ratios(f"brute_{P}t", f"presence_{P}t")
+        out["thread_speedup"] = ratios("presence_1t", f"presence_{P}t")
+    return {k: v for k, v in out.items() if v}
 
 
 def _cpu_model() -> str:
@@ -359,6 +380,9 @@ def format_suite(r: dict) -> str:
             lines.append(f"  {r['threads']} threads vs 1: {e['thread_speedup']:.2f}x")
         if "ours_1t_over_volpack" in e:
             lines.append(f"  ours (1 thread) / VolPack: {e['ours_1t_over_volpack']:.2f}")
+        for k, v in e.get("paired_by_round", {}).items():
+            lines.append(f"  {k} within each round: median {statistics.median(v):.2f} "
+                         f"[{', '.join(f'{x:.2f}' for x in v)}]")
     if "hipip_64" in r:
         for k, v in r["hipip_64"].items():
             inner = v["projection_plus_traversal"]["median_s"]
