@@ -16,12 +16,14 @@ import time
 
 import numpy as np
 
+from experiments.host_probe import compute_probe
 from renderer import datasets
 from renderer import datasets as datasets_mod
 from renderer.encoding import encode
 from renderer.render import RenderSettings, render
 
 BENCH_VIEW = (-90.0, 180.0, 0.0)  # the head upright, seen from the front (as in Figure 4)
+PROBE_REPEAT = 3  # pure-compute probes per round (about 0.1 s): the threads the box gives
 
 
 def _median_time(fn, repeat: int) -> tuple[float, object]:
@@ -189,6 +191,8 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
         for rnd in range(rounds):
             say(f"{name}: round {rnd + 1}/{rounds}")
             medians = {}
+            if P > 1:  # what the shared machine gives P threads of pure compute right now
+                medians["probe"] = compute_probe([1, P], PROBE_REPEAT)[P]["speedup"]
             for key in methods:
                 got, frames[key] = _ours_frames(vol, tf, s, key[0] == "brute", key[1], per_round)
                 wall[key] += [w for w, _ in got]
@@ -265,7 +269,9 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
 def _paired(by_round: list[dict], P: int) -> dict:
     """The suite's ratios taken within each round, from that round's medians (the methods of
     one round ran within seconds of each other, so a change of the shared machine's speed
-    between rounds cancels), beside the ratios of the whole run's medians."""
+    between rounds cancels), beside the ratios of the whole run's medians; and each round's
+    pure-compute speedup on P threads (``host_probe.compute_probe``), the most the machine
+    gave the frames' threads then."""
     def ratios(num: str, den: str) -> list[float]:
         return [m[num] / m[den] for m in by_round if num in m and den in m]
 
@@ -274,6 +280,7 @@ def _paired(by_round: list[dict], P: int) -> dict:
     if P > 1:
         out[f"speedup_vs_brute_{P}t"] = ratios(f"brute_{P}t", f"presence_{P}t")
         out["thread_speedup"] = ratios("presence_1t", f"presence_{P}t")
+        out["compute_probe_thread_speedup"] = [m["probe"] for m in by_round if "probe" in m]
     return {k: v for k, v in out.items() if v}
 
 
@@ -423,4 +430,13 @@ def format_suite_markdown(r: dict) -> str:
             lines.append(f"| {name} | {names[row['method']]} | {th} | "
                          f"{f['median_s'] * 1e3:.1f} | {f['min_s'] * 1e3:.1f}-"
                          f"{f['max_s'] * 1e3:.1f} | {row['psnr_db']:.1f} | {ns} |")
+    keys = sorted({k for e in r["datasets"].values() for k in e.get("paired_by_round", {})})
+    if keys:
+        lines += ["", "Ratios within each round (median [each round]):", "",
+                  "| data set | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+        for name, e in r["datasets"].items():
+            pr = e.get("paired_by_round", {})
+            cells = [f"{statistics.median(pr[k]):.2f} [{', '.join(f'{x:.2f}' for x in pr[k])}]"
+                     if k in pr else "" for k in keys]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
