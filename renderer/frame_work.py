@@ -41,15 +41,20 @@ def hashable(x) -> bool:
     return True
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def finished(v):
+    """A colour channel as a frame is finished: np.clip to [0, 1] (NaN and -0.0 kept), then
+    rounded to float32 by the store (here, and in the kernel's one-pass route)."""
+    v = 0.0 if v < 0.0 else v
+    return 1.0 if v > 1.0 else v
+
+
 @nb.njit(cache=True, nogil=True)
 def _finish(image, pstats, out, lo, hi, zn, zf, bounded):
     a = image.reshape(image.size)
     o = out.reshape(out.size)
-    for i in range(3 * lo, 3 * hi):  # np.clip's result (NaN and -0.0 kept), rounded to float32
-        v = a[i]
-        v = 0.0 if v < 0.0 else v
-        v = 1.0 if v > 1.0 else v
-        o[i] = v
+    for i in range(3 * lo, 3 * hi):
+        o[i] = finished(a[i])
     rays = 0
     samples = 0
     shaded = 0

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .frame_work import finished
 from .raymath import _ipow, ray_setup, sample_cell
 from .simd import lut4, prefetch, tri1, tri3
 
@@ -171,9 +172,9 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
                 early = 1
                 break
         if direct:
-            out[p, 0] = _finished(cr)
-            out[p, 1] = _finished(cg)
-            out[p, 2] = _finished(cb)
+            out[p, 0] = finished(cr)
+            out[p, 1] = finished(cg)
+            out[p, 2] = finished(cb)
         else:
             rgb[p, 0] = cr
             rgb[p, 1] = cg
@@ -187,11 +188,3 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
         shaded_all += shaded
         early_all += early
     return rays, samples, shaded_all, early_all, viable
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _finished(v):
-    """A colour channel as ``frame_work.finish`` finishes it: np.clip to [0, 1] (NaN and
-    -0.0 kept), rounded to float32 by the store."""
-    v = 0.0 if v < 0.0 else v
-    return 1.0 if v > 1.0 else v
