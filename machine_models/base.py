@@ -83,6 +83,9 @@ class Machine:
     mem_latency_ns : unloaded memory part of an L2 miss (DRAM + leaf controllers + the CPU's
         own share), *excluding* the address and data bus slots, nanoseconds.
     mshr_per_cpu : misses (bus requests) one CPU may have outstanding.
+    active_list_entries : instructions the core may hold between the oldest unfinished one
+        and the newest issued (the R10000's active list): how far it runs ahead of a miss.
+    address_queue_entries : loads and stores the core may hold in flight at once.
     op_cycles : cycles per kernel operation, keys ``OP_KEYS``.
     sources : field path -> one-line citation ("facts §3 ...", "estimate: ...", "fitted: ...").
     cpu_core : physical core of each CPU, in the order threads fill CPUs; ``()`` (and any CPU
@@ -101,6 +104,8 @@ class Machine:
     mem_latency_ns: float
     mshr_per_cpu: int
     op_cycles: Mapping[str, float]
+    active_list_entries: int = 32
+    address_queue_entries: int = 16
     sources: Mapping[str, str] = field(default_factory=dict)
     cpu_core: tuple[int, ...] = ()
     smt_throughput: float = 1.0
@@ -121,6 +126,10 @@ class Machine:
             _is_pos_int(self.n_cpus), f"Machine.n_cpus must be a positive int, got {self.n_cpus!r}"
         )
         _require(_is_pos_int(self.mshr_per_cpu), "Machine.mshr_per_cpu must be a positive int")
+        _require(_is_pos_int(self.active_list_entries),
+                 "Machine.active_list_entries must be a positive int")
+        _require(_is_pos_int(self.address_queue_entries),
+                 "Machine.address_queue_entries must be a positive int")
         _require(
             _is_real(self.cpu_clock_hz) and self.cpu_clock_hz > 0,
             f"Machine.cpu_clock_hz must be finite and > 0, got {self.cpu_clock_hz!r}",

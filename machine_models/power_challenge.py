@@ -135,6 +135,8 @@ def _sources() -> dict[str, str]:
         "(midpoint 275) + ~50 ns in the CPU/L2; with the two 105 ns slots the unloaded "
         "miss is 535 ns ~ '0.5 us, ~100 CPU cycles' (L)",
         "mshr_per_cpu": f"{_F} §2 'Misses outstanding per CPU': 4 (H)",
+        "active_list_entries": f"{_F} §1 'Out-of-order window': active list 32 instructions (H)",
+        "address_queue_entries": f"{_F} §1 'Out-of-order window': address queue 16 (H)",
         "cpu_core": "one R10000 per CPU, one thread per R10000 (no SMT): every CPU its own core",
         "smt_throughput": f"{_F} §1 'CPU board': one R10000 (one thread) per CPU, so no two "
         "CPUs share a core and this figure is unused",
@@ -166,6 +168,8 @@ POWER_CHALLENGE = Machine(
     mem_latency_ns=325.0,
     mshr_per_cpu=4,
     op_cycles=R10K_OP_CYCLES,
+    active_list_entries=32,
+    address_queue_entries=16,
     sources=_sources(),
 )
 
