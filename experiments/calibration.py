@@ -17,7 +17,9 @@ cell of every table is a prediction.
 * perspective projection (per cell, and the run's first cell) <- perspective projection;
 * ray traversal (per ray, sample, shaded sample, skipped pixel) <- non-adaptive traversal;
 * adaptive sampling (per tile, filled pixel, flag check) <- adaptive traversal (the part of
-  it the adaptive costs add; a negative remainder is clamped at zero and reported).
+  it the adaptive costs add).  Where that part would need a negative cost, the group keeps
+  its first estimate (x1): real work is never priced at zero; the cell is then a prediction
+  and the report says why.
 
 Evidence for the split: the head and HiPIP alone fix the two projection scales, and the
 brain, not fitted, then lands within a few percent on both its parallel and perspective
@@ -127,11 +129,13 @@ def _fit_joint(base, scales: dict, cells: dict, fidelity: str) -> None:
 
 def fit_machine(table: str = CALIBRATION_TABLE, image: int = 256, fidelity: str = "unit",
                 params: dict | None = None, iterations: int = 8) -> tuple:
-    """Fit the group scales on a table's one-CPU column: (machine, scales, notes)."""
+    """Fit the group scales on a table's one-CPU column: (machine, scales, notes, the groups
+    kept at their first estimate because a fit would price them below zero)."""
     base = power_challenge()
     cells = _cells(table, image, params)
     scales = dict.fromkeys(GROUPS, 1.0)
     notes = []
+    unfitted: set[str] = set()
     for _ in range(iterations):
         worst = 0.0
         notes = []  # of the last round only
@@ -150,9 +154,13 @@ def fit_machine(table: str = CALIBRATION_TABLE, image: int = 256, fidelity: str 
                     notes.append(f"{table}: the adaptive costs would need a negative scale "
                                  f"(even at no cost, the adaptive traversal takes {rest:.3f} s "
                                  f"against the paper's {want} s: adaptive sampling saves less "
-                                 "of the traversal here than in the paper); clamped at 0, "
-                                 "and the adaptive cell is then a prediction")
-                scales[g] = max(fitted, 0.0)
+                                 "of the traversal here than in the paper); kept at the first "
+                                 "estimate (x1), and the adaptive cell is then a prediction")
+                    fitted = 1.0
+                    unfitted.add(g)
+                else:
+                    unfitted.discard(g)
+                scales[g] = fitted
             else:
                 scales[g] *= want / got
         if worst <= TOLERANCE:
@@ -163,7 +171,7 @@ def fit_machine(table: str = CALIBRATION_TABLE, image: int = 256, fidelity: str 
                          f"[{CREDIBLE[0]:g}, {CREDIBLE[1]:g}]; the model may lack "
                          f"{MISSING_COST[g]}")
     machine = scaled(base, scales)
-    return machine, scales, notes
+    return machine, scales, notes, sorted(unfitted)
 
 
 def _fit_param(key: str, name: str, cell: tuple, machine, image: int, fidelity: str,
@@ -208,11 +216,11 @@ def _fit_param(key: str, name: str, cell: tuple, machine, image: int, fidelity: 
 def calibrate(image: int = 256, fidelity: str = "unit") -> dict:
     """The whole declared calibration; returns the record written to the calibration file."""
     params: dict = {}
-    machine, scales, notes = fit_machine(CALIBRATION_TABLE, image, fidelity, params)
+    machine, scales, notes, unfitted = fit_machine(CALIBRATION_TABLE, image, fidelity, params)
     for key, (name, cell) in STAND_INS.items():
         params[key] = _fit_param(key, name, cell, machine, image, fidelity, params, notes)
     # the fit is independent of the stand-in parameters; recheck with them in place
-    cross_machine, cross_scales, cross_notes = fit_machine("table1", image, fidelity, params)
+    cross_machine, cross_scales, cross_notes, _ = fit_machine("table1", image, fidelity, params)
     cross = {}
     for table, m in (("table1", machine), ("table2", cross_machine)):
         for g, (cell, scene, get, want) in _cells(table, image, params).items():
@@ -227,7 +235,7 @@ def calibrate(image: int = 256, fidelity: str = "unit") -> dict:
                   "simulated_s": get(sim(machine, scene, 1, fidelity))}
     return {
         "calibration_set": CALIBRATION_SET, "image": image, "fidelity": fidelity,
-        "scales": scales, "group_of": GROUP_OF,
+        "scales": scales, "unfitted": unfitted, "group_of": GROUP_OF,
         "op_cycles": {k: R10K_OP_CYCLES[k] * scales[GROUP_OF[k]] for k in GROUP_OF},
         "first_estimates": dict(R10K_OP_CYCLES), "fit": fit, "notes": notes,
         "scene_parameters": params,

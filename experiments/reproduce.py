@@ -37,10 +37,11 @@ _TABLE_OF = {"table1_mri_brain": "table1", "table2_ct_head": "table2",
 
 def fitted_cells(calib: dict) -> set[tuple[str, str, int]]:
     """(table, row, cpus) of every cell a fit matched: the machine's calibration cells (the
-    adaptive one only if its group was not clamped) and each stand-in's cell."""
+    adaptive one only if its group was fitted, not kept at its estimate) and each stand-in's
+    cell."""
     out = set()
     for g, cell in calib["fit"].items():
-        if g == "adaptive_traversal" and calib["scales"][g] == 0.0:
+        if g in calib.get("unfitted", ()):
             continue
         table, row = cell["cell"].split(".")
         out.add((table, row, 1))

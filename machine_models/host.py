@@ -218,6 +218,10 @@ def host_machine(
             "mem_latency_ns": f"estimate: ~{_MEM_LATENCY_NS:.0f} ns DRAM load-to-use, "
             "a typical modern server figure",
             "mshr_per_cpu": "estimate: modern x86 L1 D miss buffers, 10-24",
+            "active_list_entries": "estimate: a modern x86 core's reorder buffer, ~200-500 "
+            "instructions (224 on Skylake)",
+            "address_queue_entries": "estimate: a modern x86 core's load buffer, ~70-200 "
+            "entries (72 on Skylake)",
         }
     )
     ops = {k: v * _OP_SCALE for k, v in R10K_OP_CYCLES.items()}
@@ -235,6 +239,8 @@ def host_machine(
         mem_latency_ns=_MEM_LATENCY_NS,
         mshr_per_cpu=_MSHR_PER_CPU,
         op_cycles=ops,
+        active_list_entries=224,
+        address_queue_entries=72,
         sources=src,
         cpu_core=cpu_core,
         smt_throughput=_SMT_THROUGHPUT,

@@ -2,8 +2,9 @@
 
 Each CPU runs an ordered list of work units.  The units of all CPUs are interleaved by
 their estimated start times (compute cycles only) so the shared caches see the CPUs'
-accesses in a plausible global order; the per-unit cache outcomes then become the bus
-transactions of the timing engine (``sim.timing``), which decides when each unit ends.
+accesses in a plausible global order; the per-unit cache outcomes are grouped into the
+epochs the core waits for (``sim.overlap``) and become the bus transactions of the timing
+engine (``sim.timing``), which decides when each unit ends.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import cache as cc
+from sim.overlap import EPOCH_L2, EPOCH_READ, EPOCH_UPGRADE, epochs, overlap_of, slack_cycles
 from sim.timing import CpuWork, PhaseResult, simulate_phase
 from sim.timing.common import LEVELS
 
@@ -100,19 +102,23 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
         if total and m.sum() > 0:
             cum = np.round(np.cumsum(m) / m.sum() * total).astype(np.int64)
             wb[sel] = np.diff(np.concatenate([[0], cum]))
-    work = []
-    # an L1 miss that hits in L2 holds one of the CPU's MSHRs (facts §2 "Misses outstanding
-    # per CPU: 4", §5 "at most 4 outstanding L1/L2 misses"): a unit's independent loads
-    # (a sample's 8 voxels, a cell's buffer rows) overlap their L2 latencies 4 at a time
-    l2_hit = machine.l2.hit_cycles / machine.mshr_per_cpu
+    ov = overlap_of(name, machine)
+    ep = epochs(offsets, outcome, ov)
+    l2_extra = machine.l2.hit_cycles - machine.l1d.hit_cycles  # the L1 hit is in op_cycles
     rate = machine.cpu_rates(P)  # SMT siblings share a core's issue slots (Machine.cpu_core)
+    work = []
     for c in range(P):
         sel = np.flatnonzero(ucpu == c)
         sel = sel[np.argsort(uidx[sel], kind="stable")]  # back to the CPU's own order
-        work.append(CpuWork(compute_cycles=(np.asarray(cycles[c], np.float64)
-                                            + l2_hit * per[cc.L2_HIT][sel]) / rate[c],
+        cyc = np.asarray(cycles[c], np.float64)
+        slack = slack_cycles(ov, machine, cyc, sizes[sel])
+        l2_stall = ep[sel, EPOCH_L2] * np.maximum(l2_extra - slack, 0.0)
+        work.append(CpuWork(compute_cycles=(cyc + l2_stall) / rate[c],
                             mem_reads=per[cc.MEM_READ][sel], c2c=per[cc.C2C][sel],
-                            writebacks=wb[sel], upgrades=per[cc.UPGRADE][sel]))
+                            writebacks=wb[sel], upgrades=per[cc.UPGRADE][sel],
+                            read_epochs=ep[sel, EPOCH_READ],
+                            upgrade_epochs=ep[sel, EPOCH_UPGRADE],
+                            slack_cycles=slack / rate[c]))
     reason, prepass = "", 0.0
     t_timing = time.perf_counter()
     if level == "auto":

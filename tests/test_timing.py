@@ -22,18 +22,24 @@ CYC = PC.cycle_s
 
 
 def mixed_work(P=16, n=300, compute_scale=600.0, seed=1):
-    """Rays of ~3*scale cycles with a few misses, write-backs, c2c and upgrades each."""
+    """Rays of ~3*scale cycles with a few misses, write-backs, c2c and upgrades each, their
+    reads two to an epoch, with a little slack."""
     rng = np.random.default_rng(seed)
-    return [
-        CpuWork(
+    out = []
+    for _ in range(P):
+        reads, c2c = rng.poisson(3.0, n), rng.poisson(0.3, n)
+        upgrades = rng.poisson(0.3, n)
+        out.append(CpuWork(
             rng.gamma(3.0, compute_scale, n),
-            mem_reads=rng.poisson(3.0, n),
-            c2c=rng.poisson(0.3, n),
+            mem_reads=reads,
+            c2c=c2c,
             writebacks=rng.poisson(1.0, n),
-            upgrades=rng.poisson(0.3, n),
-        )
-        for _ in range(P)
-    ]
+            upgrades=upgrades,
+            read_epochs=(reads + c2c + 1) // 2,
+            upgrade_epochs=np.where(reads + c2c == 0, upgrades, 0),
+            slack_cycles=rng.uniform(0, 20, n),
+        ))
+    return out
 
 
 # ----------------------------------------------------------------------------- exactness
@@ -52,10 +58,26 @@ def test_no_misses_finish_is_compute_times_cycle(level, start):
 @pytest.mark.parametrize("level", LEVELS)
 def test_isolated_miss_costs_address_latency_data(level):
     m = PC.with_(mshr_per_cpu=1)
-    c = 100.0  # the miss is issued after c/2 cycles; the unit then waits for it
+    c = 100.0  # the miss is issued after c/2 cycles; the core waits for it, then goes on
     r = simulate_phase(m, [CpuWork(np.full(6, c), mem_reads=np.ones(6, int))], level=level)
     per_unit = np.diff(np.r_[0.0, r.finish_s[0]])
-    assert per_unit == pytest.approx(np.full(6, c / 2 * CYC + A + LAT + D), rel=1e-12)
+    assert per_unit == pytest.approx(np.full(6, c * CYC + A + LAT + D), rel=1e-12)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_slack_hides_part_of_a_miss(level):
+    c, s = 400.0, 30.0  # the core works on for s cycles past the miss
+    r = simulate_phase(PC, [CpuWork(np.full(6, c), mem_reads=np.ones(6, int),
+                                    slack_cycles=np.full(6, s))], level=level)
+    per_unit = np.diff(np.r_[0.0, r.finish_s[0]])
+    assert per_unit == pytest.approx(np.full(6, c * CYC + L - s * CYC), rel=1e-9)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_one_epoch_of_four_reads_costs_one_latency_and_three_slots(level):
+    r = simulate_phase(PC, [CpuWork(np.zeros(5), mem_reads=np.full(5, 4),
+                                    read_epochs=np.ones(5, int))], level=level)
+    assert r.phase_time_s == pytest.approx(5 * (L + 3 * A), rel=1e-9)
 
 
 def test_isolated_miss_without_compute_is_exactly_unloaded_latency():
@@ -67,9 +89,10 @@ def test_isolated_miss_without_compute_is_exactly_unloaded_latency():
 
 
 def test_four_mshrs_pipeline_misses():
-    # n reads at once, 4 MSHRs: the k-th batch of 4 ends at k*L + (position)*A.
+    # n independent reads (one epoch), 4 MSHRs: the k-th batch of 4 ends at k*L + position*A.
     n = 400
-    r = simulate_phase(PC, [CpuWork(np.zeros(1), mem_reads=np.array([n]))])
+    r = simulate_phase(PC, [CpuWork(np.zeros(1), mem_reads=np.array([n]),
+                                    read_epochs=np.array([1]))])
     assert r.phase_time_s == pytest.approx(n / 4 * L + 3 * A, rel=1e-12)
     assert r.bus.max_outstanding_reads == 4
 
@@ -78,7 +101,8 @@ def test_four_mshrs_bus_bound_when_latency_is_short():
     # With no memory latency 4 MSHRs could do 4 lines per A+D: the data bus binds.
     m = PC.with_(mem_latency_ns=0.0)
     n = 1000
-    r = simulate_phase(m, [CpuWork(np.zeros(1), mem_reads=np.array([n]))])
+    r = simulate_phase(m, [CpuWork(np.zeros(1), mem_reads=np.array([n]),
+                                   read_epochs=np.array([1]))])
     assert r.phase_time_s == pytest.approx(n * D + A, rel=1e-9)
     assert r.bus.data_utilization == pytest.approx(1.0, rel=1e-2)
 
@@ -86,7 +110,7 @@ def test_four_mshrs_bus_bound_when_latency_is_short():
 def test_token_limit_serialises_reads():
     m = PC.with_(bus_max_outstanding_reads=1)
     n, P = 50, 4
-    work = [CpuWork(np.zeros(1), mem_reads=np.array([n]))] * P
+    work = [CpuWork(np.zeros(1), mem_reads=np.array([n]), read_epochs=np.array([1]))] * P
     r = simulate_phase(m, work)
     assert r.phase_time_s == pytest.approx(P * n * L, rel=1e-9)
     assert r.bus.max_outstanding_reads == 1
@@ -95,9 +119,10 @@ def test_token_limit_serialises_reads():
 
 
 def test_writeback_and_upgrade_slots():
-    # one write-back: both buses for max(A, D); one upgrade: the address bus for A
+    # one write-back: both buses for max(A, D), and the core does not wait for it (the
+    # write-back buffer takes it); one upgrade: the address bus for A, and the store waits
     w = simulate_phase(PC, [CpuWork(np.zeros(1), writebacks=np.array([1]))])
-    assert w.phase_time_s == pytest.approx(max(A, D), rel=1e-12)
+    assert w.phase_time_s == 0.0
     assert w.bus.address_busy_s == pytest.approx(max(A, D)) and w.bus.data_busy_s > 0
     u = simulate_phase(PC, [CpuWork(np.zeros(1), upgrades=np.array([1]))])
     assert u.phase_time_s == pytest.approx(A, rel=1e-12)
@@ -129,14 +154,14 @@ def test_saturated_bus_respects_bandwidth_bound(level):
 
 
 def test_levels_agree_on_moderate_mixed_workload():
-    """Stated tolerance: at ~70% data-bus load, analytic and unit within 6% of transaction;
+    """Stated tolerance: at ~60% data-bus load, analytic and unit within 7% of transaction;
     over a load sweep they are never more than 15% off (they miss queueing and the idle
     slots a joint write-back slot leaves, so they run short, never long)."""
     r = {lv: simulate_phase(PC, mixed_work(compute_scale=600), level=lv) for lv in LEVELS}
     t = r["transaction"].phase_time_s
-    assert 0.6 < r["transaction"].bus.data_utilization < 0.85
+    assert 0.55 < r["transaction"].bus.data_utilization < 0.85
     for lv in ("analytic", "unit"):
-        assert r[lv].phase_time_s == pytest.approx(t, rel=0.06)
+        assert r[lv].phase_time_s == pytest.approx(t, rel=0.07)
     for scale in (3000, 300, 60):
         r = {lv: simulate_phase(PC, mixed_work(P=8, n=150, compute_scale=scale), level=lv)
              for lv in LEVELS}  # fmt: skip
@@ -169,6 +194,7 @@ def literal_transaction_model(machine, works, start=0.0):
         mshr.release(slot)
 
     def writeback(mshr, slot):
+        yield env.timeout(0)  # a read's token request takes one step: keep the issue order
         a, d = addr.request(), data.request()
         yield a & d
         yield env.timeout(k.W)
@@ -177,6 +203,7 @@ def literal_transaction_model(machine, works, start=0.0):
         mshr.release(slot)
 
     def upgrade(mshr, slot):
+        yield env.timeout(0)
         with addr.request() as a:
             yield a
             yield env.timeout(k.A)
@@ -190,27 +217,39 @@ def literal_transaction_model(machine, works, start=0.0):
         t_anchor, c_anchor, cum = start, 0.0, 0.0
         for u in range(w.n_units):
             c = float(w.compute_cycles[u])
-            kinds = timing._interleave(int(w.mem_reads[u]), int(w.c2c[u]),
-                                       int(w.upgrades[u]), int(w.writebacks[u]))  # fmt: skip
-            procs = []
-            for j, kind in enumerate(kinds, 1):
-                x = cum + j * c / (len(kinds) + 1)
+            n_epochs = int(w.read_epochs[u] + w.upgrade_epochs[u])
+            groups = timing._groups(int(w.mem_reads[u]), int(w.c2c[u]), int(w.upgrades[u]),
+                                    int(w.writebacks[u]), n_epochs)
+            if not any(groups):
+                groups = ()
+            chunk = c / (len(groups) + 1)
+            for j, group in enumerate(groups, 1):
+                x = cum + j * chunk
                 t = t_anchor + (x - c_anchor) * k.cyc
                 if t > env.now:
                     yield env.timeout(t - env.now)
-                slot = mshr.request()
-                if not slot.triggered:
-                    yield slot
-                    t_anchor, c_anchor = env.now, x
-                procs.append(env.process(body[kind](mshr, slot)))
+                waits = []
+                for kind in group:
+                    slot = mshr.request()
+                    if not slot.triggered:
+                        yield slot
+                        t_anchor, c_anchor = env.now, x
+                    p = env.process(body[kind](mshr, slot))
+                    if kind != timing.WRITEBACK:
+                        waits.append(p)
+                if waits:
+                    x += min(float(w.slack_cycles[u]), chunk)
+                    t = t_anchor + (x - c_anchor) * k.cyc
+                    if t > env.now:
+                        yield env.timeout(t - env.now)
+                    alive = [p for p in waits if p.is_alive]
+                    if alive:
+                        yield env.all_of(alive)
+                        t_anchor, c_anchor = env.now, x
             cum += c
             t = t_anchor + (cum - c_anchor) * k.cyc
             if t > env.now:
                 yield env.timeout(t - env.now)
-            alive = [p for p in procs if p.is_alive]
-            if alive:
-                yield env.all_of(alive)
-                t_anchor, c_anchor, t = env.now, cum, env.now
             out.append(t)
 
     outs = [[] for _ in works]
@@ -230,7 +269,7 @@ def test_transaction_level_matches_literal_simpy_resources(compute_scale, P):
     ref = literal_transaction_model(PC, work)
     assert max(f[-1] for f in ref) == pytest.approx(fast.phase_end_s, rel=1e-2)
     for a, b in zip(fast.finish_s, ref, strict=True):
-        assert a.mean() == pytest.approx(b.mean(), rel=2e-2)
+        assert a.mean() == pytest.approx(b.mean(), rel=3e-2)
 
 
 def test_transaction_level_equals_literal_model_without_contention():

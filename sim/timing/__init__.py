@@ -79,6 +79,7 @@ from .common import (
     deviation,
 )
 from .common import _Consts as _Consts  # re-exported: tests use it
+from .transaction import _groups as _groups  # re-exported: tests use it
 from .transaction import _interleave as _interleave  # re-exported: tests use it
 from .transaction import _transaction
 from .unit import _unit

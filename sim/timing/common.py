@@ -19,13 +19,24 @@ _COUNT_FIELDS = ("mem_reads", "c2c", "writebacks", "upgrades")
 
 @dataclass(frozen=True, eq=False)
 class CpuWork:
-    """One CPU's ordered work units for one phase (arrays of equal length, one per unit)."""
+    """One CPU's ordered work units for one phase (arrays of equal length, one per unit).
+
+    ``read_epochs`` and ``upgrade_epochs`` say how the unit's blocking requests (reads,
+    cache-to-cache transfers and upgrades) group into epochs the core waits for
+    (``sim.overlap``): an epoch holding a read, and one holding only upgrades.  ``None``
+    gives each blocking request an epoch of its own (nothing overlaps).  ``slack_cycles``
+    is the compute the core overlaps with each epoch.  Write-backs never block: the
+    write-back buffer takes them (docs/machine.md §2).
+    """
 
     compute_cycles: np.ndarray
     mem_reads: np.ndarray | None = None
     c2c: np.ndarray | None = None
     writebacks: np.ndarray | None = None
     upgrades: np.ndarray | None = None
+    read_epochs: np.ndarray | None = None
+    upgrade_epochs: np.ndarray | None = None
+    slack_cycles: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         cc = np.ascontiguousarray(self.compute_cycles, dtype=np.float64).reshape(-1)
@@ -33,19 +44,25 @@ class CpuWork:
             raise ValueError("compute_cycles must be finite and >= 0")
         object.__setattr__(self, "compute_cycles", cc)
         for name in _COUNT_FIELDS:
-            v = getattr(self, name)
-            if v is None:
-                a = np.zeros(cc.size, dtype=np.int64)
-            else:
-                raw = np.asarray(v).reshape(-1)
-                if raw.size and not np.all(np.equal(np.mod(raw, 1), 0)):
-                    raise ValueError(f"{name} must hold whole numbers")
-                a = np.ascontiguousarray(raw, dtype=np.int64)
-            if a.size != cc.size:
-                raise ValueError(f"{name} has {a.size} entries, compute_cycles has {cc.size}")
-            if np.any(a < 0):
-                raise ValueError(f"{name} must be >= 0")
-            object.__setattr__(self, name, a)
+            object.__setattr__(self, name, _counts_array(name, getattr(self, name), cc.size))
+        reads = self.mem_reads + self.c2c
+        if self.read_epochs is None:
+            object.__setattr__(self, "read_epochs", reads.copy())
+        if self.upgrade_epochs is None:
+            object.__setattr__(self, "upgrade_epochs", self.upgrades.copy())
+        for name in ("read_epochs", "upgrade_epochs"):
+            object.__setattr__(self, name, _counts_array(name, getattr(self, name), cc.size))
+        re, ue = self.read_epochs, self.upgrade_epochs
+        if np.any(re > reads) or np.any((reads > 0) & (re == 0)):
+            raise ValueError("read_epochs must lie in 1..reads where a unit reads, 0 elsewhere")
+        if np.any(ue > self.upgrades) or np.any((self.upgrades > 0) & (re + ue == 0)):
+            raise ValueError("upgrade_epochs must lie in 0..upgrades, and a unit that upgrades "
+                             "needs an epoch")
+        sl = (np.zeros(cc.size) if self.slack_cycles is None
+              else np.ascontiguousarray(self.slack_cycles, dtype=np.float64).reshape(-1))
+        if sl.size != cc.size or not np.all(np.isfinite(sl)) or np.any(sl < 0):
+            raise ValueError("slack_cycles must be finite, >= 0, one per unit")
+        object.__setattr__(self, "slack_cycles", sl)
 
     @property
     def n_units(self) -> int:
@@ -54,6 +71,20 @@ class CpuWork:
     @property
     def n_transactions(self) -> int:
         return int(sum(getattr(self, f).sum() for f in _COUNT_FIELDS))
+
+
+def _counts_array(name: str, v, n: int) -> np.ndarray:
+    if v is None:
+        return np.zeros(n, dtype=np.int64)
+    raw = np.asarray(v).reshape(-1)
+    if raw.size and not np.all(np.equal(np.mod(raw, 1), 0)):
+        raise ValueError(f"{name} must hold whole numbers")
+    a = np.ascontiguousarray(raw, dtype=np.int64)
+    if a.size != n:
+        raise ValueError(f"{name} has {a.size} entries, compute_cycles has {n}")
+    if np.any(a < 0):
+        raise ValueError(f"{name} must be >= 0")
+    return a
 
 
 @dataclass(frozen=True)
@@ -169,6 +200,18 @@ class _Consts:
                    mc.mshr_per_cpu)  # fmt: skip
 
 
+def exposed_s(w: CpuWork, k: _Consts, read_s: float, upgrade_s: float) -> np.ndarray:
+    """Per unit, the latency its epochs expose (seconds) when a read takes ``read_s`` and an
+    upgrade ``upgrade_s`` from issue to completion.
+
+    The reads of one epoch leave one bus slot apart, so each after the first adds a slot.
+    """
+    slack = w.slack_cycles * k.cyc
+    trailing = np.maximum(w.mem_reads + w.c2c - w.read_epochs, 0)
+    return (w.read_epochs * np.maximum(read_s - slack, 0.0) + trailing * max(k.A, k.D)
+            + w.upgrade_epochs * np.maximum(upgrade_s - slack, 0.0))
+
+
 def _unit_terms(w: CpuWork, k: _Consts) -> dict[str, np.ndarray]:
     """Per-unit quantities shared by the 'analytic' and 'unit' levels (seconds)."""
     n_mem = w.mem_reads + w.c2c
@@ -176,20 +219,17 @@ def _unit_terms(w: CpuWork, k: _Consts) -> dict[str, np.ndarray]:
     addr = k.A * (n_mem + w.upgrades) + k.W * w.writebacks
     data = k.D * n_mem + k.W * w.writebacks
     tok = n_mem * (k.L / k.R)
-    lat_sum = k.L * n_mem + k.W * w.writebacks + k.A * w.upgrades
     comp_s = w.compute_cycles * k.cyc
-    has = n_tx > 0
-    safe_n = np.where(has, n_tx, 1)
-    chunk_s = comp_s / (n_tx + 1)
-    mem_alone = np.maximum(chunk_s + lat_sum / k.m, comp_s - chunk_s + lat_sum / safe_n)
+    epochs = w.read_epochs + w.upgrade_epochs
     return {
-        "has": has,
+        "has": n_tx > 0,
+        "blocks": epochs > 0,
         "addr": addr,
         "data": data,
         "tok": tok,
         "demand": np.maximum(np.maximum(addr, data), tok),
-        "chunk_s": chunk_s,
-        "mem_alone": np.where(has, mem_alone, 0.0),
+        "chunk_s": comp_s / (np.maximum(epochs, 1) + 1),
+        "alone": comp_s + exposed_s(w, k, k.L, k.A),
         "tail": np.where(n_mem > 0, k.lat, 0.0),
     }
 

@@ -37,11 +37,29 @@ class _Cpu:
     event of its own.
     """
 
-    __slots__ = ("env", "prio", "unknown", "known", "limit", "wait_ev", "wait_at")
+    __slots__ = ("env", "prio", "unknown", "known", "limit", "wait_ev", "wait_at", "need",
+                 "epoch_ev")
 
     def __init__(self, env: simpy.Environment, prio: int) -> None:
         self.env, self.prio, self.unknown, self.known = env, prio, 0, []
         self.limit, self.wait_ev, self.wait_at = -1, None, None
+        self.need, self.epoch_ev = 0.0, None  # latest end of a blocking request; its waiter
+
+    def epoch_done(self) -> bool:
+        return self.unknown == 0 and self.need <= self.env.now
+
+    def wait_epoch(self) -> simpy.events.Event:
+        """Sleep until every blocking request issued so far is done."""
+        ev = _Tick(self.env, None, self.prio)
+        if self.unknown == 0:
+            ev.fire_in(max(self.need - self.env.now, 0.0))
+        else:
+            self.epoch_ev = ev
+        return ev
+
+    def blocking_known(self, t_end: float) -> None:
+        if t_end > self.need:
+            self.need = t_end
 
     def outstanding(self, now: float) -> int:
         known = self.known
@@ -72,6 +90,10 @@ class _Cpu:
         """A read of this CPU got its data slot, ending at ``t_end``."""
         self.unknown -= 1
         heappush(self.known, t_end)
+        self.blocking_known(t_end)
+        if self.epoch_ev is not None and self.unknown == 0:
+            ev, self.epoch_ev = self.epoch_ev, None
+            ev.fire_in(max(self.need - self.env.now, 0.0))
         if self.wait_ev is None:
             return
         t = self._ready_at()
@@ -117,10 +139,11 @@ class _SplitBus:
             self.addr_free = self.data_free = e = s + k.W
             self.addr_busy += k.W
             self.data_busy += k.W
-        else:  # UPGRADE: address bus only
+        else:  # UPGRADE: address bus only; the store waits for it
             s = self.addr_free if self.addr_free > now else now
             self.addr_free = e = s + k.A
             self.addr_busy += k.A
+            cpu.blocking_known(e)
         self.qdelay += s - now
         heappush(cpu.known, e)
 
@@ -181,42 +204,65 @@ def _interleave(nr: int, nc: int, nu: int, nw: int) -> tuple[int, ...]:
     return tuple(kd for _, kd in keys)
 
 
+@lru_cache(maxsize=4096)
+def _groups(nr: int, nc: int, nu: int, nw: int, n_epochs: int) -> tuple[tuple[int, ...], ...]:
+    """A unit's requests at each of its issue points: the blocking ones (reads, transfers,
+    upgrades) cut into ``n_epochs`` near-equal epochs, the write-backs spread over them."""
+    points = max(n_epochs, 1)
+    blocking = _interleave(nr, nc, nu, 0) if nr + nc + nu else ()
+    out = []
+    for j in range(points):
+        b = blocking[j * len(blocking) // points:(j + 1) * len(blocking) // points]
+        w = (WRITEBACK,) * ((j + 1) * nw // points - j * nw // points)
+        out.append(b + w)
+    return tuple(out)
+
+
 def _tx_cpu(env, cpu: _Cpu, bus: _SplitBus, k: _Consts, start: float, w, out):
-    """One CPU at the 'transaction' level: compute chunks, one request after each."""
-    cc, nr, nc, nu, nw = w
+    """One CPU at the 'transaction' level: compute chunks, one epoch of requests after each;
+    the core runs on for the epoch's slack, then waits for its blocking requests."""
+    cc, nr, nc, nu, nw, ne, sl = w
     m1, cyc, prio, known, issue = k.m - 1, k.cyc, cpu.prio, cpu.known, bus.issue
     t_anchor, c_anchor, cum = start, 0.0, 0.0
     for u in range(len(cc)):
         c = cc[u]
-        n = nr[u] + nc[u] + nu[u] + nw[u]
-        if n == 0:
+        if nr[u] + nc[u] + nu[u] + nw[u] == 0:
             cum += c
             out[u] = t_anchor + (cum - c_anchor) * cyc
             continue
-        chunk = c / (n + 1)
-        for j, kind in enumerate(_interleave(nr[u], nc[u], nu[u], nw[u]), 1):
+        groups = _groups(nr[u], nc[u], nu[u], nw[u], ne[u])
+        chunk = c / (len(groups) + 1)
+        slack = min(sl[u], chunk)
+        for j, group in enumerate(groups, 1):
             x = cum + j * chunk
             t = t_anchor + (x - c_anchor) * cyc
             now = env.now
             if t > now:
                 yield _Tick(env, t - now, prio)
+            blocking = False
+            for kind in group:
                 now = env.now
-            while known and known[0] <= now:
-                heappop(known)
-            if cpu.unknown + len(known) > m1:  # MSHRs full: stall
-                yield cpu.block(m1)
-                cpu.resumed()
-                now = env.now
-                t_anchor, c_anchor = now, x
-            issue(cpu, kind, now)
+                while known and known[0] <= now:
+                    heappop(known)
+                if cpu.unknown + len(known) > m1:  # MSHRs full: stall
+                    yield cpu.block(m1)
+                    cpu.resumed()
+                    now = env.now
+                    t_anchor, c_anchor = now, x
+                issue(cpu, kind, now)
+                blocking = blocking or kind != WRITEBACK
+            if blocking:
+                x += slack
+                t = t_anchor + (x - c_anchor) * cyc
+                if t > env.now:
+                    yield _Tick(env, t - env.now, prio)
+                if not cpu.epoch_done():
+                    yield cpu.wait_epoch()
+                    t_anchor, c_anchor = env.now, x
         cum += c
         t = t_anchor + (cum - c_anchor) * cyc
         if t > env.now:
             yield _Tick(env, t - env.now, prio)
-        if cpu.outstanding(env.now):  # the unit ends when all its requests are done
-            yield cpu.block(0)
-            cpu.resumed()
-            t_anchor, c_anchor, t = env.now, cum, env.now
         out[u] = t
 
 
@@ -227,7 +273,8 @@ def _transaction(mc: Machine, works: Sequence[CpuWork], start: np.ndarray):
     outs = []
     for p, (w, s) in enumerate(zip(works, start, strict=True)):
         cols = [getattr(w, f).tolist() for f in ("compute_cycles", "mem_reads", "c2c")]
-        cols += [w.upgrades.tolist(), w.writebacks.tolist()]
+        cols += [w.upgrades.tolist(), w.writebacks.tolist(),
+                 (w.read_epochs + w.upgrade_epochs).tolist(), w.slack_cycles.tolist()]
         out = [0.0] * w.n_units
         outs.append(out)
         env.process(_tx_cpu(env, _Cpu(env, 2 + p), bus, k, float(s), cols, out))

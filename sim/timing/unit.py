@@ -28,23 +28,28 @@ class _AggregateBus:
         return g
 
 
-def _unit_cpu(env, prio, bus, k, start, cc, t, out):
-    """One CPU at the 'unit' level: one event per unit that uses the bus."""
-    has, demand, chunk, alone, tail = t
+def _unit_cpu(env, prio, bus, cyc, start, cc, t, out):
+    """One CPU at the 'unit' level: one event per unit that uses the bus.
+
+    A unit asks the bus for its whole demand at its first epoch; the wait for the grant
+    delays the core as an exposed miss would, and the unit cannot end before its demand is
+    served and its last data has come back.
+    """
+    has, blocks, demand, chunk, alone, tail = t
     t_anchor, c_anchor, cum, now_t = start, 0.0, 0.0, start
     for u in range(len(cc)):
         cum += cc[u]
-        t_comp = t_anchor + (cum - c_anchor) * k.cyc
+        t_comp = t_anchor + (cum - c_anchor) * cyc
+        end = t_comp
         if has[u]:
             e = now_t + chunk[u]
             if e > env.now:
                 yield _Tick(env, e - env.now, prio)
             g = bus.reserve(env.now, demand[u])
-            end = max(t_comp, now_t + alone[u], g + demand[u] + tail[u])
-            if end > t_comp:
-                t_anchor, c_anchor = end, cum
-        else:
-            end = t_comp
+            if blocks[u]:  # write-backs alone never block: the write-back buffer takes them
+                end = max(now_t + alone[u] + (g - e), g + demand[u] + tail[u])
+        if end > t_comp:
+            t_anchor, c_anchor = end, cum
         out[u] = now_t = end
 
 
@@ -55,10 +60,12 @@ def _unit(mc: Machine, works: Sequence[CpuWork], start: np.ndarray):
     for p, (w, s) in enumerate(zip(works, start, strict=True)):
         t = _unit_terms(w, k)
         totals += [t["addr"].sum(), t["data"].sum()]
-        terms = [t[x].tolist() for x in ("has", "demand", "chunk_s", "mem_alone", "tail")]
+        terms = [t[x].tolist() for x in ("has", "blocks", "demand", "chunk_s", "alone",
+                                        "tail")]
         out = [0.0] * w.n_units
         outs.append(out)
-        env.process(_unit_cpu(env, 2 + p, bus, k, float(s), w.compute_cycles.tolist(), terms, out))
+        env.process(_unit_cpu(env, 2 + p, bus, k.cyc, float(s), w.compute_cycles.tolist(), terms,
+                              out))
     n_events = _run(env)
     finishes = [np.array(o, dtype=np.float64) for o in outs]
     ends = np.array([f[-1] if f.size else s for f, s in zip(finishes, start, strict=True)])
