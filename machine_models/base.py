@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -144,12 +144,16 @@ class Machine:
             )
         _require(
             self.l1d.line_bytes <= self.l2.line_bytes,
-            "L1 D lines must not be longer than L2 lines",
+            f"L1 D lines must not be longer than L2 lines: l1d.line_bytes {self.l1d.line_bytes}"
+            f" > l2.line_bytes {self.l2.line_bytes}; shorten the one or lengthen the other",
         )
-        _require(self.l1d.size_bytes <= self.l2.size_bytes, "L2 must be at least as large as L1 D")
+        _require(self.l1d.size_bytes <= self.l2.size_bytes,
+                 f"L2 must be at least as large as L1 D (it includes it): l2.size_bytes "
+                 f"{self.l2.size_bytes} < l1d.size_bytes {self.l1d.size_bytes}")
         _require(
             self.l2.line_bytes == self.bus.line_bytes,
-            f"bus line ({self.bus.line_bytes} B) must equal the L2 line ({self.l2.line_bytes} B)",
+            f"bus line ({self.bus.line_bytes} B) must equal the L2 line ({self.l2.line_bytes} B):"
+            " a bus transaction moves one L2 line; set bus.line_bytes = l2.line_bytes",
         )
         missing = sorted(set(OP_KEYS) - set(self.op_cycles))
         unknown = sorted(set(self.op_cycles) - set(OP_KEYS))
@@ -318,6 +322,16 @@ class Machine:
         d = self.to_dict()
         d.pop("sources")
         return [p for p, v in _leaf_items(d) if _is_real(v) or isinstance(v, float)]
+
+    def widening(self, cpus: Iterable[int]) -> str | None:
+        """The simulator runs a CPU count above ``n_cpus`` on this machine with identical
+        CPUs added (each its own caches, the same bus); this says so for ``cpus``, or None
+        when none is above, so that a report never widens a machine silently."""
+        more = sorted({int(p) for p in cpus if p > self.n_cpus})
+        if not more:
+            return None
+        to = ", ".join(map(str, more[:-1])) + " and " if len(more) > 1 else ""
+        return f"machine {self.name} widened from {self.n_cpus} to {to}{more[-1]} CPUs"
 
     def __hash__(self) -> int:
         return hash(json.dumps(self.to_dict(), sort_keys=True))

@@ -74,7 +74,8 @@ class CacheLevelSpec:
         _require(
             self.size_bytes % (self.assoc * self.line_bytes) == 0,
             f"CacheLevelSpec.size_bytes={self.size_bytes} is not a multiple of "
-            f"assoc*line_bytes={self.assoc * self.line_bytes}",
+            f"assoc*line_bytes={self.assoc * self.line_bytes} (a whole number of sets); change "
+            "size_bytes, assoc or line_bytes",
         )
         _require(
             _is_real(self.hit_cycles) and self.hit_cycles >= 0,
