@@ -119,14 +119,16 @@ def trace(scene: Scene | str) -> Trace:
     return _scenes.trace_of(_scene(scene))[0]
 
 
-def machine(name: str = "power_challenge", **changes):
-    """A machine model by name, with changes for a what-if.
+def machine(name: str | os.PathLike = "power_challenge", **changes):
+    """A machine model by name or from a machine file, with changes for a what-if.
 
     Parameters
     ----------
-    name : str
+    name : str or path
         ``"power_challenge"`` (the calibrated 16-CPU SGI Power Challenge, the default),
-        ``"power_challenge_estimates"`` (first-principles op costs) or ``"host"``.
+        ``"power_challenge_estimates"`` (first-principles op costs), ``"host"``, or a
+        machine file, ``.toml`` or ``.json`` (``machine_models.machine_file``; it may start
+        from a named machine with ``base = "power_challenge"``; docs/machine.md).
     **changes
         Fields of :meth:`machine_models.base.Machine.with_`: ``n_cpus``, ``bus_clock_hz``,
         ``l2_size_bytes``, ``cpu_clock_hz``, ...
@@ -138,12 +140,9 @@ def machine(name: str = "power_challenge", **changes):
     >>> pc.n_cpus, slow.bus.clock_hz / pc.bus.clock_hz
     (16, 0.5)
     """
-    from machine_models import get_machine
+    from machine_models import resolve_machine
 
-    try:
-        return get_machine(name, **changes)
-    except KeyError as exc:
-        raise ValueError(str(exc.args[0] if exc.args else exc)) from None
+    return resolve_machine(name, **changes)
 
 
 _machine_named = machine  # simulate()'s ``machine`` argument shadows the function
@@ -175,6 +174,8 @@ class Result:
     fidelity: str
     speedup_definition: str
     runs: tuple
+    #: "machine M widened from 16 to 64 CPUs" when a count is above the machine's, else None
+    widened: str | None = None
 
     def table(self) -> list[dict]:
         """One row per run: phase times (s), frame speedup, bus use, miss rates, alarms."""
@@ -228,13 +229,14 @@ class Result:
     def as_dict(self) -> dict:
         """The result as the simulator's dict (what ``sim.report`` functions take)."""
         return {"machine": self.machine, "fidelity": self.fidelity,
-                "speedup_definition": self.speedup_definition, "runs": list(self.runs)}
+                "speedup_definition": self.speedup_definition, "runs": list(self.runs),
+                "widened": self.widened}
 
     def text(self) -> str:
         """The ``presence-sim simulate`` table: runs, then Table 3's load balance, alarms."""
         from sim.report import format_table
 
-        return format_table(self.as_dict())
+        return (f"{self.widened}\n" if self.widened else "") + format_table(self.as_dict())
 
     def __str__(self) -> str:
         return self.text()
@@ -275,8 +277,10 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
         What to simulate (a scene is rendered once and its trace cached).
     cpus : int or iterable of int
         CPU counts; each gets its own run.
-    machine : str or Machine
-        A name (see :func:`machine`) or a machine model (e.g. ``machine(bus_clock_hz=...)``).
+    machine : str, path or Machine
+        A name or a machine file (see :func:`machine`) or a machine model (e.g.
+        ``machine(bus_clock_hz=...)``).  CPU counts above its own widen it (identical CPUs
+        added); ``Result.widened`` says so.
     policy : str, function, or a list of them
         ``"paper"`` (the default), ``"interleaved"``, ``"shared-buffers"``, ``"stealing"``,
         or your own traversal partition ``f(P, work) -> blocks`` (:mod:`sim.plugin`); a list
@@ -307,7 +311,7 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
     """
     from sim.simulate import simulate as _simulate
 
-    m = _machine_named(machine) if isinstance(machine, str) else machine
+    m = _machine_named(machine) if isinstance(machine, str | os.PathLike) else machine
     t = scene_or_trace if isinstance(scene_or_trace, Trace) else trace(scene_or_trace)
     counts = (cpus,) if isinstance(cpus, int | float) else tuple(cpus)
     if not counts or any(isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 1
@@ -315,7 +319,7 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
         raise ValueError(f"cpus must be a positive integer or a list of them, got {cpus!r}")
     res = _simulate(t, m, tuple(int(c) for c in counts), _policies(policy), fidelity, balance)
     return Result(res["machine"], res["fidelity"], res["speedup_definition"],
-                  tuple(res["runs"]))
+                  tuple(res["runs"]), m.widening(counts))
 
 
 def partition_picture(path: str | os.PathLike, dataset: str = "brain", cpus: int = 4,

@@ -1,4 +1,5 @@
-"""The ``presence-sim`` command line: render, bench, simulate, reproduce."""
+"""The ``presence-sim`` command line: render, bench, simulate, reproduce (and the commands
+other modules register: whatif, machine, sweep, ...)."""
 
 from __future__ import annotations
 
@@ -133,7 +134,7 @@ def cmd_simulate(a) -> int:
     from experiments.plugins import resolve_policies
     from experiments.scenes import trace_of
     from experiments.validate import parse_cpus
-    from machine_models import get_machine
+    from machine_models import resolve_machine
     from renderer import datasets
     from renderer.render import render
     from renderer.trace import Trace
@@ -143,10 +144,7 @@ def cmd_simulate(a) -> int:
     if a.list:
         print(datasets.dataset_table())
         return 0
-    try:
-        machine = get_machine(a.machine)
-    except KeyError as exc:
-        raise ValueError(str(exc.args[0] if exc.args else exc)) from exc
+    machine = resolve_machine(a.machine)
     scene = None
     if a.load_trace:
         trace = Trace.load(a.load_trace)
@@ -174,7 +172,8 @@ def cmd_simulate(a) -> int:
     header = {"what": what, "machine": machine.name, "balance": a.balance,
               "op_costs": "fitted (calibrated)" if cal.startswith("fitted") else
               "first-principles estimates (not calibrated)",
-              "scene": None if scene is None else scene.describe()}
+              "scene": None if scene is None else scene.describe(),
+              "machine_cpus": machine.n_cpus, "widened": machine.widening(cpus)}
     if a.json:
         slim = {**result, "header": header,
                 "runs": [{k: v for k, v in r.items() if k != "timeline"}
@@ -183,6 +182,9 @@ def cmd_simulate(a) -> int:
     else:
         print(f"{what}; machine {machine.name}, op costs {header['op_costs']}, "
               f"image partition balanced by {a.balance}")
+        if header["widened"]:
+            print(f"{header['widened']}: the counts above {machine.n_cpus} run with identical "
+                  "CPUs added, each with its own caches, on the same bus")
         print(report.format_table(result))
     return 0
 
@@ -191,14 +193,19 @@ def cmd_reproduce(a) -> int:
     from experiments.reproduce import run_calibrate, run_reproduce
 
     if a.calibrate:
+        if a.machine is not None:
+            raise ValueError("reproduce --calibrate fits the power_challenge op costs; drop "
+                             "--machine, or run reproduce --machine without --calibrate")
         return run_calibrate()
-    return run_reproduce(out=Path(a.out), quick=a.quick, table=a.table)
+    return run_reproduce(out=Path(a.out), quick=a.quick, table=a.table, machine=a.machine)
 
 
 def _machine_help() -> str:
     from machine_models import MACHINE_HELP
 
-    return "machine model: " + "; ".join(f"{k}: {v}" for k, v in MACHINE_HELP.items())
+    return ("machine model: " + "; ".join(f"{k}: {v}" for k, v in MACHINE_HELP.items())
+            + "; or a machine file FILE.toml|FILE.json (`presence-sim machine show NAME "
+            "--toml` writes one to start from; docs/machine.md)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -290,13 +297,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="out")
     rp.add_argument("--quick", action="store_true", help="128 x 128 images, tables only")
     rp.add_argument("--table", type=int, help="reproduce one table (1-6) only")
+    rp.add_argument("--machine", help=_machine_help() + " (default: power_challenge, the "
+                    "calibrated model; the calibration itself is not refitted)")
     rp.set_defaults(func=cmd_reproduce)
 
-    from experiments import whatif
+    from experiments import machine_cmd, whatif
     from experiments.peers import compare as peers
     from experiments.stability import add_parser as add_stability
 
     whatif.add_parser(sub)
+    machine_cmd.add_parser(sub)
     peers.add_parser(sub)
     add_stability(sub)
     from experiments.study import add_parser as add_study

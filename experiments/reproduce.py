@@ -26,7 +26,7 @@ from experiments.progress import Progress
 from experiments.scenes import STAND_INS, paper_scene, render_scene, targets, trace_of, work_of
 from experiments.tables import TABLES, figure5, ray_s, sim
 from experiments.whatif import plot_whatif, run_whatif, whatif_md
-from machine_models import get_machine
+from machine_models import resolve_machine
 from machine_models.calibrated import CALIBRATION_FILE, load_calibration
 from renderer.adaptive import RULES, corner_difference, owner_tiles
 from renderer.atomic import atomic_write_bytes
@@ -242,7 +242,11 @@ def run_calibrate(out: Path | None = None) -> int:
     return 0
 
 
-def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> int:
+def run_reproduce(out: Path, quick: bool = False, table: int | None = None,
+                  machine=None) -> int:
+    """Every table (or one) on ``machine`` (a name, a machine file or a Machine; default
+    the calibrated Power Challenge), written to ``out``."""
+    machine = resolve_machine(machine or "power_challenge")
     calib = load_calibration()
     if calib is None:
         raise ValueError(f"no calibration file at {CALIBRATION_FILE}; write it with "
@@ -259,17 +263,16 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None) -> i
     # process runs them on the second core (spawned: no fork of a numba-threaded parent)
     pool = mp.get_context("spawn").Pool(1) if full else None
     try:
-        return _reproduce(out, quick, names, figs, full, image, calib, prog, pool)
+        return _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine)
     finally:
         if pool is not None:
             pool.terminate()  # ends the what-if process too when the tables failed
             pool.join()
 
 
-def _reproduce(out, quick, names, figs, full, image, calib, prog, pool) -> int:
-    pending = pool.apply_async(run_whatif, (None, image, quick)) if pool else None
+def _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine) -> int:
+    pending = pool.apply_async(run_whatif, (machine, image, quick)) if pool else None
     prog.step("scenes")
-    machine = get_machine("power_challenge")
     scenes_md, scene_rows = scenes_report(image)
     adaptive_md, adaptive_rows = adaptive_report(machine, image)
     records = []

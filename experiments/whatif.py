@@ -217,16 +217,16 @@ def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, datas
     t0 = time.perf_counter()
     image = QUICK_IMAGE if quick else image
     counts = tuple(counts or (QUICK_COUNTS if quick else FULL_COUNTS))
-    from machine_models import get_machine
+    from machine_models import resolve_machine
     from machine_models.calibrated import load_calibration
 
-    machine = machine or get_machine("power_challenge")
+    machine = resolve_machine(machine or "power_challenge")
     rep = load_calibration() or {}
     calib = {"scales": rep.get("scales"), "calibration_set": rep.get("calibration_set")}
     traces, thr = _traces(dataset, image)
     run = Runner(traces, machine, progress)
     one = {k: run(k, 1)["total_s"] for k in KINDS}
-    scaling = {k: [_row(run(k, p), one[k]) for p in counts] for k in KINDS}
+    scaling = {k: [_widened(_row(run(k, p), one[k]), machine) for p in counts] for k in KINDS}
     max_p = max(counts)
     scan = {pol: alarm_scan(lambda p, pol=pol: run("adaptive", p, pol), max_p) for pol in POLS}
     first = scan["paper"]["first_alarm_cpus"]
@@ -256,8 +256,16 @@ def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, datas
     res["buffers"] = _versus(run, small, "shared-buffers", "proj_combine_s", ("private", "shared"))
     names = ("contiguous", "interleaved")
     res["interleaved"] = _versus(run, small, "interleaved", "total_s", names)
+    res["widened"] = machine.widening(k[1] for k in run.cache)
     res.update(frames_simulated=len(run.cache), wall_s=time.perf_counter() - t0)
     return res
+
+
+def _widened(row: dict, machine) -> dict:
+    """A scaling row that says when its count is above the machine's own CPUs."""
+    if row["cpus"] > machine.n_cpus:
+        row["widened_from_cpus"] = machine.n_cpus
+    return row
 
 
 _REPORT = ("format_whatif", "whatif_md", "plot_whatif")
@@ -285,7 +293,8 @@ def cmd_whatif(a) -> int:
 
     counts = QUICK_COUNTS if a.quick else FULL_COUNTS
     bar = Progress(planned_frames(counts))  # an upper bound: the alarm scans bisect
-    res = run_whatif(image=a.image, quick=a.quick, progress=bar.step, dataset=a.dataset)
+    res = run_whatif(machine=a.machine, image=a.image, quick=a.quick, progress=bar.step,
+                     dataset=a.dataset)
     bar.close()
     out = Path(a.out)
     save_json(out / "whatif.json", res)
@@ -316,6 +325,9 @@ def add_parser(subparsers):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--dataset", default="brain", help="data set (default: brain, Table 1)")
     p.add_argument("--image", type=int, default=256, help="image size N (without --quick)")
+    p.add_argument("--machine", default="power_challenge", help="machine name or machine "
+                   "file (.toml or .json, see `presence-sim machine show`); counts above its "
+                   "CPUs widen it, and the report says so")
     add_partition_args(p)
     p.set_defaults(func=cmd_whatif)
     return p

@@ -48,7 +48,9 @@ def _tables(res: dict) -> list[tuple[str, list[str], list[list[str]]]]:
                 rows.append([str(r["cpus"]), f"skipped ({r['skipped'][:60]})"] + [""] * 7)
                 continue
             ph, keys = r["phases"], ("projection_s", "combine_s", "traversal_s")
-            rows.append([str(r["cpus"]), _ms(r["total_s"]), f"{r['speedup']:.2f}"])
+            cpus = str(r["cpus"]) + (f" (widened from {r['widened_from_cpus']})"
+                                     if r.get("widened_from_cpus") else "")
+            rows.append([cpus, _ms(r["total_s"]), f"{r['speedup']:.2f}"])
             rows[-1] += [_pct(r["bus_utilization"])] + [_ms(ph[q]) for q in keys]
             rows[-1] += [_pct(r["l2_miss_rate"]), str(r["alarms"])]
         head = f"CPUs|total ms|{speedup.FRAME}|bus|proj ms|comb ms|trav ms|L2 miss|alarms"
@@ -155,6 +157,9 @@ def _findings(res: dict) -> list[str]:
     skipped = sorted(set(sc["paper"]["skipped"]) | set(sc["stealing"]["skipped"]))
     if skipped:
         out.append(f"Counts skipped (cache model limit): {skipped}")
+    if res.get("widened"):
+        out.append(f"The {res['widened']}: identical CPUs added, each with its own caches, "
+                   "on the same bus")
     if res.get("quick_note"):
         out.append(f"Not the full study: {res['quick_note']}")
     return out
