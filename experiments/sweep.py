@@ -39,10 +39,20 @@ class SweepError(ValueError):
 
 
 @lru_cache(maxsize=32)
-def _machine(name: str, bus_clock_hz: float, l2_size_bytes: int):
-    from machine_models import get_machine
+def _machine(name: str, bus_clock_hz: float, l2_size_bytes: int, axes: tuple = ()):
+    """A point's machine, built the way ``sweep_spec.parse_spec`` planned it (a name or a
+    machine file's full path, the bus and L2 axes, then the generic ``machine.<path>``
+    axes as (path, value) pairs)."""
+    from machine_models.machine_file import resolve_machine, with_changes
 
-    return get_machine(name, bus_clock_hz=bus_clock_hz, l2_size_bytes=l2_size_bytes)
+    m = resolve_machine(name).with_(bus_clock_hz=bus_clock_hz, l2_size_bytes=l2_size_bytes)
+    return with_changes(m, dict(axes), "sweep point")
+
+
+def machine_of(point: Point):
+    """The machine a point runs on."""
+    return _machine(point.machine, point.bus_clock_hz, point.l2_size_bytes,
+                    tuple(sorted(point.machine_axes.items())))
 
 
 def scene_of(point: Point):
@@ -59,18 +69,19 @@ def split_result(r: dict) -> tuple[dict, dict]:
 
 def simulate_point(point: Point) -> tuple[dict, dict]:
     """Simulate one point in this process (the scene's trace rendered once and cached)."""
+    from experiments.plugins import resolve_policies
     from experiments.scenes import trace_of
     from sim.simulate import simulate_frame
 
-    machine = _machine(point.machine, point.bus_clock_hz, point.l2_size_bytes)
+    machine = machine_of(point)
     if machine_digest(machine) != point.machine_digest:
         raise SweepError(f"this process's {point.machine} model is not the one the sweep "
                          f"was planned on (digest {machine_digest(machine)}, not "
                          f"{point.machine_digest}): a worker with other code or another "
                          "calibration file; install the same version everywhere")
     trace = trace_of(scene_of(point))[0]
-    return split_result(simulate_frame(trace, machine, point.cpus, point.policy,
-                                       point.fidelity))
+    policy = resolve_policies(point.policy)[0]  # a built-in name, or a plug-in loaded here
+    return split_result(simulate_frame(trace, machine, point.cpus, policy, point.fidelity))
 
 
 def run_point(params: dict) -> dict:
@@ -88,6 +99,9 @@ def record_of(point: Point, out: dict, base: dict[str, float]) -> dict:
     rec = {"id": point.id, "variant": point.variant(), "params": point.params(),
            "results": out["results"], "measured": out["measured"],
            "speedup_definition": FRAME_DEFINITION}
+    widened = machine_of(point).widening([point.cpus])
+    if widened:
+        rec["widened"] = widened
     rec["speedup"] = speedup_of(rec, {**base, **one_cpu_totals([rec])})
     return rec
 
@@ -256,8 +270,9 @@ def cmd_sweep(a) -> int:
 def add_parser(sub) -> None:
     sw = sub.add_parser("sweep", help="a grid of simulations on a Dask cluster",
                         description="Simulate every point of a TOML grid (data sets x CPU "
-                        "counts x policies x adaptive x bus and L2 x fidelity x image size; "
-                        "see experiments/sweeps/example.toml) on a Dask cluster, appending "
+                        "counts x policies x adaptive x bus and L2 x any numeric machine field "
+                        "as machine.<path> x fidelity x image size; see "
+                        "experiments/sweeps/example.toml) on a Dask cluster, appending "
                         "each finished point to --out as one JSON line; a rerun skips the "
                         "points already there.  --plot draws frame speedup, bus utilisation "
                         "and load balance against a swept axis from --out alone.")
@@ -270,5 +285,6 @@ def add_parser(sub) -> None:
                     "(default: one per CPU this process may use)")
     sw.add_argument("--plot", help="draw the results in --out to this PNG")
     sw.add_argument("--x", help="the swept axis on the plot's x axis: "
-                    "scene, cpus, policy, adaptive, bus, l2, fidelity, image, view")
+                    "scene, cpus, policy, adaptive, bus, l2, fidelity, image, view, or "
+                    "machine.<path> (e.g. machine.mem_latency_ns)")
     sw.set_defaults(func=cmd_sweep)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from experiments.sweep_spec import AXES
+from experiments.sweep_spec import AXES, MACHINE_AXIS
 
 #: plot axis -> the params key it reads
 AXIS_PARAM = {"scene": "scene", "cpus": "cpus", "policy": "policy", "adaptive": "adaptive",
@@ -28,8 +28,22 @@ def check_plot_args(png: str, x: str | None) -> None:
     check_output(png, "--plot", (".png",))
     if x is None:
         raise ValueError(f"sweep --plot needs --x AXIS, one of {', '.join(AXES)}")
-    if x not in AXES:
-        raise ValueError(f"sweep --x {x}: not an axis; choose one of {', '.join(AXES)}")
+    if x not in AXES and not (x.startswith(MACHINE_AXIS) and len(x) > len(MACHINE_AXIS)):
+        raise ValueError(f"sweep --x {x}: not an axis; choose one of {', '.join(AXES)} or "
+                         f"{MACHINE_AXIS}<path>")
+
+
+def value_of(rec: dict, axis: str):
+    """A record's value on ``axis`` (None when its point did not sweep that machine field)."""
+    if axis.startswith(MACHINE_AXIS):
+        return rec["params"].get("machine_axes", {}).get(axis[len(MACHINE_AXIS):])
+    return rec["params"][AXIS_PARAM[axis]]
+
+
+def axes_of(records: list[dict]) -> list[str]:
+    """The plot's axes and every generic machine axis the records carry."""
+    paths = sorted({p for r in records for p in r["params"].get("machine_axes", {})})
+    return [*AXES, *(MACHINE_AXIS + p for p in paths)]
 
 
 def metrics_of(rec: dict) -> dict:
@@ -42,16 +56,24 @@ def metrics_of(rec: dict) -> dict:
 def series(records: list[dict], x: str) -> dict[str, list[tuple]]:
     """``{line label: [(x value, metrics), ...]}`` sorted by x, one line per combination of
     the other axes that take more than one value in ``records``."""
-    key = AXIS_PARAM[x]
-    varying = [a for a in AXES if a != x
-               and len({repr(r["params"][AXIS_PARAM[a]]) for r in records}) > 1]
+    varying = [a for a in axes_of(records) if a != x
+               and len({repr(value_of(r, a)) for r in records}) > 1]
     lines: dict[str, list[tuple]] = {}
     for r in records:
-        label = ", ".join(f"{a}={_fmt(r['params'][AXIS_PARAM[a]])}" for a in varying) or "all"
-        lines.setdefault(label, []).append((r["params"][key], metrics_of(r)))
+        if value_of(r, x) is None:
+            continue
+        label = ", ".join(f"{a}={_fmt(value_of(r, a))}" for a in varying) or "all"
+        lines.setdefault(label, []).append((value_of(r, x), metrics_of(r)))
     for pts in lines.values():
         pts.sort(key=lambda t: (isinstance(t[0], str), t[0]))
     return dict(sorted(lines.items()))
+
+
+def _machine_label(x: str) -> str:
+    from machine_models.machine_file import unit_of
+
+    unit = unit_of(x[len(MACHINE_AXIS):]) if x.startswith(MACHINE_AXIS) else ""
+    return f"{x} ({unit})" if unit else x
 
 
 def _fmt(v) -> str:
@@ -75,6 +97,9 @@ def plot_sweep(results_path: str | Path, png: str | Path, x: str) -> Path:
     if not records:
         raise ValueError(f"sweep --plot: {results_path} has no results to draw")
     lines = series(records, x)
+    if not lines:
+        raise ValueError(f"sweep --plot: no result in {results_path} sweeps {x}; choose one of "
+                         f"{', '.join(axes_of(records))}")
     xs = sorted({t[0] for pts in lines.values() for t in pts},
                 key=lambda v: (isinstance(v, str), v))
     numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in xs)
@@ -87,7 +112,7 @@ def plot_sweep(results_path: str | Path, png: str | Path, x: str) -> Path:
             if got:
                 ax.plot(*zip(*got, strict=True), marker="o", label=label)
         ax.set_title(title)
-        ax.set_xlabel(AXIS_LABEL.get(x, x))
+        ax.set_xlabel(AXIS_LABEL.get(x) or _machine_label(x))
         if not numeric:
             ax.set_xticks(range(len(xs)), [str(v) for v in xs])
         ax.grid(alpha=0.3)

@@ -12,12 +12,20 @@ value stands for a list of one), and the grid is every combination of them::
     fidelity = ["unit"]
     image = [128]
     view = ["parallel"]
-    machine = "power_challenge"           # one machine (a registry name)
+    machine = "power_challenge"           # one machine: a registry name or a machine file
+    "machine.mem_latency_ns" = [325, 500] # any numeric machine field, by its dotted path
 
 Factors multiply the machine's own value; the point stores both the factor and the value it
 resolves to, and its id is a hash of the resolved, canonical parameters (so factor 1.0 and
-the machine's own value are the same point).  Every error in a spec is one line that names
-the key (a ``ValueError``, which the CLI prints with exit status 2).
+the machine's own value are the same point).  A machine file is read relative to the spec's
+folder.  ``machine.<path>`` axes take the fields of ``Machine.numeric_fields()``
+(``machine.l2.hit_cycles``, ``machine.op_cycles.sample``, ...), each value checked as a
+machine file's field before anything runs.  In TOML a bare ``machine.x = [...]`` makes
+``machine`` a table, so beside ``machine = "..."`` quote the key as above; without a
+``machine = `` line the bare form works, and ``machine.base = "..."`` names the machine.
+A policy is a built-in name or a ``module:function`` plug-in (``sim.plugin``; imported from
+the current directory or ``sys.path`` here and on every worker).  Every error in a spec is
+one line that names the key (a ``ValueError``, which the CLI prints with exit status 2).
 """
 
 from __future__ import annotations
@@ -27,14 +35,17 @@ import hashlib
 import itertools
 import json
 import math
+import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from experiments.validate import MAX_CPUS, MAX_IMAGE
 
 #: axis -> its spec key(s); the plot's ``--x`` takes these names
 AXES = ("scene", "cpus", "policy", "adaptive", "bus", "l2", "fidelity", "image", "view")
+#: the prefix of a generic machine axis, ``machine.<dotted path>`` (also the plot's ``--x``)
+MACHINE_AXIS = "machine."
 SPEC_KEYS = ("datasets", "cpus", "policies", "adaptive", "bus_factor", "bus_clock_hz",
              "l2_factor", "l2_size_bytes", "fidelity", "image", "view", "machine")
 DEFAULTS = {"cpus": [1, 4, 8, 12, 16], "policies": ["paper"], "adaptive": [False],
@@ -63,15 +74,20 @@ class Point:
     l2_factor: float
     l2_size_bytes: int
     machine_digest: str
+    #: the generic machine axes' values, dotted path -> value (``machine.<path>`` in a spec)
+    machine_axes: dict = field(default_factory=dict)
 
     def params(self) -> dict:
         """The point's parameters as plain data (what each results line carries)."""
         return dataclasses.asdict(self)
 
     def canonical(self) -> dict:
-        """What the result depends on: the factors are left out, their values kept."""
+        """What the result depends on: the factors are left out, their values kept (and no
+        empty machine axes, so a spec without them keeps the ids it always had)."""
         p = self.params()
         del p["bus_factor"], p["l2_factor"]
+        if not p["machine_axes"]:
+            del p["machine_axes"]
         return p
 
     @property
@@ -88,7 +104,8 @@ class Point:
         return (f"{self.scene} {self.policy} P={self.cpus}"
                 + (" adaptive" if self.adaptive else "")
                 + (f" bus x{self.bus_factor:g}" if self.bus_factor != 1 else "")
-                + (f" L2 x{self.l2_factor:g}" if self.l2_factor != 1 else ""))
+                + (f" L2 x{self.l2_factor:g}" if self.l2_factor != 1 else "")
+                + "".join(f" {k}={v:g}" for k, v in sorted(self.machine_axes.items())))
 
 
 def point_id(canonical: dict) -> str:
@@ -125,26 +142,93 @@ def _real(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def parse_spec(spec: dict) -> list[Point]:
-    """The points of a parsed spec, in grid order; raises SpecError on any bad key or value."""
+def _machine_keys(spec: dict) -> tuple[dict, object, dict[str, list]]:
+    """The spec without its machine keys, the machine (name or file), and the generic
+    machine axes by dotted path (from quoted ``"machine.x"`` keys or a ``machine`` table)."""
+    rest = {k: v for k, v in spec.items() if k != "machine" and not k.startswith(MACHINE_AXIS)}
+    axes = {k[len(MACHINE_AXIS):]: v for k, v in spec.items() if k.startswith(MACHINE_AXIS)}
+    name = spec.get("machine", "power_challenge")
+    if isinstance(name, dict):
+        table = dict(name)
+        name = table.pop("base", "power_challenge")
+
+        def leaves(d, prefix=""):
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    yield from leaves(v, f"{prefix}{k}.")
+                else:
+                    yield f"{prefix}{k}", v
+
+        for path, v in leaves(table):
+            if path in axes:
+                raise SpecError(f"sweep spec: machine.{path} is given twice; keep one")
+            axes[path] = v
+    return rest, name, axes
+
+
+def _machine_axis_values(base, axes: dict[str, list]) -> list[tuple[str, list]]:
+    """Each generic machine axis's values, each checked alone on ``base``."""
+    from machine_models.machine_file import MachineFileError, with_changes
+
+    numeric = base.numeric_fields()
+    out = []
+    for path in sorted(axes):
+        key = MACHINE_AXIS + path
+        if path not in numeric:
+            raise SpecError(f"sweep spec: {key} is not a numeric machine field; the "
+                            f"numeric fields are {', '.join(numeric)}")
+        vals = _axis({key: axes[path]}, key)
+        for v in vals:
+            try:
+                with_changes(base, {path: v}, "sweep spec")
+            except MachineFileError as exc:
+                raise SpecError(f"sweep spec: {key} = {v!r}: {_inner(exc, path, v)}") from None
+        out.append((path, vals))
+    return out
+
+
+def _inner(exc: Exception, path: str, value) -> str:
+    """A machine check's message without its place and the field it repeats."""
+    from machine_models.machine_file import _literal
+
+    msg = str(exc).removeprefix("sweep spec: ")
+    return re.sub(rf"^{re.escape(f'{path} = {_literal(value)}')}:? ", "", msg)
+
+
+def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
+    """The points of a parsed spec, in grid order; raises SpecError on any bad key or value.
+    ``base_dir``: the folder a machine file in the spec is read relative to."""
+    from experiments.plugins import is_plugin_spec, load_policy
     from experiments.scenes import DEFAULT_SCENE, SCENE_KEYS
-    from machine_models import MACHINES, get_machine
+    from machine_models import MACHINES
+    from machine_models.machine_file import MachineFileError, resolve_machine, with_changes
     from sim.phases import FIDELITIES
     from sim.simulate import POLICIES
 
+    spec, name, machine_axes = _machine_keys(spec)
     unknown = sorted(set(spec) - set(SPEC_KEYS))
     if unknown:
         raise SpecError(f"sweep spec: unknown key {unknown[0]!r}; the keys are "
-                        f"{', '.join(SPEC_KEYS)}")
+                        f"{', '.join(SPEC_KEYS)} and machine.<field>")
     if "datasets" not in spec:
         raise SpecError("sweep spec: datasets is missing; list data sets or scene keys, "
                         "e.g. datasets = [\"hipip\", \"brain\"]")
     for a, b in (("bus_factor", "bus_clock_hz"), ("l2_factor", "l2_size_bytes")):
         if a in spec and b in spec:
             raise SpecError(f"sweep spec: give {a} or {b}, not both")
-    name = spec.get("machine", "power_challenge")
-    if not isinstance(name, str) or name not in MACHINES:
-        raise SpecError(f"sweep spec: machine = {name!r}: choose one of {', '.join(MACHINES)}")
+    for a, b in (("bus.clock_hz", "bus_factor or bus_clock_hz"),
+                 ("l2.size_bytes", "l2_factor or l2_size_bytes")):
+        if a in machine_axes and any(k in spec for k in b.split(" or ")):
+            raise SpecError(f"sweep spec: give {b} or machine.{a}, not both")
+    if not isinstance(name, str):
+        raise SpecError(f"sweep spec: machine = {name!r}: choose one of {', '.join(MACHINES)} "
+                        "or name a machine file (.toml or .json)")
+    try:
+        base = resolve_machine(name, relative_to=base_dir)
+    except MachineFileError as exc:
+        raise SpecError(f"sweep spec: machine = {name!r}: {exc}") from None
+    if name not in MACHINES:  # a file: the workers read it by its full path
+        name = str((Path(base_dir or ".") / name).resolve())
     scenes = _axis(spec, "datasets")
     known = {**DEFAULT_SCENE, **{k: k for k in SCENE_KEYS}}
     _check("datasets", scenes, lambda v: isinstance(v, str) and v in known,
@@ -157,7 +241,16 @@ def parse_spec(spec: dict) -> list[Point]:
     _check("cpus", cpus, lambda v: isinstance(v, int) and not isinstance(v, bool)
            and 1 <= v <= MAX_CPUS, f"CPU counts are integers from 1 to {MAX_CPUS}")
     policies = _axis(spec, "policies")
-    _check("policies", policies, lambda v: v in POLICIES, f"choose from {', '.join(POLICIES)}")
+    _check("policies", policies, lambda v: v in POLICIES or (isinstance(v, str)
+                                                             and is_plugin_spec(v)),
+           f"choose from {', '.join(POLICIES)} or name a plug-in partition as module:function")
+    for pol in policies:
+        if pol not in POLICIES:
+            try:
+                load_policy(pol)  # a missing module or function is refused before any work
+            except ValueError as exc:
+                raise SpecError(f"sweep spec: policies = {pol!r}: "
+                                f"{str(exc).removeprefix(f'--policy {pol!r}: ')}") from None
     adaptive = _axis(spec, "adaptive")
     _check("adaptive", adaptive, lambda v: isinstance(v, bool), "true or false")
     fidelity = _axis(spec, "fidelity")
@@ -168,23 +261,29 @@ def parse_spec(spec: dict) -> list[Point]:
     view = _axis(spec, "view")
     _check("view", view, lambda v: v in ("parallel", "perspective"), "parallel or perspective")
 
-    base = get_machine(name)
     buses = _factors(spec, "bus_factor", "bus_clock_hz", base.bus.clock_hz, float)
     l2s = _factors(spec, "l2_factor", "l2_size_bytes", base.l2.size_bytes, int)
+    generic = _machine_axis_values(base, machine_axes)
+    paths = [p for p, _ in generic]
     variants = []
-    for (bf, hz), (lf, size) in itertools.product(buses, l2s):
+    for (bf, hz), (lf, size), *vals in itertools.product(buses, l2s,
+                                                         *(v for _, v in generic)):
+        changes = dict(zip(paths, vals, strict=True))
         try:
-            m = get_machine(name, bus_clock_hz=hz, l2_size_bytes=size)
+            m = with_changes(resolve_machine(base, bus_clock_hz=hz, l2_size_bytes=size),
+                             changes, "sweep spec")
         except ValueError as exc:
-            raise SpecError(f"sweep spec: bus clock {hz:g} Hz with L2 {size} bytes: "
-                            f"{exc}") from None
-        variants.append((bf, hz, lf, size, machine_digest(m)))
+            what = ", ".join([f"bus clock {hz:g} Hz", f"L2 {size} bytes"]
+                             + [f"machine.{p} = {v!r}" for p, v in changes.items()])
+            raise SpecError(f"sweep spec: {what}: "
+                            f"{str(exc).removeprefix('sweep spec: ')}") from None
+        variants.append((bf, hz, lf, size, machine_digest(m), changes))
     n = (len(scenes) * len(view) * len(adaptive) * len(image) * len(cpus) * len(policies)
          * len(fidelity) * len(variants))
     if n > MAX_POINTS:
         raise SpecError(f"sweep spec: {n} points, more than {MAX_POINTS}; split the sweep")
-    return [Point(sc, vw, ad, im, p, pol, fid, name, bf, hz, lf, size, dg)
-            for sc, vw, ad, im, (bf, hz, lf, size, dg), fid, pol, p in itertools.product(
+    return [Point(sc, vw, ad, im, p, pol, fid, name, bf, hz, lf, size, dg, dict(ax))
+            for sc, vw, ad, im, (bf, hz, lf, size, dg, ax), fid, pol, p in itertools.product(
                 scenes, view, adaptive, image, variants, fidelity, policies, cpus)]
 
 
@@ -220,10 +319,10 @@ def load_spec(path: str | Path) -> list[Point]:
         spec = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"sweep spec {path}: not valid TOML ({exc})") from None
-    if any(isinstance(v, dict) for v in spec.values()):
+    if any(isinstance(v, dict) for k, v in spec.items() if k != "machine"):
         raise SpecError(f"sweep spec {path}: tables are not taken; write the axes as "
                         "top-level keys (datasets = [...], cpus = [...], ...)")
     try:
-        return parse_spec(spec)
+        return parse_spec(spec, path.parent)
     except SpecError as exc:
         raise SpecError(str(exc).replace("sweep spec:", f"sweep spec {path}:", 1)) from None
