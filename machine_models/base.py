@@ -87,7 +87,8 @@ class Machine:
         and the newest issued (the R10000's active list): how far it runs ahead of a miss.
     address_queue_entries : loads and stores the core may hold in flight at once.
     op_cycles : cycles per kernel operation, keys ``OP_KEYS``.
-    sources : field path -> one-line citation ("facts §3 ...", "estimate: ...", "fitted: ...").
+    sources : field path -> one-line citation ("docs/machine.md §3 ...", "estimate: ...",
+        "fitted: ...").
     cpu_core : physical core of each CPU, in the order threads fill CPUs; ``()`` (and any CPU
         beyond the tuple) means a core of its own. CPUs on one core are SMT siblings.
     smt_throughput : combined compute throughput of one core running two or more hardware

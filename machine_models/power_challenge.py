@@ -1,16 +1,16 @@
 """The SGI POWER Challenge 10000: 16 MIPS R10000 CPUs at 195 MHz on the POWERpath-2 bus.
 
-Every figure cites the line of machine-facts.md ("facts", in the project's shared notes) it
-comes from, or is marked "estimate" (derived here, to be swept) or "fitted" (set by
+Every figure cites the section of docs/machine.md that gives its fact and the primary source
+behind it, or is marked "estimate" (derived here, to be swept) or "fitted" (set by
 calibration).
 
 The kernel costs ``R10K_OP_CYCLES`` are first estimates for the calibration step, derived
-from the R10000 latency/repeat table (facts §1 "Operation latencies") for a 4-wide
-out-of-order core with one load/store unit, one FP adder and one FP multiplier (facts §1
-"Execution units"), all accesses hitting in L1/L2. For each kernel the estimate is the
-larger of (a) the issue bound of its busiest unit and (b) its critical dependency chain, with
-a 32-entry window too small to overlap two iterations of the long kernels. The derivations
-are spelled out in ``R10K_OP_DERIVATION``.
+from the R10000 latency/repeat table (docs/machine.md §1, op_cycles) for a 4-wide
+out-of-order core with one load/store unit, one FP adder and one FP multiplier
+(docs/machine.md §1, the R10000 User's Manual §1.3), all accesses hitting in L1/L2. For
+each kernel the estimate is the larger of (a) the issue bound of its busiest unit and (b)
+its critical dependency chain, with a 32-entry window too small to overlap two iterations of
+the long kernels. The derivations are spelled out in ``R10K_OP_DERIVATION``.
 
 Example
 -------
@@ -27,7 +27,7 @@ from typing import Any
 
 from .base import BusSpec, CacheLevelSpec, Machine
 
-_F = "machine-facts.md"
+_F = "docs/machine.md"
 
 #: First estimates (cycles), see ``R10K_OP_DERIVATION``; replaced by calibration.
 R10K_OP_CYCLES: dict[str, float] = {
@@ -49,7 +49,7 @@ R10K_OP_CYCLES: dict[str, float] = {
     "alarm_check": 3.0,
 }
 
-#: How each first estimate was obtained (latencies/repeats from facts §1 table).
+#: How each first estimate was obtained (latencies/repeats of the table, docs/machine.md §1).
 R10K_OP_DERIVATION: dict[str, str] = {
     "proj_cell_parallel": "eq. 3 and the template's placement (section 2.2.1), per cell: on the "
     "FP adder (repeat 1) 3 adds of eq. 3, 4 adds for the covered pixel range x-hx, x+hx, "
@@ -60,7 +60,7 @@ R10K_OP_DERIVATION: dict[str, str] = {
     "ALU1 -> adder-bound ~13, overlapping the ALUs; the bounds' chain add 2 -> cvt 2 -> "
     "mfc1 2 -> clip 1-2 before the row loop can start, ~6 not hidden; the number of covered "
     "rows and columns varies from cell to cell (1-3), so about one loop exit a cell "
-    "mispredicts, ~4 (facts §1 'Branch mispredict cost', sweep 1-6) -> ~24",
+    "mispredicts, ~4 (docs/machine.md §1, branch mispredict, sweep 1-6) -> ~24",
     "proj_pixel": "low template: dn=z-d, df=z+d hoisted per cell; per pixel 2 FP loads (3), "
     "2 compares (2), <=2 stores -> ~4 load/store-unit slots + data-dependent branch -> ~5",
     "proj_template_pixel": "template pixel (near, far): 2 FP loads (load/store unit, 1 per "
@@ -73,8 +73,8 @@ R10K_OP_DERIVATION: dict[str, str] = {
     "section 2.2.2) x (4x4 matrix: 16 mul + 12 add, on two FP ports ~14; perspective divide "
     "x/w and y/w: 2 div.d, repeat 21 on the one divider -> 42) = divider-bound ~168; "
     "bounding box and depth range over 8 vertices: 6 compares each = 48 data-dependent "
-    "compare-and-branch, ~1 in 4 mispredicted at ~4 cycles (facts §1 'Branch mispredict "
-    "cost', sweep 1-6) ~48 + 48 issue ~96 on ALU1, partly overlapping the divides; 4 "
+    "compare-and-branch, ~1 in 4 mispredicted at ~4 cycles (docs/machine.md §1, branch "
+    "mispredict, sweep 1-6) ~48 + 48 issue ~96 on ALU1, partly overlapping the divides; 4 "
     "float-to-int conversions with clamps ~20 -> ~290",
     "proj_run_perspective": "the first cell of a run has no previous cell to share 4 vertices "
     "with (section 2.2.2 reuses them only along a run): its other 4 vertices x (4x4 matrix ~14 "
@@ -107,43 +107,45 @@ R10K_OP_DERIVATION: dict[str, str] = {
 def _sources() -> dict[str, str]:
     s = {
         "name": "registry name",
-        "n_cpus": f"{_F} §5 'CPU clock ... 16 CPUs = 4 IP25 boards'; §1 'CPU board' (M)",
-        "cpu_clock_hz": f"{_F} §1 'Clock in POWER Challenge 10000': 195 MHz nominal (M)",
-        "l1d.size_bytes": f"{_F} §2 'L1 D-cache': 32 KB (H)",
-        "l1d.assoc": f"{_F} §2 'L1 D-cache': 2-way LRU (H)",
-        "l1d.line_bytes": f"{_F} §2 'L1 D-cache': 32 B lines (H)",
-        "l1d.hit_cycles": f"estimate: mean of int (2) and FP (3) load-use, {_F} §1 latency "
-        "table and §5 'hit = load-use latency (2 int / 3 FP)'",
-        "l1d.write_back": f"{_F} §2 'L1 D-cache': write-back (H)",
-        "l2.size_bytes": f"{_F} §5 'L2: unified, 2 MB (run 1 MB as a sensitivity case)'; "
-        "§2 'L2 size on POWER Challenge 10000' (M)",
-        "l2.assoc": f"{_F} §2 'L2 (secondary), chip limits': 2-way (H)",
-        "l2.line_bytes": f"{_F} §2 'L2 line on the POWER Challenge': 128 B (M)",
-        "l2.hit_cycles": f"estimate: {_F} §2 'L1-miss/L2-hit latency' 8-10 cycles, §5 "
-        "'about 9 cycles (sweep 8-10)' (L)",
-        "l2.write_back": f"{_F} §2 'L2 (secondary)': write-back (H)",
-        "bus.width_bytes": f"{_F} §3 'Data path': 256 bits (H)",
-        "bus.clock_hz": f"{_F} §3 'Clock': 47.6 MHz (H)",
-        "bus.address_slot_bus_cycles": f"{_F} §3 'Protocol': address phase = 5-cycle "
-        "sequence; §5 'Bus' (M)",
-        "bus.data_slot_bus_cycles": f"{_F} §3 'Protocol': data response = 5-cycle slot; §5 "
-        "'Bus' (M)",
-        "bus.max_outstanding_reads": f"{_F} §3 'Outstanding transactions': 8 on the whole "
-        "bus (H mechanism / M count); §5 'Global limit: 8 outstanding reads'",
-        "bus.line_bytes": f"{_F} §3 'Memory transaction': 128 B per transaction (M)",
-        "mem_latency_ns": f"estimate: {_F} §5 'Memory' split, ~250-300 ns DRAM/leaf "
-        "(midpoint 275) + ~50 ns in the CPU/L2; with the two 105 ns slots the unloaded "
-        "miss is 535 ns ~ '0.5 us, ~100 CPU cycles' (L)",
-        "mshr_per_cpu": f"{_F} §2 'Misses outstanding per CPU': 4 (H)",
-        "active_list_entries": f"{_F} §1 'Out-of-order window': active list 32 instructions (H)",
-        "address_queue_entries": f"{_F} §1 'Out-of-order window': address queue 16 (H)",
+        "n_cpus": f"{_F} §1 n_cpus: the paper's 16 processors, 4 R10000s per IP25 board (M)",
+        "cpu_clock_hz": f"{_F} §1 cpu_clock_hz: 195 MHz, Power Challenge 10000 model lists (M)",
+        "l1d.size_bytes": f"{_F} §2 l1d.size_bytes: 32 KB, R10000 User's Manual §4.2 (H)",
+        "l1d.assoc": f"{_F} §2 l1d.assoc: 2-way LRU, R10000 User's Manual §4.2 (H)",
+        "l1d.line_bytes": f"{_F} §2 l1d.line_bytes: 32 B lines, R10000 User's Manual §4.2 (H)",
+        "l1d.hit_cycles": f"estimate: mean of int (2) and FP (3) load-to-use latency, {_F} §2 "
+        "l1d.hit_cycles (M)",
+        "l1d.write_back": f"{_F} §2 l1d.write_back: write-back, R10000 User's Manual §4.2 (H)",
+        "l2.size_bytes": f"{_F} §2 l2.size_bytes: 1 or 2 MB a CPU on this machine, 2 MB taken, "
+        "1 MB a sensitivity case (§5) (M)",
+        "l2.assoc": f"{_F} §2 l2.assoc: 2-way, R10000 User's Manual §4.3 (H)",
+        "l2.line_bytes": f"{_F} §2 l2.line_bytes: 128 B, the bus's 128-byte transactions (M)",
+        "l2.hit_cycles": f"estimate: {_F} §2 l2.hit_cycles and §5, 8-10 cycles, the IP25 L2 "
+        "clock ratio unknown (L)",
+        "l2.write_back": f"{_F} §2 l2.write_back: write-back, R10000 User's Manual §4.3 (H)",
+        "bus.width_bytes": f"{_F} §3 bus.width_bytes: 256-bit POWERpath-2 data path (H)",
+        "bus.clock_hz": f"{_F} §3 bus.clock_hz: 47.6 MHz POWERpath-2 (H)",
+        "bus.address_slot_bus_cycles": f"{_F} §3 bus.address_slot_bus_cycles: 5-cycle address "
+        "phase, NPTEL lecture 25 (M)",
+        "bus.data_slot_bus_cycles": f"{_F} §3 bus.data_slot_bus_cycles: 5-cycle data slot a "
+        "line, NPTEL lecture 25 (M)",
+        "bus.max_outstanding_reads": f"{_F} §3 bus.max_outstanding_reads: 8 on the whole bus, "
+        "NPTEL lecture 25, SGI patent US 5,504,874 (H mechanism / M count)",
+        "bus.line_bytes": f"{_F} §3 bus.line_bytes: 128 B per transaction, one L2 line (M)",
+        "mem_latency_ns": f"estimate: {_F} §3 mem_latency_ns, ~275 ns DRAM/leaf + ~50 ns in "
+        "the CPU/L2; with the two 105 ns slots an unloaded miss of 535 ns, ~0.5 us (L)",
+        "mshr_per_cpu": f"{_F} §2 mshr_per_cpu: 4 misses outstanding, R10000 User's Manual "
+        "§1.9, §6.9 (H)",
+        "active_list_entries": f"{_F} §1 active_list_entries: active list of 32, R10000 "
+        "User's Manual §1.3 (H)",
+        "address_queue_entries": f"{_F} §1 address_queue_entries: address queue of 16, R10000 "
+        "User's Manual §1.3 (H)",
         "cpu_core": "one R10000 per CPU, one thread per R10000 (no SMT): every CPU its own core",
-        "smt_throughput": f"{_F} §1 'CPU board': one R10000 (one thread) per CPU, so no two "
-        "CPUs share a core and this figure is unused",
+        "smt_throughput": f"{_F} §1: one R10000 (one thread) per CPU, so no two CPUs share a "
+        "core and this figure is unused",
         "core_shared": "none: L1 D and L2 are private to each R10000",
     }
     for k, why in R10K_OP_DERIVATION.items():
-        s[f"op_cycles.{k}"] = f"estimate (to be fitted) from {_F} §1 latency table: {why}"
+        s[f"op_cycles.{k}"] = f"estimate (to be fitted) from the latency table, {_F} §1: {why}"
     return s
 
 

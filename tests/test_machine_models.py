@@ -45,9 +45,9 @@ def test_power_challenge_figures_match_machine_facts():
     assert (b.address_slot_bus_cycles, b.data_slot_bus_cycles, b.max_outstanding_reads) == (5, 5, 8)
     assert PC.bus_cycle_s == pytest.approx(21.0e-9, rel=1e-2)
     assert PC.line_transfer_s == pytest.approx(105e-9, rel=1e-2)
-    assert PC.peak_bus_bytes_per_s == pytest.approx(1.22e9, rel=1e-2)  # facts §3
+    assert PC.peak_bus_bytes_per_s == pytest.approx(1.22e9, rel=1e-2)  # docs/machine.md §3
     assert PC.raw_bus_bytes_per_s == pytest.approx(1.52e9, rel=1e-2)
-    assert PC.unloaded_miss_s == pytest.approx(0.5e-6, rel=0.1)  # facts §5
+    assert PC.unloaded_miss_s == pytest.approx(0.5e-6, rel=0.1)  # docs/machine.md §4
     assert 90 <= PC.unloaded_miss_s / PC.cycle_s <= 110  # "≈ 100 CPU cycles"
     assert PC.op_s("sample") == pytest.approx(PC.op_cycles["sample"] / 195e6)
 
@@ -116,7 +116,7 @@ def test_every_numeric_field_has_a_source(machine):
 def test_power_challenge_sources_cite_facts_or_say_estimate():
     for path in PC.numeric_fields():
         src = PC.sources[path]
-        assert "machine-facts.md §" in src or src.startswith(("estimate", "fitted")), path
+        assert "docs/machine.md §" in src or src.startswith(("estimate", "fitted")), path
     for k in OP_KEYS:
         assert PC.sources[f"op_cycles.{k}"].startswith("estimate")
 
