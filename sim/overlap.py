@@ -35,6 +35,10 @@ import numpy as np
 
 from sim.cache import C2C, L2_HIT, MEM_READ, UPGRADE
 
+#: An access whose address depends on the previous access's data (a pointer chase): nothing
+#: after it can issue before it returns.
+DEPENDENT = float("inf")
+
 
 @dataclass(frozen=True)
 class Kernel:
@@ -79,14 +83,14 @@ class Overlap:
     mshr: int
 
 
-def overlap_of(phase: str, machine) -> Overlap:
-    """The epoch rule of the named phase on ``machine``."""
-    try:
-        k = KERNELS[phase]
-    except KeyError:
+def overlap_of(phase: str, machine, kernel: Kernel | None = None) -> Overlap:
+    """The epoch rule of the named phase (or of ``kernel``) on ``machine``."""
+    k = kernel if kernel is not None else KERNELS.get(phase)
+    if k is None:
         raise ValueError(f"no kernel is declared for phase {phase!r}; known: "
-                         f"{sorted(KERNELS)}") from None
-    w = int(machine.active_list_entries // k.instructions_per_access)
+                         f"{sorted(KERNELS)}")
+    w = (1 if k.instructions_per_access == DEPENDENT
+         else int(machine.active_list_entries // k.instructions_per_access))
     return Overlap(max(1, min(w, machine.address_queue_entries)), k.independent,
                    machine.mshr_per_cpu)
 

@@ -15,7 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import cache as cc
-from sim.overlap import EPOCH_L2, EPOCH_READ, EPOCH_UPGRADE, epochs, overlap_of, slack_cycles
+from sim.overlap import (
+    EPOCH_L2,
+    EPOCH_READ,
+    EPOCH_UPGRADE,
+    Kernel,
+    epochs,
+    overlap_of,
+    slack_cycles,
+)
 from sim.timing import CpuWork, PhaseResult, simulate_phase
 from sim.timing.common import LEVELS
 
@@ -72,11 +80,14 @@ def interleave(units: list[np.ndarray], cycles: list[np.ndarray]) -> tuple:
 
 
 def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray],
-              cycles: list[np.ndarray], streams, start_s, level: str) -> PhaseRun:
+              cycles: list[np.ndarray], streams, start_s, level: str,
+              kernel: Kernel | None = None) -> PhaseRun:
     """Simulate one phase.
 
     ``cycles[c][i]``: compute cycles of CPU c's i-th unit (L1 hits included);
-    ``streams(unit_ids, cpu_of_unit) -> (offsets, addr, write)`` regenerates the accesses.
+    ``streams(unit_ids, cpu_of_unit) -> (offsets, addr, write)`` regenerates the accesses;
+    ``kernel``: the inner loop's dependence structure (default: the named phase's, from
+    ``sim.overlap.KERNELS``).
     """
     if level not in FIDELITIES:
         raise ValueError(f"fidelity must be one of {FIDELITIES}, got {level!r}")
@@ -102,7 +113,7 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
         if total and m.sum() > 0:
             cum = np.round(np.cumsum(m) / m.sum() * total).astype(np.int64)
             wb[sel] = np.diff(np.concatenate([[0], cum]))
-    ov = overlap_of(name, machine)
+    ov = overlap_of(name, machine, kernel)
     ep = epochs(offsets, outcome, ov)
     l2_extra = machine.l2.hit_cycles - machine.l1d.hit_cycles  # the L1 hit is in op_cycles
     rate = machine.cpu_rates(P)  # SMT siblings share a core's issue slots (Machine.cpu_core)

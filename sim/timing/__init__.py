@@ -4,7 +4,7 @@ Each CPU runs an ordered list of work units (segments) for one phase, starting a
 start time (phases begin at a barrier). A unit is given by its compute cycles (operation
 counts x ``Machine.op_cycles``, cache hits included) and the bus transactions it causes:
 ``mem_reads`` (L2 misses served by memory), ``c2c`` (cache-to-cache transfers, same path and
-cost as a memory read: facts §5 "treat it as a bus data response"), ``writebacks`` (dirty
+cost as a memory read: docs/machine.md §5, a dirty line crosses the bus as a data response), ``writebacks`` (dirty
 victims: address and data slot together) and ``upgrades`` (invalidate-only: address slot).
 Every CPU request, write-backs included, holds one of the CPU's ``mshr_per_cpu`` request
 slots until it completes (the R10000 interface tracks 4 of the CPU's own requests), and a
