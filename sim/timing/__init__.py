@@ -4,31 +4,37 @@ Each CPU runs an ordered list of work units (segments) for one phase, starting a
 start time (phases begin at a barrier). A unit is given by its compute cycles (operation
 counts x ``Machine.op_cycles``, cache hits included) and the bus transactions it causes:
 ``mem_reads`` (L2 misses served by memory), ``c2c`` (cache-to-cache transfers, same path and
-cost as a memory read: docs/machine.md §5, a dirty line crosses the bus as a data response), ``writebacks`` (dirty
-victims: address and data slot together) and ``upgrades`` (invalidate-only: address slot).
+cost as a memory read: docs/machine.md §5, a dirty line crosses the bus as a data response),
+``writebacks`` (dirty victims: address and data slot together) and ``upgrades``
+(invalidate-only: address slot).
 Every CPU request, write-backs included, holds one of the CPU's ``mshr_per_cpu`` request
-slots until it completes (the R10000 interface tracks 4 of the CPU's own requests), and a
-unit ends only when its compute and all its requests are done.
+slots until it completes (the R10000 interface tracks 4 of the CPU's own requests).  The
+blocking requests (reads, transfers, upgrades) come in epochs (``CpuWork.read_epochs``,
+``upgrade_epochs``; ``sim.overlap`` derives them): the core issues an epoch, works on for
+the unit's ``slack_cycles``, then waits until the epoch's requests are done.  Write-backs do
+not block: the write-back buffer takes them.
 
 Three fidelity levels (``LEVELS``), same inputs and outputs:
 
 ``"analytic"``
-    No events. A unit lasts ``max(C, c + S/m, C - c + L)`` (compute ``C``, ``c = C/(n+1)``,
-    ``S`` its transactions' unloaded latencies, ``L`` their mean, ``m`` MSHRs); the phase is
+    No events. A unit lasts its compute plus, per epoch, the latency of a read (``L``) or an
+    upgrade (an address slot) less the slack, plus one slot for each further read of an
+    epoch; a read also waits for the other CPUs' traffic on each bus as an M/D/1 queue at
+    its utilisation over the phase (solved for the span where the two agree).  The phase is
     then stretched to the bus bound ``T = max(max_cpu_time, t0 + total bus busy time)`` by
     scaling each CPU's unit finish times in proportion.
 ``"unit"``
-    simpy, one event per unit with bus work: at its first miss the unit reserves the bus, a
+    simpy, one event per unit with bus work: at its first epoch the unit reserves the bus, a
     FIFO single server, for its aggregate demand ``B = max(address busy, data busy, reads x
-    L / max_outstanding_reads)``; it ends at ``max(compute end, unloaded memory time,
-    bus grant + B + memory latency)``.
+    L / max_outstanding_reads)``; it ends at ``max(start + its unloaded time + the wait for
+    the grant, bus grant + B + memory latency)``.
 ``"transaction"``
     simpy, events per bus transaction. A read waits for one of the bus's
     ``max_outstanding_reads`` tokens, takes an address slot, waits the memory latency, takes a
     data slot and then frees its token; write-backs take both buses for one slot; upgrades
-    take an address slot. A unit's compute is split into ``n + 1`` equal chunks with one
-    request issued after each; the CPU stalls only when its MSHRs are full and at the unit's
-    end until all its requests are done.
+    take an address slot. A unit's compute is split into ``epochs + 1`` equal chunks with one
+    epoch issued after each (write-backs spread over them); the CPU stalls when its MSHRs are
+    full and after each epoch's slack until the epoch is done.
 
 The address bus, data bus (capacity-1 FIFO servers with fixed slot lengths) and the token
 pool (a capacity-``R`` FIFO resource) are kept as "free-at" times and FIFO queues updated at
