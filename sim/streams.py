@@ -19,7 +19,7 @@ import numba as nb
 import numpy as np
 
 from renderer.traversal import ray_setup, sample_cell
-from sim.work import cell_box
+from sim.work import cell_box, perspective_box
 
 
 @nb.njit(cache=True, inline="always")
@@ -96,7 +96,6 @@ def projection_perspective(units, cpu_of_unit, run_x, run_len, run_j, run_k, lin
                            pix, z_near, n, l_base, t_base, gy, zn_bases, zf_bases, offsets,
                            out_a, out_w, fill):
     """Runs projected by the bounding box of each cell's 8 projected vertices."""
-    half = n / 2.0 - 0.5
     pos = 0
     for u in range(units.shape[0]):
         r = units[u]
@@ -104,34 +103,8 @@ def projection_perspective(units, cpu_of_unit, run_x, run_len, run_j, run_k, lin
         offsets[u] = pos
         pos = _run_head(out_a, out_w, pos, fill, l_base, t_base, gy, r, run_j[r], run_k[r])
         for i in range(run_x[r], run_x[r] + run_len[r]):
-            xmin = 1e300
-            xmax = -1e300
-            ymin = 1e300
-            ymax = -1e300
-            behind = False
-            for v in range(8):
-                qx = (i + (v & 1)) * cs[0]
-                qy = (run_j[r] + ((v >> 1) & 1)) * cs[1]
-                qz = (run_k[r] + (v >> 2)) * cs[2]
-                ex = lin[0, 0] * qx + lin[0, 1] * qy + lin[0, 2] * qz + off[0]
-                ey = lin[1, 0] * qx + lin[1, 1] * qy + lin[1, 2] * qz + off[1]
-                ez = lin[2, 0] * qx + lin[2, 1] * qy + lin[2, 2] * qz + off[2]
-                if ez <= z_near:
-                    behind = True
-                    continue
-                px = ex / ez / pix + half
-                py = ey / ez / pix + half
-                xmin = min(xmin, px)
-                xmax = max(xmax, px)
-                ymin = min(ymin, py)
-                ymax = max(ymax, py)
-            if behind:
-                x0, x1, y0, y1 = 0, n - 1, 0, n - 1
-            else:
-                x0 = max(int(np.ceil(xmin)), 0)
-                x1 = min(int(np.floor(xmax)), n - 1)
-                y0 = max(int(np.ceil(ymin)), 0)
-                y1 = min(int(np.floor(ymax)), n - 1)
+            x0, x1, y0, y1 = perspective_box(lin, off, cs, pix, z_near, n, i, run_j[r],
+                                             run_k[r])
             pos = _footprint(out_a, out_w, pos, fill, zn_bases[c], zf_bases[c], n, x0, x1, y0,
                              y1)
     offsets[units.shape[0]] = pos

@@ -29,6 +29,38 @@ def cell_box(vecs, i, j, k, hx, hy, n):
     return fx, fy, x0, x1, y0, y1
 
 
+@nb.njit(cache=True, inline="always")
+def perspective_box(lin, off, cs, pix, z_near, n, i, j, k):
+    """Image pixels of the bounding box of perspective cell (i, j, k)'s 8 projected vertices,
+    clipped to the image: (x0, x1, y0, y1); the whole image if a vertex is behind the near
+    plane (the cell may then cover any pixel)."""
+    half = n / 2.0 - 0.5
+    xmin = 1e300
+    xmax = -1e300
+    ymin = 1e300
+    ymax = -1e300
+    for v in range(8):
+        qx = (i + (v & 1)) * cs[0]
+        qy = (j + ((v >> 1) & 1)) * cs[1]
+        qz = (k + (v >> 2)) * cs[2]
+        ex = lin[0, 0] * qx + lin[0, 1] * qy + lin[0, 2] * qz + off[0]
+        ey = lin[1, 0] * qx + lin[1, 1] * qy + lin[1, 2] * qz + off[1]
+        ez = lin[2, 0] * qx + lin[2, 1] * qy + lin[2, 2] * qz + off[2]
+        if ez <= z_near:
+            return 0, n - 1, 0, n - 1
+        px = ex / ez / pix + half
+        py = ey / ez / pix + half
+        xmin = min(xmin, px)
+        xmax = max(xmax, px)
+        ymin = min(ymin, py)
+        ymax = max(ymax, py)
+    x0 = max(int(np.ceil(xmin)), 0)
+    x1 = min(int(np.floor(xmax)), n - 1)
+    y0 = max(int(np.ceil(ymin)), 0)
+    y1 = min(int(np.floor(ymax)), n - 1)
+    return x0, x1, y0, y1
+
+
 @nb.njit(cache=True)
 def template_reads(units, run_x, run_len, run_j, run_k, vecs, hx, hy, n):
     """Per run of ``units``: sum over its cells of covered image pixels x surrounding template
