@@ -5,7 +5,9 @@ layout.  Structures are laid out one after another, each aligned to a 16 KB page
 order a C program would allocate them: the volume (native voxel size), run list L
 (two 4-byte ints per run), table T (one 4-byte int per scanline), one pair of partial
 Zn/Zf buffers per CPU (float32), the combined Zn/Zf, the image (packed RGBA, 4 bytes per
-pixel) and the shared-pixel alarm flags (one byte per pixel).
+pixel), the shared-pixel alarm flags (one byte per pixel) and, per CPU, the column span
+each row of its partial buffers was written over (two 4-byte ints per row; read only by the
+touched-rows combine, ``sim.combine``).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class Layout:
     zf: int
     image_base: int
     flags: int
+    spans: int  # CPU c's span of row y at spans + 8 * (c * image + y)
     end: int
 
     @property
@@ -73,5 +76,7 @@ def make_layout(dims: tuple[int, int, int], voxel_bytes: int, n_runs: int, n_sca
     a = _align(a + image * image * PIXEL)
     flags = a
     a = _align(a + image * image)
+    spans = a
+    a = _align(a + 8 * n_cpus * image)
     return Layout(voxel_bytes, tuple(dims), image, n_cpus, volume, run_list, table_t, partial,
-                  zn, zf, image_base, flags, a)
+                  zn, zf, image_base, flags, spans, a)

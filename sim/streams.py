@@ -128,6 +128,35 @@ def combine(units, n, n_partial, zn_bases, zf_bases, zn, zf, line, offsets, out_
     return pos
 
 
+@nb.njit(cache=True)
+def combine_touched(units, n, n_partial, zn_bases, zf_bases, zn, zf, span_base, spans, line,
+                    offsets, out_a, out_w, fill):
+    """Buffer rows combined from the touched spans only (``sim.combine``): each partial
+    buffer's span entry for the row, the touched span of its Zn/Zf row, then the complete
+    row written whole: traversal reads Zn/Zf at every pixel, so a pixel no CPU touched must
+    hold the empty pair too, and the full-row store costs the lines the paper's combine
+    writes, with no separate clearing pass."""
+    pos = 0
+    row = 4 * n
+    for u in range(units.shape[0]):
+        y = units[u]
+        offsets[u] = pos
+        for p in range(n_partial):
+            pos = _emit(out_a, out_w, pos, fill, span_base + 8 * (p * n + y), False)
+            x0, x1 = spans[p, y, 0], spans[p, y, 1]
+            if x1 < x0:
+                continue
+            nbytes = 4 * (x1 - x0 + 1)
+            pos = _stream(out_a, out_w, pos, fill, zn_bases[p] + y * row + 4 * x0, nbytes,
+                          False, line)
+            pos = _stream(out_a, out_w, pos, fill, zf_bases[p] + y * row + 4 * x0, nbytes,
+                          False, line)
+        pos = _stream(out_a, out_w, pos, fill, zn + y * row, row, True, line)
+        pos = _stream(out_a, out_w, pos, fill, zf + y * row, row, True, line)
+    offsets[units.shape[0]] = pos
+    return pos
+
+
 @nb.njit(cache=True, inline="always")
 def _ray_accesses(p, n, frame, n0, samples, shaded, dz, dims, vol, bpv, line, out_a, out_w,
                   pos, fill):
