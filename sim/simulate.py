@@ -24,6 +24,7 @@ from renderer.camera import Camera
 from renderer.projection import parallel_setup
 from renderer.trace import Trace
 from sim import alarm as al
+from sim import combine as cb
 from sim import streams as st
 from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
 from sim.layout import make_layout
@@ -61,7 +62,7 @@ class FrameModel:
     """Per-unit operation counts and address streams of one traced frame on one machine."""
 
     def __init__(self, trace: Trace, machine, n_cpus: int, policy,
-                 balance: str = "fitted"):
+                 balance: str = "fitted", combine: str = "all-buffers"):
         if trace.meta.get("reference"):
             raise ValueError("a brute-force trace has no boundary cells to project; record "
                              "the trace of a presence-accelerated frame")
@@ -72,6 +73,8 @@ class FrameModel:
         self.plugin = policy if isinstance(policy, PartitionPolicy) else None
         self.t, self.m, self.P, self.policy = trace, machine, int(n_cpus), policy_name(policy)
         self.balance = balance
+        #: how the partial buffers are combined (``sim.combine.COMBINES``)
+        self.combine = cb.check_combine(combine)
         self.n = trace.image
         self.oc = machine.op_cycles
         enc = trace.meta["encoding"]
@@ -91,6 +94,7 @@ class FrameModel:
             cast, oc["ray_setup"] + trace.pix_samples * oc["sample"]
             + trace.pix_shaded * oc["sample_shaded"], oc["pixel_skip"]).astype(np.float64)
         self.private = policy != "shared-buffers" and self.P > 1
+        self._touched = None
 
     # -- projection ---------------------------------------------------------------------
     def projection_units(self) -> list[np.ndarray]:
@@ -116,6 +120,9 @@ class FrameModel:
             out.append(per_run + new_line * oc["proj_scanline"]
                        + t.run_len[u] * per_cell + t.run_pixels[u] * upd
                        + self.template_reads(u) * oc["proj_template_pixel"])
+        if self.touched_rows:  # recording the spans: one proj_pixel per (cell, covered row)
+            rows = self.touched()[1]
+            out = [c + rows[u] * oc["proj_pixel"] for c, u in zip(out, units, strict=True)]
         return out
 
     def template_reads(self, u: np.ndarray) -> np.ndarray:
@@ -147,16 +154,54 @@ class FrameModel:
                         self.n, L.run_list, L.table_t, self.grid[1], zn, zf)
 
     # -- combine ------------------------------------------------------------------------
+    @property
+    def touched_rows(self) -> bool:
+        return self.private and self.combine == "touched-rows"
+
+    def touched(self) -> tuple[np.ndarray, np.ndarray]:
+        """(spans (P, N, 2): the column span [x0, x1] of each row of each CPU's partial
+        buffers that its projection wrote, x0 = N and x1 = -1 where untouched; covered rows
+        of each run, indexed by run id), from the projection stream's own cell boxes."""
+        if self._touched is None:
+            t, n = self.t, self.n
+            units = self.projection_units()
+            uid = np.concatenate(units).astype(np.int64)
+            ucpu = np.concatenate([np.full(u.size, c, np.int64) for c, u in enumerate(units)])
+            spans, rows = cb.empty_spans(self.P, n), np.zeros(uid.size, np.int64)
+            common = (uid, ucpu, t.run_x, t.run_len, t.run_j, t.run_k)
+            if t.meta["view"] == "parallel":
+                tmpl, vecs = parallel_setup(self.camera, self.enc)
+                cb.spans_parallel(*common, vecs, tmpl.hx, tmpl.hy, n, spans, rows)
+            else:
+                c = self.camera
+                cb.spans_perspective(*common, c.lin, c.off,
+                                     np.asarray(self.enc.cell_size, np.float64), c.pixel_size,
+                                     c.z_near, n, spans, rows)
+            per_run = np.zeros(t.run_x.size, np.int64)
+            per_run[uid] = rows
+            self._touched = (spans, per_run)
+        return self._touched
+
     def combine_units(self) -> list[np.ndarray]:
         return _split(pt.combine_blocks(self.n, self.P))
 
     def combine_cycles(self, units) -> list[np.ndarray]:
-        return [np.full(u.size, self.oc["combine_pixel"] * self.n * self.P) for u in units]
+        """Cycles per buffer row: the paper's ``combine_pixel`` x N x P, or the touched rows'
+        checks, merges and row clear (``sim.combine``'s derivation)."""
+        cp = self.oc["combine_pixel"]
+        if not self.touched_rows:
+            return [np.full(u.size, cp * self.n * self.P) for u in units]
+        per_row = cb.widths(self.touched()[0]).sum(axis=0) * cb.TOUCHED_MERGE
+        per_row = cp * (per_row + cb.SPAN_CHECK * self.P + cb.ROW_CLEAR * self.n)
+        return [per_row[u] for u in units]
 
     def combine_streams(self, uid, ucpu):
         L = self.layout
         zn = np.array([L.partial_zn(c) for c in range(self.P)], np.int64)
         zf = np.array([L.partial_zf(c) for c in range(self.P)], np.int64)
+        if self.touched_rows:
+            return st.build(st.combine_touched, uid.size, uid, self.n, self.P, zn, zf, L.zn,
+                            L.zf, L.spans, self.touched()[0], self.line)
         return st.build(st.combine, uid.size, uid, self.n, self.P, zn, zf, L.zn, L.zf,
                         self.line)
 
@@ -282,18 +327,20 @@ def _steal(units, cycles):
 
 def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
                    fidelity: str = "unit", balance: str = "fitted",
-                   tile_rows: np.ndarray | None = None) -> dict:
+                   tile_rows: np.ndarray | None = None, combine: str = "all-buffers") -> dict:
     """Simulate one frame; returns per-phase times, load balance, bus and cache figures.
 
     ``policy``: a name of ``POLICIES`` or a plug-in traversal partition (:mod:`sim.plugin`),
     checked before any phase is simulated.  ``tile_rows`` overrides the adaptive tile-row
     partition (P + 1 bounds), for teaching and for testing the alarm with a deliberately bad
-    partition.
+    partition.  ``combine``: how the private partial buffers are merged, one of
+    ``sim.combine.COMBINES`` (the paper's ``all-buffers`` by default; no combine runs on one
+    CPU or with shared buffers); the result records it as ``combine``.
     """
     t0 = time.perf_counter()
     if n_cpus > machine.n_cpus:
         machine = machine.with_(n_cpus=n_cpus)
-    fm = FrameModel(trace, machine, n_cpus, policy, balance)
+    fm = FrameModel(trace, machine, n_cpus, policy, balance, combine)
     fm.check_plugin()
     caches = _caches(machine, n_cpus)
     phases: list[PhaseRun] = []
@@ -376,7 +423,8 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
     data_busy = sum(p.timing.bus.data_busy_s or 0.0 for p in phases)
     events = sum(p.timing.n_events for p in phases)
     return {
-        "cpus": P, "policy": fm.policy, "fidelity": fidelity, "total_s": total,
+        "cpus": P, "policy": fm.policy, "combine": fm.combine, "fidelity": fidelity,
+        "total_s": total,
         "phases": {"projection_s": ph.get("projection_s", 0.0), "combine_s": ph["combine_s"],
                    "traversal_s": ph.get("traversal_s", 0.0)},
         "per_cpu_s": per_cpu, "load_balance": lb,
@@ -388,6 +436,9 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
                   "c2c": int(counts[:, C2C].sum()), "upgrades": int(counts[:, UPGRADE].sum()),
                   "writebacks": int(counts[:, WRITEBACK].sum())},
         "phase_levels": {p.name: {"level": p.level, "reason": p.reason} for p in phases},
+        # lines each phase moved over the bus: memory reads, cache-to-cache, writebacks
+        "phase_bus_lines": {p.name: int(p.counts[:, [MEM_READ, C2C, WRITEBACK]].sum())
+                            for p in phases},
         "alarms": alarms, "steals": int(steals), "events": int(events), "wall_s": wall,
         "timing_wall_s": sum(p.timing_wall_s for p in phases),
         "auto_prepass_s": sum(p.prepass_s for p in phases),
@@ -398,21 +449,24 @@ def _report(trace, machine, fm, phases, alarms, steals, fidelity, wall) -> dict:
 
 
 def simulate(trace: Trace, machine, cpus=(1, 4, 8, 12, 16), policies=("paper",),
-             fidelity: str = "unit", balance: str = "fitted") -> dict:
+             fidelity: str = "unit", balance: str = "fitted",
+             combine: str = "all-buffers") -> dict:
     """Runs for every CPU count and policy, each with its ``sim.speedup.FRAME`` speedup
-    against the 1-CPU paper run (combine included).  Plug-in partitions among ``policies``
-    are checked at every CPU count before anything is simulated."""
+    against the 1-CPU paper run (combine included), every run combining by ``combine``
+    (``sim.combine.COMBINES``).  Plug-in partitions among ``policies`` are checked at every
+    CPU count before anything is simulated."""
+    cb.check_combine(combine)
     policies = tuple(as_policy(p) for p in policies)
     for policy in policies:
         for p in cpus if isinstance(policy, PartitionPolicy) else ():
             m = machine if p <= machine.n_cpus else machine.with_(n_cpus=p)
             FrameModel(trace, m, p, policy, balance).check_plugin()
-    base = simulate_frame(trace, machine, 1, "paper", fidelity, balance)
+    base = simulate_frame(trace, machine, 1, "paper", fidelity, balance, combine=combine)
     runs = []
     for policy in policies:
         for p in cpus:
             r = base if (p == 1 and policy == "paper") else simulate_frame(
-                trace, machine, p, policy, fidelity, balance)
+                trace, machine, p, policy, fidelity, balance, combine=combine)
             runs.append(dict(r, speedup=frame_speedup(base["total_s"], r["total_s"])))
     return {"machine": machine.name, "fidelity": fidelity, "speedup_definition": FRAME_DEFINITION,
-            "runs": runs}
+            "combine": combine, "runs": runs}
