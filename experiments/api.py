@@ -268,7 +268,7 @@ def _policies(policy) -> tuple:
 def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16,
              machine: str | object = "power_challenge",
              policy: str | Callable | Iterable = "paper", fidelity: str = "unit",
-             balance: str = "fitted") -> Result:
+             balance: str = "fitted", combine: str = "all-buffers") -> Result:
     """Simulate a frame on ``cpus`` CPUs of a machine.
 
     Parameters
@@ -292,6 +292,9 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
         The work estimate g the image partition balances: ``"fitted"`` (the paper's: eq. 7's
         g(d) of the bounded ray length, its line fitted to the traced frame's pixel costs),
         ``"feedback"`` (each pixel's own cost: an oracle) or ``"length"`` (g = 1 + d).
+    combine : str
+        How the private partial buffers are merged (:mod:`sim.combine`): ``"all-buffers"``
+        (the paper's, every CPU's rows from all P buffers) or ``"touched-rows"``.
 
     Returns
     -------
@@ -317,7 +320,8 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
     if not counts or any(isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 1
                          for c in counts):
         raise ValueError(f"cpus must be a positive integer or a list of them, got {cpus!r}")
-    res = _simulate(t, m, tuple(int(c) for c in counts), _policies(policy), fidelity, balance)
+    res = _simulate(t, m, tuple(int(c) for c in counts), _policies(policy), fidelity, balance,
+                    combine)
     return Result(res["machine"], res["fidelity"], res["speedup_definition"],
                   tuple(res["runs"]), m.widening(counts))
 

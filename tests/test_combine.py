@@ -150,3 +150,11 @@ def test_an_unknown_mode_names_the_choices(frames):
         simulate_frame(f.trace, PC, 4, combine="rows")
     with pytest.raises(ValueError, match="combine must be one of"):
         simulate(f.trace, PC, cpus=(1,), combine="rows")
+
+
+def test_the_api_passes_the_mode_through(frames):
+    from experiments import api
+
+    _, _, f = frames["parallel"]
+    r = api.simulate(f.trace, cpus=[4], machine=PC, combine="touched-rows")
+    assert [(run["cpus"], run["combine"]) for run in r.runs] == [(4, "touched-rows")]
