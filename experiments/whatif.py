@@ -1,8 +1,11 @@
 """What-if studies on the calibrated Power Challenge model (the brain scene of Table 1).
 
-* CPU count beyond 16 (1-128): total time, speedup, bus utilisation and phase times, and the
-  first CPU count at which the shared-pixel alarm of section 3.2 sounds with the paper's
-  static partition (adaptive sampling), and with dynamic task stealing;
+* CPU count beyond 16 (1-128): total time, speedup, bus utilisation and phase times, with
+  the paper's combine (each CPU merges its rows from all P partial buffers, the default) and
+  beside it the touched-rows combine (``sim.combine``: only the rows and column spans each
+  CPU's projection wrote), and the first CPU count at which the shared-pixel alarm of
+  section 3.2 sounds with the paper's static partition (adaptive sampling), and with
+  dynamic task stealing;
 * the bus clock and the L2 size halved and doubled, at 16 CPUs;
 * one shared Zn/Zf pair under exclusive access against private partial buffers (3.1);
 * interleaved against contiguous partitions (non-adaptive).
@@ -23,6 +26,7 @@ from pathlib import Path
 
 from experiments.partition_picture import add_partition_args, scene_for
 from renderer.atomic import atomic_write_bytes
+from sim.combine import COMBINES
 from sim.simulate import simulate_frame
 from sim.speedup import FRAME_DEFINITION, frame_speedup
 
@@ -35,6 +39,7 @@ _SENS_FIELDS = (("bus clock", "bus_clock_hz"), ("L2 size", "l2_size_bytes"))
 SENSITIVITY = tuple((f"{n} x{f:g}", k, f) for n, k in _SENS_FIELDS for f in (0.5, 2.0))
 KINDS = ("nonadaptive", "adaptive")
 POLS = ("paper", "stealing")
+COMBINE, ALT_COMBINE = COMBINES  # the paper's, and the variant the scaling study adds
 
 
 def _from_cache(exc: BaseException) -> bool:
@@ -42,10 +47,11 @@ def _from_cache(exc: BaseException) -> bool:
     return ("sim", "cache.py") in files
 
 
-def guarded(cpus: int, fn, *args) -> dict:
-    """``fn(*args)``, or a skipped row if the cache model cannot hold ``cpus`` CPUs."""
+def guarded(cpus: int, fn, *args, **kwargs) -> dict:
+    """``fn(*args, **kwargs)``, or a skipped row if the cache model cannot hold ``cpus``
+    CPUs."""
     try:
-        return fn(*args)
+        return fn(*args, **kwargs)
     except ValueError as exc:
         if not _from_cache(exc):
             raise
@@ -61,14 +67,18 @@ def _traces(dataset: str, image: int) -> tuple[dict, float]:
 
 
 class Runner:
-    """Simulated frames, cached per (scene kind, machine variant, CPUs, policy)."""
+    """Simulated frames, cached per (scene kind, CPUs, policy, machine variant, combine).
+    One CPU has no combine, so its frame is the same in every combine mode and is run once."""
 
     def __init__(self, traces: dict, machine, progress=None):
         self.traces, self.machine, self.progress = traces, machine, progress
         self.cache: dict = {}
 
-    def __call__(self, kind: str, cpus: int, policy: str = "paper", variant=None) -> dict:
-        key = (kind, cpus, policy, variant)
+    def __call__(self, kind: str, cpus: int, policy: str = "paper", variant=None,
+                 combine: str = COMBINE) -> dict:
+        key = (kind, cpus, policy, variant) + ((combine,) if combine != COMBINE else ())
+        if cpus == 1 and combine != COMBINE:
+            return dict(self(kind, cpus, policy, variant), combine=combine)
         if key not in self.cache:
             m = self.machine
             if variant is not None:
@@ -76,8 +86,10 @@ class Runner:
                 old = m.bus.clock_hz if field == "bus_clock_hz" else m.l2.size_bytes
                 m = m.with_(**{field: type(old)(old * factor)})
             if self.progress:
-                self.progress(f"{kind} {policy} P={cpus}" + (f" {variant}" if variant else ""))
-            r = guarded(cpus, simulate_frame, self.traces[kind], m, cpus, policy, "unit")
+                self.progress(f"{kind} {policy} P={cpus}" + (f" {variant}" if variant else "")
+                              + (f" {combine}" if combine != COMBINE else ""))
+            r = guarded(cpus, simulate_frame, self.traces[kind], m, cpus, policy, "unit",
+                        combine=combine)
             r.pop("timeline", None)
             self.cache[key] = r
         return self.cache[key]
@@ -163,6 +175,29 @@ def _versus(run, counts, policy: str, key: str, names: tuple[str, str]) -> list[
     return out
 
 
+def _peak(rows: list[dict]) -> dict:
+    """The best speedup among the rows simulated, its CPU count, and at the largest count
+    the speedup and the combine's share of the frame."""
+    ok = [r for r in rows if "skipped" not in r]
+    if not ok:
+        return {"peak_speedup": None, "peak_cpus": None, "max_cpus": None,
+                "speedup_at_max": None, "combine_share_at_max": None}
+    best, last = max(ok, key=lambda r: r["speedup"]), ok[-1]
+    return {"peak_speedup": best["speedup"], "peak_cpus": best["cpus"],
+            "max_cpus": last["cpus"], "speedup_at_max": last["speedup"],
+            "combine_share_at_max": last["phases"]["combine_s"] / last["total_s"]}
+
+
+def combine_study(run, counts, one: dict, scaling: dict) -> dict:
+    """The scaling curve with the touched-rows combine beside the paper's (``scaling``, run
+    with the default): its rows per scene kind, and per mode and kind the peak speedup, its
+    CPU count and the combine's share of the frame at the largest count."""
+    alt = {k: [_row(run(k, p, combine=ALT_COMBINE), one[k]) for p in counts] for k in KINDS}
+    curves = {COMBINE: scaling, ALT_COMBINE: alt}
+    return {"default": COMBINE, "alternative": ALT_COMBINE, "scaling": {ALT_COMBINE: alt},
+            "summary": {m: {k: _peak(curves[m][k]) for k in KINDS} for m in COMBINES}}
+
+
 def quick_note(image: int, counts) -> str | None:
     """What a run's settings change against the full study, or None for the full study.
 
@@ -198,6 +233,7 @@ def planned_frames(counts) -> int:
     top = max(counts)
     small = [p for p in SMALL_COUNTS if p <= top]
     keys = {(k, p, "paper", None) for k in KINDS for p in (1, *counts)}
+    keys |= {(k, p, "paper", None, ALT_COMBINE) for k in KINDS for p in counts if p > 1}
     keys |= {(k, SENS_CPUS, "paper", v) for k in KINDS
              for v in (None, *((f, x) for _, f, x in SENSITIVITY))}
     keys |= {("nonadaptive", p, pol, None) for p in small
@@ -227,6 +263,10 @@ def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, datas
     run = Runner(traces, machine, progress)
     one = {k: run(k, 1)["total_s"] for k in KINDS}
     scaling = {k: [_widened(_row(run(k, p), one[k]), machine) for p in counts] for k in KINDS}
+    combine = combine_study(run, counts, one, scaling)
+    for rows in combine["scaling"][ALT_COMBINE].values():
+        for r in rows:
+            _widened(r, machine)
     max_p = max(counts)
     scan = {pol: alarm_scan(lambda p, pol=pol: run("adaptive", p, pol), max_p) for pol in POLS}
     first = scan["paper"]["first_alarm_cpus"]
@@ -252,7 +292,8 @@ def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, datas
     res = {"dataset": dataset, "threshold": float(thr), "image": image, "quick": quick}
     res.update(quick_note=quick_note(image, counts), speedup_definition=FRAME_DEFINITION)
     res.update(machine=machine.name, fidelity="unit", calibration=calib, counts=list(counts))
-    res.update(scaling=scaling, alarm_scan=scan, sensitivity={"cpus": SENS_CPUS, "rows": sens})
+    res.update(scaling=scaling, combine=combine, alarm_scan=scan)
+    res["sensitivity"] = {"cpus": SENS_CPUS, "rows": sens}
     res["buffers"] = _versus(run, small, "shared-buffers", "proj_combine_s", ("private", "shared"))
     names = ("contiguous", "interleaved")
     res["interleaved"] = _versus(run, small, "interleaved", "total_s", names)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
-from experiments.whatif import KINDS, POLS
+from experiments.whatif import ALT_COMBINE, COMBINE, KINDS, POLS
 from renderer.atomic import atomic_write_bytes
 from sim import speedup
 from sim.simulate import EXCLUSIVE_UPDATE_CYCLES
@@ -55,6 +55,19 @@ def _tables(res: dict) -> list[tuple[str, list[str], list[list[str]]]]:
             rows[-1] += [_pct(r["l2_miss_rate"]), str(r["alarms"])]
         head = f"CPUs|total ms|{speedup.FRAME}|bus|proj ms|comb ms|trav ms|L2 miss|alarms"
         out.append(_table(f"CPU count, {k}, paper's partitions{_tag(res)}", head, rows))
+    if res.get("combine"):
+        alt = res["combine"]["scaling"][ALT_COMBINE]
+        for k in KINDS:
+            rows = []
+            for a, b in zip(res["scaling"][k], alt[k], strict=True):
+                rows.append([str(a["cpus"])])
+                for r in (a, b):
+                    ph = r.get("phases", {})
+                    rows[-1] += ["skipped", "-", "-"] if "skipped" in r else [
+                        f"{r['speedup']:.2f}", _ms(ph["projection_s"]), _ms(ph["combine_s"])]
+            head = (f"CPUs|{COMBINE} speedup|proj ms|comb ms|{ALT_COMBINE} speedup|proj ms|"
+                    "comb ms")
+            out.append(_table(f"Combine modes side by side, {k}{_tag(res)}", head, rows))
     rows = []
     for pol in POLS:
         a = res["alarm_scan"][pol]
@@ -107,6 +120,26 @@ def _alarm_cause(a: dict) -> str:
     return text + ")"
 
 
+def _combine_line(res: dict) -> str | None:
+    """The combine as the assumption it is, with what the alternative gives."""
+    c = res.get("combine")
+    if not c:
+        return None
+    text = []
+    for k in KINDS:
+        a, b = c["summary"][COMBINE][k], c["summary"][ALT_COMBINE][k]
+        if a["peak_speedup"] is None or b["peak_speedup"] is None:
+            continue
+        text.append(
+            f"{k} peak {b['peak_speedup']:.1f} at {b['peak_cpus']} CPUs (the paper's "
+            f"{a['peak_speedup']:.1f} at {a['peak_cpus']}), combine "
+            f"{_pct(b['combine_share_at_max'])} of the frame at {b['max_cpus']} CPUs (the "
+            f"paper's {_pct(a['combine_share_at_max'])})")
+    return ("Combine: the paper's (each CPU merges its rows from all P buffers) — default; "
+            f"the alternative (only touched rows) gives peak {speedup.FRAME}: "
+            + "; ".join(text) + _tag(res))
+
+
 def _findings(res: dict) -> list[str]:
     sc, out = res["alarm_scan"], []
     for k in KINDS:
@@ -119,6 +152,9 @@ def _findings(res: dict) -> list[str]:
                 f"{_tag(res)}; at {last['cpus']} CPUs {last['speedup']:.1f}, bus "
                 f"{_pct(last['bus_utilization'])}, combine {_pct(comb)} of the frame"
             )
+    line = _combine_line(res)
+    if line:
+        out.append(line)
     p, s = sc["paper"]["first_alarm_cpus"], sc["stealing"]["first_alarm_cpus"]
     top = sc["paper"]["range"][1]
     head = "Paper's static partition: "
@@ -194,7 +230,10 @@ def whatif_md(res: dict) -> str:
         "alarm scan simulates powers of two up to the first that sounds, then bisects "
         "(the counts simulated are listed); counts not simulated are not checked. "
         f"Shared buffers cost {EXCLUSIVE_UPDATE_CYCLES:g} extra cycles per Zn/Zf update and "
-        "their coherence traffic; waiting for a held lock is not modelled."
+        "their coherence traffic; waiting for a held lock is not modelled. The combine is "
+        f"an assumption: `{COMBINE}` (the paper's, section 3.1) by default, `{ALT_COMBINE}` "
+        "(each CPU merges only the rows and column spans the projection wrote, "
+        "`sim.combine`) beside it."
     )
     plot = "![speedup and bus utilisation against CPU count](whatif_scaling.png)"
     out = ["## What-if studies", "", intro, ""]
@@ -218,11 +257,15 @@ def plot_whatif(res: dict, path) -> Path:
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
     counts = [c for c in res["counts"]]
     a.plot(counts, counts, "k:", lw=1, label="ideal")
+    alt = (res.get("combine") or {}).get("scaling", {}).get(ALT_COMBINE, {})
     for k, mk in zip(KINDS, "os", strict=True):
-        rows = [r for r in res["scaling"][k] if "skipped" not in r]
-        x = [r["cpus"] for r in rows]
-        a.plot(x, [r["speedup"] for r in rows], marker=mk, label=k)
-        b.plot(x, [100 * r["bus_utilization"] for r in rows], marker=mk, label=k)
+        for curve, ls, tag in ((res["scaling"][k], "-", ""), (alt.get(k), "-.", ALT_COMBINE)):
+            rows = [r for r in curve or () if "skipped" not in r]
+            if not rows:
+                continue
+            x, label = [r["cpus"] for r in rows], f"{k}, {tag}" if tag else k
+            a.plot(x, [r["speedup"] for r in rows], marker=mk, ls=ls, label=label)
+            b.plot(x, [100 * r["bus_utilization"] for r in rows], marker=mk, ls=ls, label=label)
     first = res["alarm_scan"]["paper"]["first_alarm_cpus"]
     if first:
         for ax in (a, b):

@@ -81,6 +81,28 @@ def test_every_study_has_its_counts_and_finite_numbers(result, tmp_path):
     assert out.read_bytes()[:8] == PNG
 
 
+def test_the_combine_is_a_declared_assumption_with_its_alternative_beside_it(result):
+    c = result["combine"]
+    assert (c["default"], c["alternative"]) == ("all-buffers", "touched-rows")
+    for kind in whatif.KINDS:
+        paper, alt = result["scaling"][kind], c["scaling"]["touched-rows"][kind]
+        assert [r["cpus"] for r in alt] == [r["cpus"] for r in paper]
+        assert alt[0] == paper[0]  # one CPU has no combine
+        for a, b in zip(paper[1:], alt[1:], strict=True):
+            assert b["phases"]["combine_s"] < a["phases"]["combine_s"]
+            assert b["phases"]["traversal_s"] > 0
+        for mode, rows in (("all-buffers", paper), ("touched-rows", alt)):
+            s = c["summary"][mode][kind]
+            best = max(rows, key=lambda r: r["speedup"])
+            assert (s["peak_speedup"], s["peak_cpus"]) == (best["speedup"], best["cpus"])
+            last = rows[-1]
+            assert s["combine_share_at_max"] == last["phases"]["combine_s"] / last["total_s"]
+    text, md = whatif.format_whatif(result), whatif.whatif_md(result)
+    line = next(x for x in text.splitlines() if x.startswith("* Combine: the paper's"))
+    assert "default" in line and "only touched rows" in line and "not the full study" in line
+    assert "Combine modes side by side, nonadaptive" in text and "`touched-rows`" in md
+
+
 def test_doubling_the_bus_never_slows_the_16_cpu_frame(result):
     rows = {r["case"]: r for r in result["sensitivity"]["rows"]}
     for kind in whatif.KINDS:
