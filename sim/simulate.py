@@ -2,7 +2,8 @@
 
 Phases, with barriers between them: boundary cell projection (object-based contiguous
 partition of the run list, equal boundary cells per CPU, private partial buffers), the
-parallel combine of the partial buffers by blocks of buffer scanlines, and ray traversal
+parallel combine of the partial buffers by blocks of buffer scanlines (``sim.combine``: the
+paper's merge of all P buffers, or only the rows each CPU touched), and ray traversal
 (image-based contiguous partition balanced by g(d), the pixel as unit; with adaptive
 sampling, blocks of tile rows whose bottom tiles read the shared pixels their neighbour
 computes, checked by the alarm).  Policies beyond the paper: ``interleaved`` partitions,

@@ -113,7 +113,8 @@ def projection_perspective(units, cpu_of_unit, run_x, run_len, run_j, run_k, lin
 
 @nb.njit(cache=True)
 def combine(units, n, n_partial, zn_bases, zf_bases, zn, zf, line, offsets, out_a, out_w, fill):
-    """Buffer rows combined: read every partial Zn/Zf row, write the complete row."""
+    """Buffer rows combined as the paper does (``all-buffers``): read every partial Zn/Zf
+    row, write the complete row."""
     pos = 0
     row = 4 * n
     for u in range(units.shape[0]):
