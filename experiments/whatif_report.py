@@ -259,7 +259,9 @@ def plot_whatif(res: dict, path) -> Path:
     a.plot(counts, counts, "k:", lw=1, label="ideal")
     alt = (res.get("combine") or {}).get("scaling", {}).get(ALT_COMBINE, {})
     for k, mk in zip(KINDS, "os", strict=True):
-        for curve, ls, tag in ((res["scaling"][k], "-", ""), (alt.get(k), "-.", ALT_COMBINE)):
+        tags = (COMBINE if alt else "", ALT_COMBINE)
+        for curve, ls, tag in zip((res["scaling"][k], alt.get(k)), ("-", "-."), tags,
+                                  strict=True):
             rows = [r for r in curve or () if "skipped" not in r]
             if not rows:
                 continue
