@@ -136,7 +136,9 @@ def test_bus_utilisation_grows_with_the_cpu_count(result):
     for kind in whatif.KINDS:
         rows = [r for r in result["scaling"][kind] if "skipped" not in r]
         bus = [r["bus_utilization"] for r in rows]
-        assert len(bus) >= 4 and all(a < b for a, b in zip(bus, bus[1:], strict=False)), bus
+        # rises with the CPU count until the bus saturates, then stays (within 0.5%)
+        assert len(bus) >= 4 and bus[-1] > 2 * bus[0], bus
+        assert all(b >= a * 0.995 for a, b in zip(bus, bus[1:], strict=False)), bus
 
 
 def test_alarm_scans_of_the_study_are_consistent(result):
