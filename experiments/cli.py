@@ -301,12 +301,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "calibrated model; the calibration itself is not refitted)")
     rp.set_defaults(func=cmd_reproduce)
 
-    from experiments import machine_cmd, whatif
+    from experiments import machine_check, machine_cmd, whatif
     from experiments.peers import compare as peers
     from experiments.stability import add_parser as add_stability
 
     whatif.add_parser(sub)
     machine_cmd.add_parser(sub)
+    machine_check.add_parser(sub)
     peers.add_parser(sub)
     add_stability(sub)
     from experiments.study import add_parser as add_study
