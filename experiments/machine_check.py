@@ -171,17 +171,26 @@ def _stream_rows(m, st: dict) -> tuple[list[dict], list[str]]:
         f"{one['writebacks_per_unit']:.2f} write-backs a copy unit. STREAM MB/s counts 16 B an "
         f"element for copy and scale, 24 B for add and triad; bus MB/s counts every line the "
         f"bus moved (reads, write-allocate reads and write-backs, {m.bus.line_bytes} B each).")
+    why = (
+        f"The model's bus saturates at {100 * util:.0f}% data-bus utilisation, not at 100%: "
+        f"a write-back holds the address and the data bus together for one slot "
+        f"(docs/machine.md §5), so it waits for an instant when both are free, while a "
+        f"read's address and data slots are {m.mem_latency_ns:.0f} ns apart; with one "
+        f"write-back per {one['reads_per_unit']:.0f} reads the buses idle "
+        f"{100 * (1 - util):.0f}% of the time (with reads alone the transaction level fills "
+        f"the data bus to over 99%, tests/test_machine_check.py). The R8000-era machine "
+        f"reached 94% on the same bus, so it overlapped write-backs with reads better than "
+        f"this rule does." if util < 0.97 else
+        f"The bus saturates at {100 * util:.0f}% data-bus utilisation: this level bounds a "
+        f"phase by the bus's total busy time and leaves out the gaps the transaction "
+        f"level's joint write-back slots leave (87% there).")
     notes.append(
         f"STREAM at 8 CPUs: {r8['bus_mb_s']:.0f} MB/s of bus traffic against more than "
-        f"{STREAM_8CPU_BUS_MB_S:.0f} MB/s measured, within 15%: {verdict}. The model's bus "
-        f"saturates at {100 * util:.0f}% data-bus utilisation, not at 100%: a write-back "
-        f"holds the address and the data bus together for one slot (docs/machine.md §5), so "
-        f"it waits for an instant when both are free, while a read's address and data slots "
-        f"are {m.mem_latency_ns:.0f} ns apart; with one write-back per "
-        f"{one['reads_per_unit']:.0f} reads the buses idle {100 * (1 - util):.0f}% of the "
-        f"time (with reads alone the same engine fills the data bus to over 99%, "
-        f"tests/test_machine_check.py). The R8000-era machine reached 94% on the same bus, "
-        f"so it overlapped write-backs with reads better than this rule does.")
+        f"{STREAM_8CPU_BUS_MB_S:.0f} MB/s measured, within 15%: {verdict}. {why}")
+    lat = "" if one["mean_read_latency_ns"] is None else (
+        f" (mean read latency {one['mean_read_latency_ns']:.0f} ns, not "
+        f"{m.unloaded_miss_s * 1e9:.0f}: the unit's second read and its write-back queue "
+        f"behind its first)")
     notes.append(
         f"STREAM on one CPU: McCalpin's 16% is of an R8000, another core, and is shown for "
         f"scale, not as a check. In this model's terms a core that waits for each miss in "
@@ -198,10 +207,8 @@ def _stream_rows(m, st: dict) -> tuple[list[dict], list[str]]:
         f"{est['lines_per_unit'] + 1} lines of bus traffic (one write-back): "
         f"{100 * est['bus_share']:.1f}% of the bus, "
         f"{est['bus_share'] / est['serial_bus_share']:.1f} times the one-miss-at-a-time "
-        f"share. The model gives {100 * one['bus_share']:.1f}% (mean read latency "
-        f"{one['mean_read_latency_ns']:.0f} ns, not {m.unloaded_miss_s * 1e9:.0f}: the unit's "
-        f"second read and its write-back queue behind its first). Confidence L: no one-CPU "
-        f"STREAM of the R10000 machine was found (docs/machine.md §4).")
+        f"share. The model gives {100 * one['bus_share']:.1f}%{lat}. Confidence L: no "
+        f"one-CPU STREAM of the R10000 machine was found (docs/machine.md §4).")
     return rows, notes
 
 

@@ -1,0 +1,164 @@
+"""The machine checked against itself: the microbenchmarks of sim.microbench recover the
+model's cache geometry and latencies exactly, its bus bandwidth within the published
+figures, and `presence-sim machine-check` runs and refuses bad input in one line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments.cli import main
+from experiments.machine_check import STREAM_8CPU_BUS_MB_S, machine_check
+from machine_models import POWER_CHALLENGE
+from sim import microbench as mb
+from sim.timing import LEVELS, CpuWork, simulate_phase
+
+SMALL = POWER_CHALLENGE.with_(l1d_size_bytes=16 * 1024, l2_size_bytes=256 * 1024)
+UNITS = 128  # STREAM units timed per CPU
+
+
+def _expected_ns(m, size: int) -> float:
+    cyc = m.cycle_s
+    if size <= m.l1d.size_bytes:
+        return m.l1d.hit_cycles * cyc * 1e9
+    if size <= m.l2.size_bytes:  # an L2-only epoch adds l2.hit_cycles - l1d.hit_cycles
+        return m.l2.hit_cycles * cyc * 1e9
+    return (m.unloaded_miss_s + m.l1d.hit_cycles * cyc) * 1e9
+
+
+@pytest.mark.parametrize("m", [POWER_CHALLENGE, SMALL], ids=["power_challenge", "small"])
+def test_chase_plateaus_step_exactly_at_the_cache_sizes(m):
+    rows = mb.pointer_chase(m, mb.chase_sizes(m, hi=0), "transaction", loads=512)
+    for r in rows:
+        assert r["ns_per_load"] == pytest.approx(_expected_ns(m, r["size_bytes"]), rel=1e-12)
+    p1, p2, p3 = mb.steps(rows)
+    assert p1["up_to_bytes"] == m.l1d.size_bytes
+    assert p2["from_bytes"] == 2 * m.l1d.size_bytes and p2["up_to_bytes"] == m.l2.size_bytes
+    assert p3["from_bytes"] == 2 * m.l2.size_bytes
+
+
+@pytest.mark.parametrize("level", [lv for lv in LEVELS if lv != "transaction"])
+def test_chase_plateaus_are_the_same_at_every_level(level):
+    m = POWER_CHALLENGE
+    sizes = [16 * 1024, 256 * 1024, 8 << 20]
+    for r in mb.pointer_chase(m, sizes, level, loads=256):
+        assert r["ns_per_load"] == pytest.approx(_expected_ns(m, r["size_bytes"]), rel=1e-9)
+
+
+def test_chase_stride_order_gives_the_same_curve():
+    m = SMALL
+    sizes = mb.chase_sizes(m, hi=0)
+    a = mb.pointer_chase(m, sizes, "transaction", 256, order="stride")
+    b = mb.pointer_chase(m, sizes, "transaction", 256, order="random")
+    assert [r["ns_per_load"] for r in a] == pytest.approx([r["ns_per_load"] for r in b])
+
+
+@pytest.fixture(scope="module")
+def stream_rows():
+    slow = POWER_CHALLENGE.with_(bus_clock_hz=POWER_CHALLENGE.bus.clock_hz / 2)
+    rows = {(k, p): mb.stream(POWER_CHALLENGE, k, p, "transaction", UNITS)
+            for k in ("copy", "triad") for p in (1, 2, 4, 8, 16)}
+    rows.update({("slow", k): mb.stream(slow, k, 16, "transaction", UNITS)
+                 for k in ("copy", "triad")})
+    return rows
+
+
+def test_stream_bus_stays_within_its_peak(stream_rows):
+    peak = POWER_CHALLENGE.peak_bus_bytes_per_s / 1e6
+    for r in stream_rows.values():
+        assert 0 < r["data_utilization"] <= 1 and 0 < r["address_utilization"] <= 1
+    for k, p in stream_rows:
+        if k != "slow":
+            assert stream_rows[(k, p)]["bus_mb_s"] <= peak * (1 + 1e-9)
+
+
+def test_stream_runs_in_steady_state(stream_rows):
+    for (k, _), r in stream_rows.items():
+        if k != "slow":
+            assert r["reads_per_unit"] == mb.STREAM_KERNELS[k].arrays
+            assert r["writebacks_per_unit"] == pytest.approx(1.0, abs=0.02)
+
+
+@pytest.mark.parametrize("cpus", [8, 16])
+def test_stream_bus_traffic_near_mccalpins_8_cpu_figure(stream_rows, cpus):
+    for k in ("copy", "triad"):
+        assert stream_rows[(k, cpus)]["bus_mb_s"] == pytest.approx(STREAM_8CPU_BUS_MB_S,
+                                                                   rel=0.15)
+
+
+def test_stream_bandwidth_grows_up_to_saturation(stream_rows):
+    for k in ("copy", "triad"):
+        mb_s = [stream_rows[(k, p)]["stream_mb_s"] for p in (1, 2, 4)]
+        assert mb_s == sorted(mb_s)
+
+
+def test_half_the_bus_clock_halves_the_saturated_bandwidth(stream_rows):
+    for k in ("copy", "triad"):
+        ratio = stream_rows[("slow", k)]["bus_mb_s"] / stream_rows[(k, 16)]["bus_mb_s"]
+        assert ratio == pytest.approx(0.5, rel=0.10)
+
+
+def test_one_cpu_estimate_is_the_analytic_levels_figure():
+    for k in ("copy", "add"):
+        est = mb.stream_one_cpu_estimate(POWER_CHALLENGE, k)
+        r = mb.stream(POWER_CHALLENGE, k, 1, "analytic", UNITS)
+        assert r["bus_share"] == pytest.approx(est["bus_share"], rel=0.01)
+        assert est["serial_bus_share"] < est["bus_share"]
+
+
+def test_reads_alone_fill_the_bus_that_write_backs_leave_idle():
+    """The machine-check note's explanation of the 87% saturation, checked."""
+    n, m = 512, POWER_CHALLENGE
+
+    def util(wb):
+        w = [CpuWork(np.full(n, 32.0), mem_reads=np.full(n, 2), writebacks=np.full(n, wb),
+                     read_epochs=np.ones(n, int), slack_cycles=np.full(n, 24.0))] * 8
+        return simulate_phase(m, w, level="transaction").bus.data_utilization
+
+    assert util(0) > 0.99
+    assert util(1) < 0.9
+
+
+def test_ping_pong_costs_a_bus_transfer_per_handoff():
+    m = POWER_CHALLENGE
+    pp = mb.ping_pong(m, 16, "transaction")
+    for mode in ("serialised", "one_phase"):
+        assert pp[mode]["c2c"] + pp[mode]["mem_reads"] >= pp["handoffs"]
+    s = pp["serialised"]["ns_per_handoff"]
+    assert s == pytest.approx((m.unloaded_miss_s + m.l1d.hit_cycles * m.cycle_s) * 1e9,
+                              rel=1e-9)
+    assert pp["one_phase"]["ns_per_handoff"] < s  # the model's chains overlap
+
+
+def test_ping_pong_refuses_an_odd_count():
+    with pytest.raises(ValueError, match="even"):
+        mb.ping_pong(POWER_CHALLENGE, 3, "transaction")
+
+
+def test_machine_check_json_and_out(tmp_path, capsys):
+    out = tmp_path / "mc.md"
+    assert main(["machine-check", "--quick", "--json", "--out", str(out)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["fidelity"] == "transaction" and res["quick"]
+    assert res["pointer_chase"]["loads_timed"] > 0
+    for c in res["checks"]:
+        assert c["verdict"] == "derived only" or c["verdict"].startswith("yes"), c
+    assert out.read_text().startswith("## Machine check: power_challenge")
+
+
+def test_machine_check_function_takes_a_machine_object():
+    res = machine_check(SMALL, "analytic", quick=True)
+    steps = {c["quantity"]: c["model"] for c in res["checks"]}
+    assert steps["Pointer chase: L2 step (largest set on the L2 plateau)"] == 256 * 1024
+
+
+@pytest.mark.parametrize("argv, word", [
+    (["--machine", "no_such_machine"], "no_such_machine"),
+    (["--out", "x.txt"], ".md or .json"),
+])
+def test_machine_check_bad_input_is_one_line(argv, word, capsys):
+    assert main(["machine-check", "--quick", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and word in err
