@@ -183,7 +183,7 @@ def _stream_rows(m, st: dict) -> tuple[list[dict], list[str]]:
         f"this rule does." if util < 0.97 else
         f"The bus saturates at {100 * util:.0f}% data-bus utilisation: this level bounds a "
         f"phase by the bus's total busy time and leaves out the gaps the transaction "
-        f"level's joint write-back slots leave (87% there).")
+        f"level's joint write-back slots leave.")
     notes.append(
         f"STREAM at 8 CPUs: {r8['bus_mb_s']:.0f} MB/s of bus traffic against more than "
         f"{STREAM_8CPU_BUS_MB_S:.0f} MB/s measured, within 15%: {verdict}. {why}")

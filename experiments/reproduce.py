@@ -20,6 +20,7 @@ from experiments import paper_report as pr
 from experiments.bench import format_bench, run_bench
 from experiments.calibration import calibrate, write_calibration
 from experiments.figures import FIGURES, render_figure
+from experiments.machine_check import format_markdown, machine_check
 from experiments.output import save_json
 from experiments.partition_picture import partition_picture
 from experiments.progress import Progress
@@ -259,7 +260,7 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None,
         raise ValueError(f"--table takes 1 to 6, got {table}")
     figs = [] if (quick or table is not None) else list(FIGURES)
     full = table is None
-    prog = Progress(1 + len(names) + len(figs) + (3 if full else 0))
+    prog = Progress(1 + len(names) + len(figs) + (4 if full else 0))
     # the what-if studies are the longest job and independent of the tables: a second
     # process runs them on the second core (spawned: no fork of a numba-threaded parent)
     pool = mp.get_context("spawn").Pool(1) if full else None
@@ -288,7 +289,7 @@ def _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine)
     for fig in figs:
         prog.step(fig.name)
         render_figure(fig, out / "figures", image=image)
-    bench = whatif = None
+    bench = whatif = check = None
     if full:
         prog.step("what-if studies (second process)")
         whatif = pending.get()
@@ -299,6 +300,9 @@ def _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine)
         prog.step("benchmark")
         bench = run_bench(repeat=3 if quick else 7, image=256)
         save_json(out / "bench.json", bench)
+        prog.step("machine check")
+        check = machine_check(machine, "transaction", quick=quick)
+        save_json(out / "machine_check.json", check)
     prog.close()
     if "table1" in names:
         pr.figure5_png(out / "figure5.png", records)
@@ -311,6 +315,8 @@ def _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine)
     if whatif is not None:
         md += "\n" + whatif_md(whatif) + "\n\n## Figure 2: the image partition (brain, 4 CPUs)" \
             "\n\n![Figure 2](figure2_partition.png)\n"
+    if check is not None:
+        md += "\n" + format_markdown(check)
     atomic_write_bytes(out / "report.md", md.encode())
     a, big, sc = summ["absolute"], summ["absolute_cells_ge_0.03s"], summ["scaling"]
     sm = summ["small_cells_le_0.02s"]
