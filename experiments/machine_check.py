@@ -236,8 +236,7 @@ def _ping_pong_rows(m, pp: dict, l1_ns: float) -> tuple[list[dict], list[str]]:
         f"only for its own transfers, the two chains overlap and phase time / handoffs is "
         f"{o['ns_per_handoff']:.0f} ns, about half the real cost. The dependence is honoured "
         f"by timing each store as a phase of its own that starts when the previous ends: "
-        f"{s['ns_per_handoff']:.0f} ns a handoff, the figure to read. Frames are not hit by "
-        f"this: their writes to shared lines are rare (the shared-pixel alarm) and not chains."]
+        f"{s['ns_per_handoff']:.0f} ns a handoff, the figure to read."]
     return rows, notes
 
 
