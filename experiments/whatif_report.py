@@ -102,6 +102,35 @@ def _tables(res: dict) -> list[tuple[str, list[str], list[list[str]]]]:
     title = "Contiguous (paper) against interleaved partitions, non-adaptive"
     head = "CPUs|contig ms|L2 miss|bus|interl ms|L2 miss|bus|ratio"
     out.append(_table(title, head, rows))
+    if res.get("locality"):
+        rows = []
+        for r in res["locality"]:
+            rows.append([f"{r['image']}x{r['image']}", str(r["cpus"])])
+            for c in (r["contiguous"], r["interleaved"]):
+                rows[-1] += [_ms(c.get("total_s")), _pct(c.get("l2_miss_rate")),
+                             _pct(c.get("bus_utilization")), _ms(c.get("traversal_variation_s"))]
+            rows[-1].append(_x(r["interleaved_over_contiguous"]))
+        title = "Why contiguous or interleaved wins: misses, bus and load variation by image size"
+        head = ("image|CPUs|contig ms|L2 miss|bus|trav var ms|interl ms|L2 miss|bus|"
+                "trav var ms|ratio")
+        out.append(_table(title, head, rows))
+    if res.get("uncertainty"):
+        u = res["uncertainty"]
+        rows = []
+        for key, h in u["headlines"].items():
+            fmt = (lambda v: "-" if v is None else f"{v:+.1%}") if key.endswith("change") \
+                else (lambda v: "-" if v is None else f"{v:.3g}")
+            a = h["answer"]
+            answer = "-" if a is None else ({True: "yes", False: "no"}[a]
+                                            if isinstance(a, bool) else f"{a:g}")
+            rows.append([h["what"], fmt(h["nominal"]), f"{fmt(h['min'])} .. {fmt(h['max'])}",
+                         answer,
+                         {True: "holds", False: "does not hold", None: "-"}[h["holds"]]])
+        corners = "; ".join(
+            f"({', '.join(f'{k} {v:g}' for k, v in c['inputs'].items())}: one CPU "
+            f"{c['one_cpu_change']:+.1%})" for c in u["corners"])
+        title = (f"The headlines over the uncertain inputs{_tag(res)}: corners {corners}")
+        out.append(_table(title, "headline|nominal|range|answer|across the range", rows))
     return out
 
 
@@ -190,6 +219,16 @@ def _findings(res: dict) -> list[str]:
             f"Interleaved over contiguous, total at {r['cpus']} CPUs: "
             f"{_x(r['interleaved_over_contiguous'])}, L2 miss {_pct(c)} -> {_pct(i)}"
         )
+    out += _locality_lines(res)
+    u = res.get("uncertainty")
+    if u:
+        hold = [h["what"] for h in u["headlines"].values() if h["holds"] is True]
+        fail = [h["what"] for h in u["headlines"].values() if h["holds"] is False]
+        inputs = ", ".join(f"{i['what']} {i['range'][0]:g}-{i['range'][1]:g} (nominal "
+                           f"{i['nominal']:g})" for i in u["inputs"])
+        out.append(f"Over the uncertain inputs ({inputs}): the same answer at every corner "
+                   f"for {len(hold)} of {len(hold) + len(fail)} conclusions"
+                   + (f"; not for: {'; '.join(fail)}" if fail else ""))
     skipped = sorted(set(sc["paper"]["skipped"]) | set(sc["stealing"]["skipped"]))
     if skipped:
         out.append(f"Counts skipped (cache model limit): {skipped}")
@@ -198,6 +237,23 @@ def _findings(res: dict) -> list[str]:
                    "on the same bus")
     if res.get("quick_note"):
         out.append(f"Not the full study: {res['quick_note']}")
+    return out
+
+
+def _locality_lines(res: dict) -> list[str]:
+    """Contiguous against interleaved at each image size, with what decides it."""
+    out = []
+    for r in res.get("locality", []):
+        c, i = r["contiguous"], r["interleaved"]
+        if "total_s" not in c or "total_s" not in i:
+            continue
+        win = "contiguous" if i["total_s"] > c["total_s"] else "interleaved"
+        out.append(
+            f"{r['image']}x{r['image']}, {r['cpus']} CPUs: {win} ahead by "
+            f"{_pct(abs(i['total_s'] / c['total_s'] - 1))}: L2 miss {_pct(c['l2_miss_rate'])}"
+            f" -> {_pct(i['l2_miss_rate'])}, bus {_pct(c['bus_utilization'])} -> "
+            f"{_pct(i['bus_utilization'])}, traversal load variation "
+            f"{_ms(c['traversal_variation_s'])} -> {_ms(i['traversal_variation_s'])} ms")
     return out
 
 

@@ -53,7 +53,7 @@ def test_committed_calibration_is_a_fixed_point_of_the_fit(cal):
                                         head["perspective_projection"][0]),
              "nonadaptive_traversal": (paper_scene("head"), ray_s,
                                        head["nonadaptive_traversal"][0])}
-    if cal["scales"]["adaptive_traversal"] > 0:
+    if "adaptive_traversal" not in cal["unfitted"]:
         cells["adaptive_traversal"] = (paper_scene("head", adaptive=True), ray_s,
                                        head["adaptive_traversal"][0])
     assert set(cal["fit"]) == set(GROUPS)
@@ -80,8 +80,9 @@ def test_committed_calibration_is_a_fixed_point_of_the_fit(cal):
 def test_scales_are_reported_against_their_estimates(cal):
     # the report names every group whose scale leaves [0.5, 5]; the record keeps all four
     assert set(cal["scales"]) == set(GROUPS)
-    assert all(np.isfinite(v) and v >= 0 for v in cal["scales"].values())
-    if cal["scales"]["adaptive_traversal"] == 0.0:
-        assert any("clamped" in n for n in cal["notes"])
+    assert all(np.isfinite(v) and v > 0 for v in cal["scales"].values())  # never priced at 0
+    for g in cal["unfitted"]:  # a group a fit would price below zero keeps its estimate
+        assert cal["scales"][g] == 1.0
+        assert any("kept at the first estimate" in n for n in cal["notes"])
     pred = cal["cross_check"]["predictions"]
     assert {k.split(".")[0] for k in pred} == {"table1", "table2"}

@@ -290,3 +290,39 @@ def test_cli_handler_writes_json_md_png(result, tmp_path, monkeypatch, capsys):
         ]
     )
     assert a.func(a) == 0 and pic.read_bytes()[:8] == PNG
+
+
+def test_uncertainty_study_covers_every_corner_and_says_what_holds(result):
+    u = result["uncertainty"]
+    corners = [c["inputs"] for c in u["corners"]]
+    grid = [dict(zip([f for f, _, _ in whatif.UNCERTAIN], (a, b), strict=True))
+            for a in whatif.UNCERTAIN[0][2] for b in whatif.UNCERTAIN[1][2]]
+    assert corners == grid
+    assert set(u["headlines"]) == set(whatif.CONCLUSIONS)
+    for key, h in u["headlines"].items():
+        vals = [v for v in [h["nominal"], *h["corners"]] if v is not None]
+        assert h["min"] == min(vals) and h["max"] == max(vals)
+        verdict = whatif.CONCLUSIONS[key][1]
+        if verdict is not None:  # holds exactly when every corner gives the nominal answer
+            assert h["holds"] == (len({verdict(v) for v in vals}) == 1)
+            assert h["answer"] == verdict(h["nominal"])
+    # a longer memory latency never makes the one-CPU frame faster
+    by = {tuple(c["inputs"].values()): c["one_cpu_change"] for c in u["corners"]}
+    lo, hi = whatif.UNCERTAIN[1][2]
+    for l2 in whatif.UNCERTAIN[0][2]:
+        assert by[(l2, hi)] >= by[(l2, lo)]
+
+
+def test_locality_study_gives_the_numbers_that_decide_it(result):
+    rows = result["locality"]
+    assert [(r["image"], r["cpus"]) for r in rows] == [
+        (img, p) for img in (whatif.QUICK_IMAGE // 2, whatif.QUICK_IMAGE)
+        for p in whatif.LOCALITY_CPUS]
+    for r in rows:
+        c, i = r["contiguous"], r["interleaved"]
+        if "total_s" in c and "total_s" in i:
+            assert r["interleaved_over_contiguous"] == pytest.approx(i["total_s"] / c["total_s"])
+            for k in ("l2_miss_rate", "bus_utilization", "traversal_variation_s"):
+                assert c[k] >= 0 and i[k] >= 0
+    text = whatif.format_whatif(result)
+    assert "over the uncertain inputs" in text.lower() and "load variation" in text
