@@ -82,9 +82,10 @@ class Runner:
     """Simulated frames, cached per (scene kind, CPUs, policy, machine variant, combine).
     One CPU has no combine, so its frame is the same in every combine mode and is run once."""
 
-    def __init__(self, traces: dict, machine, progress=None):
+    def __init__(self, traces: dict, machine, progress=None, memo: dict | None = None):
         self.traces, self.machine, self.progress = traces, machine, progress
         self.cache: dict = {}
+        self.memo = {} if memo is None else memo  # caches' outcomes, shared across machines
 
     def __call__(self, kind: str, cpus: int, policy: str = "paper", variant=None,
                  combine: str = COMBINE) -> dict:
@@ -101,7 +102,7 @@ class Runner:
                 self.progress(f"{kind} {policy} P={cpus}" + (f" {variant}" if variant else "")
                               + (f" {combine}" if combine != COMBINE else ""))
             r = guarded(cpus, simulate_frame, self.traces[kind], m, cpus, policy, "unit",
-                        combine=combine)
+                        combine=combine, memo=self.memo)
             r.pop("timeline", None)
             self.cache[key] = r
         return self.cache[key]
@@ -258,7 +259,8 @@ CONCLUSIONS = {
 }
 
 
-def uncertainty_study(machine, traces, counts, nominal: dict, progress=None) -> dict:
+def uncertainty_study(machine, traces, counts, nominal: dict, progress=None,
+                      memo: dict | None = None) -> dict:
     """The headlines at each corner of ``UNCERTAIN`` (the calibrated op costs held fixed:
     a refit at a corner would move the one-CPU times, which ``one_cpu_change`` shows), their
     range, and whether each conclusion holds at every corner.  At a corner the peak is
@@ -268,10 +270,11 @@ def uncertainty_study(machine, traces, counts, nominal: dict, progress=None) -> 
     for a in UNCERTAIN[0][2]:
         for b in UNCERTAIN[1][2]:
             corners.append({UNCERTAIN[0][0]: a, UNCERTAIN[1][0]: b})
-    one = Runner(traces, machine)("nonadaptive", 1)["total_s"]
+    memo = {} if memo is None else memo  # a corner changes latencies only: caches replay once
+    one = Runner(traces, machine, memo=memo)("nonadaptive", 1)["total_s"]
     rows = []
     for c in corners:
-        run = Runner(traces, machine.with_(**c), progress)
+        run = Runner(traces, machine.with_(**c), progress, memo)
         h = headlines(run, counts, near=nominal)
         rows.append({"inputs": c, "one_cpu_change": run("nonadaptive", 1)["total_s"] / one - 1,
                      "headlines": h})
@@ -431,7 +434,7 @@ def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, datas
     names = ("contiguous", "interleaved")
     res["interleaved"] = _versus(run, small, "interleaved", "total_s", names)
     res["uncertainty"] = uncertainty_study(machine, traces, counts, headlines(run, counts),
-                                           progress)
+                                           progress, run.memo)
     res["locality"] = locality_study(dataset, machine=machine, progress=progress,
                                      images=(QUICK_IMAGE // 2, QUICK_IMAGE) if quick
                                      else LOCALITY_IMAGES, runners={image: run})

@@ -79,19 +79,46 @@ def interleave(units: list[np.ndarray], cycles: list[np.ndarray]) -> tuple:
     return uid[order].astype(np.int64), cpu[order].astype(np.int32), idx[order]
 
 
-def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray],
-              cycles: list[np.ndarray], streams, start_s, level: str,
-              kernel: Kernel | None = None) -> PhaseRun:
-    """Simulate one phase.
+@dataclass
+class MemoryOutcome:
+    """What a phase's accesses did in the caches, per unit in CPU order: everything the
+    timing needs that does not depend on latencies, so a machine that differs from another
+    only in its latencies, clocks and bus can be timed without replaying the caches."""
 
-    ``cycles[c][i]``: compute cycles of CPU c's i-th unit (L1 hits included);
-    ``streams(unit_ids, cpu_of_unit) -> (offsets, addr, write)`` regenerates the accesses;
-    ``kernel``: the inner loop's dependence structure (default: the named phase's, from
-    ``sim.overlap.KERNELS``).
-    """
-    if level not in FIDELITIES:
-        raise ValueError(f"fidelity must be one of {FIDELITIES}, got {level!r}")
-    t0 = time.perf_counter()
+    sel: list[np.ndarray]  # per CPU, its units' positions in the global order
+    per: dict  # outcome code -> per-unit count (global order)
+    wb: np.ndarray  # write-backs per unit (global order)
+    epochs: np.ndarray  # (units, 3) epochs per unit (global order)
+    sizes: np.ndarray  # accesses per unit (global order)
+    counts: np.ndarray  # (P, cache.N_COUNTS)
+    accesses: int
+
+
+#: Machine fields that decide what the caches and the epoch rule see.  Every other field
+#: (latencies, clocks, the bus, SMT throughput) changes only the timing.
+MEMORY_FIELDS = ("l1d.size_bytes", "l1d.assoc", "l1d.line_bytes", "l1d.write_back",
+                 "l2.size_bytes", "l2.assoc", "l2.line_bytes", "l2.write_back",
+                 "bus.line_bytes",
+                 "mshr_per_cpu", "active_list_entries", "address_queue_entries", "cpu_core",
+                 "core_shared", "op_cycles")
+
+
+def memory_key(machine) -> tuple:
+    """The machine's ``MEMORY_FIELDS``: equal keys give equal ``MemoryOutcome``s."""
+    d = machine.to_dict()
+    out = []
+    for f in MEMORY_FIELDS:
+        part, _, sub = f.partition(".")
+        v = d[part][sub] if sub else d[part]
+        out.append(tuple(sorted(v.items())) if isinstance(v, dict) else
+                   tuple(v) if isinstance(v, list) else v)
+    return tuple(out)
+
+
+def memory_outcome(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray],
+                   cycles: list[np.ndarray], streams, kernel: Kernel | None = None
+                   ) -> MemoryOutcome:
+    """Replay a phase's accesses through the caches and group each unit's misses."""
     P = len(units)
     uid, ucpu, uidx = interleave(units, cycles)
     offsets, addr, write = streams(uid, ucpu)
@@ -106,6 +133,7 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
         per[code] = np.bincount(unit_of_acc[outcome == code], minlength=uid.size)
     misses = per[cc.MEM_READ] + per[cc.C2C]
     wb = np.zeros(uid.size, np.int64)
+    sel_of = []
     for c in range(P):  # dirty victims leave on misses: share each CPU's write-backs by misses
         sel = np.flatnonzero(ucpu == c)
         total = int(counts[c, cc.WRITEBACK])
@@ -113,16 +141,41 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
         if total and m.sum() > 0:
             cum = np.round(np.cumsum(m) / m.sum() * total).astype(np.int64)
             wb[sel] = np.diff(np.concatenate([[0], cum]))
+        sel_of.append(sel[np.argsort(uidx[sel], kind="stable")])  # back to the CPU's order
+    ep = epochs(offsets, outcome, overlap_of(name, machine, kernel))
+    return MemoryOutcome(sel_of, per, wb, ep, sizes, counts, int(addr.size))
+
+
+def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray],
+              cycles: list[np.ndarray], streams, start_s, level: str,
+              kernel: Kernel | None = None, memo: dict | None = None) -> PhaseRun:
+    """Simulate one phase.
+
+    ``cycles[c][i]``: compute cycles of CPU c's i-th unit (L1 hits included);
+    ``streams(unit_ids, cpu_of_unit) -> (offsets, addr, write)`` regenerates the accesses;
+    ``kernel``: the inner loop's dependence structure (default: the named phase's, from
+    ``sim.overlap.KERNELS``); ``memo``: phase name -> ``MemoryOutcome`` of the same frame on
+    a machine with the same ``memory_key`` (read if there, written if not; the caches are
+    then not replayed, so a frame's phases must all come from it or none).
+    """
+    if level not in FIDELITIES:
+        raise ValueError(f"fidelity must be one of {FIDELITIES}, got {level!r}")
+    t0 = time.perf_counter()
+    P = len(units)
+    mo = None if memo is None else memo.get(name)
+    if mo is None:
+        mo = memory_outcome(name, machine, caches, units, cycles, streams, kernel)
+        if memo is not None:
+            memo[name] = mo
+    per, ep, wb, counts = mo.per, mo.epochs, mo.wb, mo.counts
     ov = overlap_of(name, machine, kernel)
-    ep = epochs(offsets, outcome, ov)
     l2_extra = machine.l2.hit_cycles - machine.l1d.hit_cycles  # the L1 hit is in op_cycles
     rate = machine.cpu_rates(P)  # SMT siblings share a core's issue slots (Machine.cpu_core)
     work = []
     for c in range(P):
-        sel = np.flatnonzero(ucpu == c)
-        sel = sel[np.argsort(uidx[sel], kind="stable")]  # back to the CPU's own order
+        sel = mo.sel[c]
         cyc = np.asarray(cycles[c], np.float64)
-        slack = slack_cycles(ov, machine, cyc, sizes[sel])
+        slack = slack_cycles(ov, machine, cyc, mo.sizes[sel])
         l2_stall = ep[sel, EPOCH_L2] * np.maximum(l2_extra - slack, 0.0)
         work.append(CpuWork(compute_cycles=(cyc + l2_stall) / rate[c],
                             mem_reads=per[cc.MEM_READ][sel], c2c=per[cc.C2C][sel],
@@ -145,7 +198,7 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
     for c in range(P):
         f = timing.finish_s[c]
         starts.append(np.concatenate([[timing.start_s[c]], f[:-1]]) if f.size else f)
-    return PhaseRun(name, units, starts, list(timing.finish_s), timing, counts, int(addr.size),
+    return PhaseRun(name, units, starts, list(timing.finish_s), timing, counts, mo.accesses,
                     time.perf_counter() - t0, used, reason, timing_wall, prepass)
 
 

@@ -29,7 +29,7 @@ from sim import combine as cb
 from sim import streams as st
 from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
 from sim.layout import make_layout
-from sim.phases import PhaseRun, run_phase
+from sim.phases import PhaseRun, memory_key, run_phase
 from sim.plugin import BUILT_IN, PartitionPolicy, as_policy, policy_name
 from sim.speedup import FRAME_DEFINITION, frame_speedup
 from sim.work import template_elements, template_reads
@@ -328,7 +328,8 @@ def _steal(units, cycles):
 
 def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
                    fidelity: str = "unit", balance: str = "fitted",
-                   tile_rows: np.ndarray | None = None, combine: str = "all-buffers") -> dict:
+                   tile_rows: np.ndarray | None = None, combine: str = "all-buffers",
+                   memo: dict | None = None) -> dict:
     """Simulate one frame; returns per-phase times, load balance, bus and cache figures.
 
     ``policy``: a name of ``POLICIES`` or a plug-in traversal partition (:mod:`sim.plugin`),
@@ -336,24 +337,34 @@ def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
     partition (P + 1 bounds), for teaching and for testing the alarm with a deliberately bad
     partition.  ``combine``: how the private partial buffers are merged, one of
     ``sim.combine.COMBINES`` (the paper's ``all-buffers`` by default; no combine runs on one
-    CPU or with shared buffers); the result records it as ``combine``.
+    CPU or with shared buffers); the result records it as ``combine``.  ``memo``: a dict the
+    caller keeps across frames; the same frame on a machine that differs only in latencies,
+    clocks or the bus (``sim.phases.memory_key``) then reuses the caches' outcome and is
+    only re-timed.
     """
     t0 = time.perf_counter()
     if n_cpus > machine.n_cpus:
         machine = machine.with_(n_cpus=n_cpus)
     fm = FrameModel(trace, machine, n_cpus, policy, balance, combine)
     fm.check_plugin()
+    frame_memo = None
+    if memo is not None:
+        rows = None if tile_rows is None else tuple(np.asarray(tile_rows).tolist())
+        key = (id(trace), n_cpus, policy if callable(policy) else str(policy), balance,
+               combine, rows, memory_key(machine))
+        kept = memo.setdefault(key, (trace, {}))
+        frame_memo = kept[1] if kept[0] is trace else {}
     caches = _caches(machine, n_cpus)
     phases: list[PhaseRun] = []
     start = 0.0
     pu = fm.projection_units()
     phases.append(run_phase("projection", machine, caches, pu, fm.projection_cycles(pu),
-                            fm.projection_streams, start, fidelity))
+                            fm.projection_streams, start, fidelity, memo=frame_memo))
     start = phases[-1].end_s
     if fm.private:
         cu = fm.combine_units()
         phases.append(run_phase("combine", machine, caches, cu, fm.combine_cycles(cu),
-                                fm.combine_streams, start, fidelity))
+                                fm.combine_streams, start, fidelity, memo=frame_memo))
         start = phases[-1].end_s
     alarms, steals = [], 0
     if not trace.adaptive:
@@ -362,7 +373,7 @@ def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
         if policy == "stealing" and n_cpus > 1:
             units, cycles, steals = _steal(units, cycles)
         phases.append(run_phase("traversal", machine, caches, units, cycles, fm.pixel_streams,
-                                start, fidelity))
+                                start, fidelity, memo=frame_memo))
     else:
         lx, ly, nty, ntx, rows = fm.tiles()
         if tile_rows is not None:
@@ -386,7 +397,8 @@ def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
         def streams(uid, ucpu):
             return fm.tile_streams(uid, ucpu, lx, ly, ntx, shared_read, shared_write)
 
-        ph = run_phase("traversal", machine, caches, units, cycles, streams, start, fidelity)
+        ph = run_phase("traversal", machine, caches, units, cycles, streams, start, fidelity,
+                       memo=frame_memo)
         phases.append(ph)
         t_start = np.full(nty * ntx, np.nan)
         t_end = np.full(nty * ntx, np.nan)

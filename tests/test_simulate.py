@@ -134,3 +134,42 @@ def test_bad_arguments(frames):
     ref = render(vol, s, reference=True, trace=True)
     with pytest.raises(ValueError, match="brute-force"):
         simulate_frame(ref.trace, PC, 2)
+
+
+@pytest.mark.parametrize("adaptive", [False, True])
+def test_memo_retimes_a_frame_exactly_and_only_for_timing_fields(frames, adaptive):
+    """A frame re-timed from the caches' remembered outcome equals one simulated afresh; the
+    memo is used only across machines whose caches and epoch rule see the same thing."""
+    from sim.phases import memory_key
+
+    _, _, f = frames[(adaptive, "parallel")]
+    slow = PC.with_(mem_latency_ns=700.0, l2_hit_cycles=10.0, bus_clock_hz=30e6)
+    memo: dict = {}
+    simulate_frame(f.trace, PC, 4, memo=memo)
+    again = simulate_frame(f.trace, slow, 4, memo=memo)
+    fresh = simulate_frame(f.trace, slow, 4)
+    for k in ("total_s", "phases", "cache", "alarms", "per_cpu_s", "bus_utilization"):
+        assert again[k] == fresh[k], k
+    assert len(memo) == 1
+    smaller = PC.with_(l2_size_bytes=PC.l2.size_bytes // 4)
+    assert memory_key(smaller) != memory_key(PC)
+    simulate_frame(f.trace, smaller, 4, memo=memo)
+    assert len(memo) == 2
+
+
+def test_fields_outside_the_memory_key_do_not_change_what_the_caches_see(frames):
+    """Every numeric machine field the memo ignores leaves cache counts and epochs alone."""
+    from sim.phases import MEMORY_FIELDS
+
+    _, _, f = frames[(False, "parallel")]
+    base = simulate_frame(f.trace, PC, 3)["cache"]
+    skip = {"n_cpus"} | {p for p in PC.numeric_fields()
+                         if any(p == m or p.startswith(m + ".") for m in MEMORY_FIELDS)}
+    changes = {"cpu_clock_hz": 390e6, "l1d.hit_cycles": 4.0, "l2.hit_cycles": 12.0,
+               "bus.width_bytes": 64, "bus.clock_hz": 20e6, "bus.address_slot_bus_cycles": 7,
+               "bus.data_slot_bus_cycles": 7, "bus.max_outstanding_reads": 2,
+               "mem_latency_ns": 900.0, "smt_throughput": 1.5}
+    assert set(PC.numeric_fields()) - skip == set(changes)
+    for path, v in changes.items():
+        m = PC.with_(**{path.replace(".", "_"): v})
+        assert simulate_frame(f.trace, m, 3)["cache"] == base, path
