@@ -13,10 +13,10 @@ import sys
 
 def field_rows(machine) -> list[tuple[str, str, str, str]]:
     """(dotted path, value, unit, source) of every field, in ``to_dict`` order."""
-    from machine_models.machine_file import KINDS, _get, _literal, unit_of
+    from machine_models.machine_file import KINDS, field_value, literal, unit_of
 
     d = machine.to_dict()
-    return [(p, _literal(_get(d, p)), unit_of(p), machine.sources.get(p, "-")) for p in KINDS]
+    return [(p, literal(field_value(d, p)), unit_of(p), machine.sources.get(p, "-")) for p in KINDS]
 
 
 def format_machine(machine) -> str:

@@ -189,10 +189,10 @@ def _machine_axis_values(base, axes: dict[str, list]) -> list[tuple[str, list]]:
 
 def _inner(exc: Exception, path: str, value) -> str:
     """A machine check's message without its place and the field it repeats."""
-    from machine_models.machine_file import _literal
+    from machine_models.machine_file import literal
 
     msg = str(exc).removeprefix("sweep spec: ")
-    return re.sub(rf"^{re.escape(f'{path} = {_literal(value)}')}:? ", "", msg)
+    return re.sub(rf"^{re.escape(f'{path} = {literal(value)}')}:? ", "", msg)
 
 
 def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:

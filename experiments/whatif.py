@@ -221,10 +221,8 @@ def headlines(run, counts, near: dict | None = None) -> dict:
     peak_counts = counts if near is None else [p for p in counts if p >= SENS_CPUS]
     peak = _peak([_row(run("nonadaptive", p), one) for p in peak_counts])
     first = None if near is None else near["first_alarm_cpus"]
-    if first is not None and first > 2 and run("adaptive", first)["alarms"] \
-            and not run("adaptive", first - 1)["alarms"]:
-        pass
-    else:
+    if first is None or first <= 2 or not run("adaptive", first)["alarms"] \
+            or run("adaptive", first - 1)["alarms"]:
         first = alarm_scan(lambda p: run("adaptive", p), max(counts))["first_alarm_cpus"]
     out = {"peak_speedup": peak["peak_speedup"], "peak_cpus": peak["peak_cpus"],
            "first_alarm_cpus": first}
@@ -318,7 +316,7 @@ def locality_study(dataset: str = "brain", images=LOCALITY_IMAGES, cpus=LOCALITY
                     row[name] = {"skipped": r["skipped"]}
                     continue
                 lb = r["load_balance"]["traversal"]
-                row[name] = {"total_s": r["total_s"], "speedup": one / r["total_s"],
+                row[name] = {"total_s": r["total_s"], "speedup": frame_speedup(one, r["total_s"]),
                              "traversal_s": r["phases"]["traversal_s"],
                              "projection_s": r["phases"]["projection_s"],
                              "l2_miss_rate": r["cache"]["l2_miss_rate"],
@@ -412,7 +410,7 @@ def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, datas
         scan["stealing_silences_paper_alarm"] = None if "skipped" in at else at["alarms"] == 0
         from sim.simulate import FrameModel
 
-        m = machine if first <= machine.n_cpus else machine.with_(n_cpus=first)
+        m = machine.widened(first)
         rows = FrameModel(traces["adaptive"], m, first, "paper").tiles()[4]
         scan["paper"]["row_bounds"] = rows.tolist()
     sens = []

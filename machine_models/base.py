@@ -228,6 +228,10 @@ class Machine:
         return np.where(k > 1, self.smt_throughput / np.maximum(k, 1), 1.0)
 
     # ---------------------------------------------------------------- what-if copies
+    def widened(self, n_cpus: int) -> Machine:
+        """This machine with at least ``n_cpus`` identical CPUs (itself if it has them)."""
+        return self if n_cpus <= self.n_cpus else self.with_(n_cpus=n_cpus)
+
     def with_(self, **changes: Any) -> Machine:
         """Return a modified copy (the original is untouched).
 

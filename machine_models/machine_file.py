@@ -40,6 +40,7 @@ from typing import Any
 
 from .base import OP_KEYS, Machine
 from .parts import BusSpec, CacheLevelSpec, MachineSpecError
+from .registry import MACHINES, get_machine
 
 #: a machine file is a page of numbers; anything larger is the wrong file
 MAX_FILE_BYTES = 1 << 20
@@ -118,7 +119,7 @@ def _fail(where: str, msg: str) -> MachineFileError:
     return MachineFileError(f"{where}: {msg}")
 
 
-def _literal(v: Any) -> str:
+def literal(v: Any) -> str:
     """A value as a TOML literal (the form a user would type)."""
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -127,7 +128,7 @@ def _literal(v: Any) -> str:
     if isinstance(v, str):
         return json.dumps(v, ensure_ascii=False)
     if isinstance(v, list | tuple):
-        return "[" + ", ".join(_literal(x) for x in v) + "]"
+        return "[" + ", ".join(literal(x) for x in v) + "]"
     raise TypeError(f"no TOML literal for {type(v).__name__}")
 
 
@@ -137,7 +138,7 @@ def _example(path: str) -> str:
     v: Any = POWER_CHALLENGE.to_dict()
     for part in path.split("."):
         v = v[part]
-    return f"{path.rsplit('.', 1)[-1]} = {_literal(v)}"
+    return f"{path.rsplit('.', 1)[-1]} = {literal(v)}"
 
 
 def _unknown(where: str, path: str, candidates) -> MachineFileError:
@@ -154,7 +155,7 @@ def check_value(where: str, path: str, value: Any) -> Any:
     if kind is None:
         raise _unknown(where, path, KINDS)
     unit = unit_of(path)
-    got = f"{path} = {_literal(value) if not isinstance(value, dict) else 'a table'}"
+    got = f"{path} = {literal(value) if not isinstance(value, dict) else 'a table'}"
     if kind in ("int", "float"):
         what = "a whole number" if kind == "int" else "a number"
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -206,7 +207,7 @@ def _flatten(d: Mapping[str, Any], where: str) -> tuple[dict[str, Any], dict[str
         elif key in tables:
             fields = [p for p in KINDS if p.startswith(key + ".")]
             if not isinstance(v, dict):
-                raise _fail(where, f"{key} = {_literal(v)} is not a table; write [{key}] (TOML)"
+                raise _fail(where, f"{key} = {literal(v)} is not a table; write [{key}] (TOML)"
                             f" or \"{key}\": {{...}} (JSON) with {', '.join(fields[:6])}"
                             + (", ..." if len(fields) > 6 else ""))
             for sk, sv in v.items():
@@ -263,6 +264,9 @@ def check_simulable(m: Machine, where: str) -> None:
                     f"CPUs; lower n_cpus")
     for part in ("l1d", "l2"):
         spec = getattr(m, part)
+        if not spec.write_back:
+            raise _fail(where, f"{part}.write_back = false: the cache model is write-back and "
+                        "write-allocate only; set it to true")
         for sub in ("size_bytes", "assoc", "line_bytes"):
             v = getattr(spec, sub)
             if v & (v - 1):
@@ -276,7 +280,8 @@ def check_simulable(m: Machine, where: str) -> None:
                         f"write {hz!r}e6 for {hz!r} MHz, e.g. {_example(path)}")
 
 
-def _get(d: Mapping[str, Any], path: str) -> Any:
+def field_value(d: Mapping[str, Any], path: str) -> Any:
+    """The value at a dotted path of a nested mapping."""
     for part in path.split("."):
         d = d[part]
     return d
@@ -293,13 +298,13 @@ def with_changes(machine: Machine, changes: Mapping[str, Any], where: str,
     for path, v in changes.items():
         v = check_value(where, path, v)
         head, _, sub = path.partition(".")
-        old = _get(d, path)
+        old = field_value(d, path)
         if sub:
             d[head][sub] = v
         else:
             d[head] = v
         if old != v or type(old) is not type(v):
-            src[path] = f"{why}: {_literal(old)} -> {_literal(v)} (from {machine.name})"
+            src[path] = f"{why}: {literal(old)} -> {literal(v)} (from {machine.name})"
     src.update(sources or {})
     d["sources"] = src
     if name is not None:
@@ -373,7 +378,7 @@ def load_machine(path: str | os.PathLike, _seen: tuple[Path, ...] = ()) -> Machi
         nested["sources"] = sources
         return _build(nested, where)
     if not isinstance(base, str) or not base.strip():
-        raise _fail(where, f"base = {_literal(base)}: name a machine, e.g. base = "
+        raise _fail(where, f"base = {literal(base)}: name a machine, e.g. base = "
                     "\"power_challenge\", or a machine file")
     me = path.resolve()
     if me in _seen:
@@ -402,8 +407,6 @@ def resolve_machine(name_or_path: str | os.PathLike | Machine,
     >>> resolve_machine("power_challenge", n_cpus=8).n_cpus
     8
     """
-    from . import MACHINES, get_machine
-
     if isinstance(name_or_path, Machine):
         return name_or_path.with_(**overrides) if overrides else name_or_path
     text = os.fspath(name_or_path)
@@ -430,12 +433,12 @@ def to_toml(machine: Machine) -> str:
     d = machine.to_dict()
     lines = [f"# machine {machine.name}: every field, its unit in its name, its source below "
              "(docs/machine.md); load with --machine FILE.toml"]
-    lines += [f"{k} = {_literal(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    lines += [f"{k} = {literal(v)}" for k, v in d.items() if not isinstance(v, dict)]
     for table in (*PARTS, "op_cycles", "sources"):
         lines += ["", f"[{table}]"]
         for k, v in d[table].items():
             key = k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
-            lines.append(f"{key} = {_literal(v)}")
+            lines.append(f"{key} = {literal(v)}")
     return "\n".join(lines) + "\n"
 
 

@@ -120,14 +120,14 @@ class Trace:
 
 def caches_for(machine, n_cpus: int) -> cc.CacheSystem:
     """The caches a frame of ``n_cpus`` CPUs gets on ``machine``."""
-    from sim.simulate import _caches
+    from sim.simulate import caches_for
 
-    return _caches(machine, n_cpus)
+    return caches_for(machine, n_cpus)
 
 
 def widened(machine, n_cpus: int):
     """``machine``, widened to ``n_cpus`` identical CPUs as the frames widen it."""
-    return machine.with_(n_cpus=n_cpus) if n_cpus > machine.n_cpus else machine
+    return machine.widened(n_cpus)
 
 
 # --------------------------------------------------------------------------- pointer chase
@@ -285,18 +285,20 @@ def stream_one_cpu_estimate(machine, kernel: str) -> dict:
     ``mshr_per_cpu`` misses in flight hold together when there are at most as many as
     MSHRs: one epoch a unit, costing one unloaded miss less the window's independent work,
     plus one bus slot for each further line.  Without the overlap (one miss at a time, as
-    an in-order core waits) the unit would wait one whole miss per line.
+    an in-order core waits) the unit would wait one whole miss per line.  Written out by hand,
+    not through ``sim.overlap`` and ``sim.timing``, so that it checks them.
     """
     k = STREAM_KERNELS[kernel]
     ov = overlap_of(kernel, machine, k.kernel)
     sub = machine.l2.line_bytes // machine.l1d.line_bytes
     compute = k.cycles_per_element * machine.l2.line_bytes // DOUBLE * machine.cycle_s
     per_access = compute / (sub * k.arrays)
-    slack = per_access * ov.window if ov.independent else 0.0
     lines = k.arrays
     together = min(lines, ov.mshr)
     slot = max(machine.bus.address_slot_s, machine.bus.data_slot_s)
     epochs = -(-lines // together)
+    # the window's work, at most the compute between two epochs
+    slack = min(per_access * ov.window, compute / (epochs + 1)) if ov.independent else 0.0
     t_overlap = compute + epochs * max(machine.unloaded_miss_s - slack, 0.0) \
         + (lines - epochs) * slot
     t_serial = compute + lines * machine.unloaded_miss_s

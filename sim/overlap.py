@@ -95,13 +95,11 @@ def overlap_of(phase: str, machine, kernel: Kernel | None = None) -> Overlap:
                    machine.mshr_per_cpu)
 
 
-def slack_cycles(ov: Overlap, machine, compute_cycles: np.ndarray,
-                 n_accesses: np.ndarray) -> np.ndarray:
-    """Per unit, the compute the window overlaps with a miss (cycles).
-
-    The window's instructions take the kernel's own time per access: ``active_list_entries /
-    instructions_per_access`` accesses' worth of the unit's compute, when independent.
-    """
+def slack_cycles(ov: Overlap, compute_cycles: np.ndarray, n_accesses: np.ndarray
+                 ) -> np.ndarray:
+    """Per unit, the compute the window overlaps with a miss (cycles): ``ov.window``
+    accesses' worth of the unit's compute when the kernel's iterations are independent
+    (``sim.timing.CpuWork`` caps it at the compute between two bus epochs)."""
     if not ov.independent:
         return np.zeros(compute_cycles.size)
     per = np.divide(compute_cycles, n_accesses, out=np.zeros(compute_cycles.size),

@@ -28,13 +28,13 @@ from sim.timing import CpuWork, PhaseResult, simulate_phase
 from sim.timing.common import LEVELS
 
 #: ``auto`` fidelity: a phase whose analytic bus utilisation stays below this needs no event
-#: simulation (queueing is negligible: the analytic level agrees with the transaction level to
-#: about 1% there, see `presence-sim bench --sim`); busier phases get one event per transaction.
-#: The utilisation comes from the analytic level itself, which is the cheap estimate: vector
-#: arithmetic on the per-unit miss counts the cache pass produced, no events.  When the bus is
-#: quiet that timing is the answer; when it is busy it is discarded and ``auto`` costs that
-#: pre-pass more than ``transaction`` (``PhaseRun.prepass_s``: 0.03-0.05 s of a 64-CPU brain
-#: frame whose transaction timing takes about 8 s, see ``bench --sim``'s "pre-pass s" column).
+#: simulation (queueing is small: the analytic level agrees with the transaction level to
+#: within 0.3% there, see `presence-sim bench --sim`); busier phases get one event per
+#: transaction.  The utilisation comes from the analytic level itself, the cheap estimate:
+#: vector arithmetic on the per-unit miss counts, no events.  When the bus is quiet that
+#: timing is the answer; when it is busy it is discarded and ``auto`` costs that pre-pass
+#: more than ``transaction`` (``PhaseRun.prepass_s``: about 0.1 s of a 64-CPU brain frame
+#: whose transaction timing takes about 3.5 s, see ``bench --sim``'s "pre-pass s" column).
 AUTO_BUS_LIMIT = 0.25
 FIDELITIES = (*LEVELS, "auto")
 
@@ -81,9 +81,10 @@ def interleave(units: list[np.ndarray], cycles: list[np.ndarray]) -> tuple:
 
 @dataclass
 class MemoryOutcome:
-    """What a phase's accesses did in the caches, per unit in CPU order: everything the
-    timing needs that does not depend on latencies, so a machine that differs from another
-    only in its latencies, clocks and bus can be timed without replaying the caches."""
+    """What a phase's accesses did in the caches, per unit (in the global order, ``sel``
+    maps each CPU's own order into it): everything the timing needs that does not depend on
+    latencies, so a machine that differs from another only in its latencies, clocks and bus
+    can be timed without replaying the caches."""
 
     sel: list[np.ndarray]  # per CPU, its units' positions in the global order
     per: dict  # outcome code -> per-unit count (global order)
@@ -160,6 +161,9 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
     """
     if level not in FIDELITIES:
         raise ValueError(f"fidelity must be one of {FIDELITIES}, got {level!r}")
+    if memo is not None and kernel is not None:
+        raise ValueError("run_phase: a memo is keyed by phase name, so it takes the phase's "
+                         "own kernel; pass kernel=None with memo")
     t0 = time.perf_counter()
     P = len(units)
     mo = None if memo is None else memo.get(name)
@@ -175,7 +179,8 @@ def run_phase(name: str, machine, caches: cc.CacheSystem, units: list[np.ndarray
     for c in range(P):
         sel = mo.sel[c]
         cyc = np.asarray(cycles[c], np.float64)
-        slack = slack_cycles(ov, machine, cyc, mo.sizes[sel])
+        bus_epochs = ep[sel, EPOCH_READ] + ep[sel, EPOCH_UPGRADE]
+        slack = np.minimum(slack_cycles(ov, cyc, mo.sizes[sel]), cyc / (bus_epochs + 1))
         l2_stall = ep[sel, EPOCH_L2] * np.maximum(l2_extra - slack, 0.0)
         work.append(CpuWork(compute_cycles=(cyc + l2_stall) / rate[c],
                             mem_reads=per[cc.MEM_READ][sel], c2c=per[cc.C2C][sel],

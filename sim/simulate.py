@@ -296,7 +296,7 @@ class FrameModel:
                         shared_read, shared_write, self.line)
 
 
-def _caches(machine, P: int) -> CacheSystem:
+def caches_for(machine, P: int) -> CacheSystem:
     """Private caches per CPU; where a core's threads share a level (``core_shared``), each
     of k busy siblings gets 1/k of it (rounded down to a power of two): the cache model has
     no shared level, so this stands for the capacity the siblings take from each other and
@@ -343,8 +343,7 @@ def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
     only re-timed.
     """
     t0 = time.perf_counter()
-    if n_cpus > machine.n_cpus:
-        machine = machine.with_(n_cpus=n_cpus)
+    machine = machine.widened(n_cpus)
     fm = FrameModel(trace, machine, n_cpus, policy, balance, combine)
     fm.check_plugin()
     frame_memo = None
@@ -352,9 +351,9 @@ def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
         rows = None if tile_rows is None else tuple(np.asarray(tile_rows).tolist())
         key = (id(trace), n_cpus, policy if callable(policy) else str(policy), balance,
                combine, rows, memory_key(machine))
-        kept = memo.setdefault(key, (trace, {}))
-        frame_memo = kept[1] if kept[0] is trace else {}
-    caches = _caches(machine, n_cpus)
+        kept = memo.get(key)
+        frame_memo = dict(kept[1]) if kept is not None and kept[0] is trace else {}
+    caches = caches_for(machine, n_cpus)
     phases: list[PhaseRun] = []
     start = 0.0
     pu = fm.projection_units()
@@ -413,6 +412,8 @@ def simulate_frame(trace: Trace, machine, n_cpus: int, policy="paper",
         events = al.check_schedule(shared, t_set.reshape(nty, ntx), t_start.reshape(nty, ntx),
                                    t_cpu.reshape(nty, ntx))
         alarms = [dict(vars(e)) for e in events]  # flat fields: asdict's deep copy is slow
+    if memo is not None:  # only a frame that finished leaves its outcome
+        memo[key] = (trace, frame_memo)
     return _report(trace, machine, fm, phases, alarms, steals, fidelity,
                    time.perf_counter() - t0)
 
@@ -472,7 +473,7 @@ def simulate(trace: Trace, machine, cpus=(1, 4, 8, 12, 16), policies=("paper",),
     policies = tuple(as_policy(p) for p in policies)
     for policy in policies:
         for p in cpus if isinstance(policy, PartitionPolicy) else ():
-            m = machine if p <= machine.n_cpus else machine.with_(n_cpus=p)
+            m = machine.widened(p)
             FrameModel(trace, m, p, policy, balance).check_plugin()
     base = simulate_frame(trace, machine, 1, "paper", fidelity, balance, combine=combine)
     runs = []

@@ -10,7 +10,7 @@ from experiments import host_check as hc
 from machine_models.host import host_machine
 from machine_models.topology import Topology, parse_cpu_list, read_topology
 from renderer.render import RenderSettings, render
-from sim.simulate import _caches, simulate_frame
+from sim.simulate import caches_for, simulate_frame
 from tests.test_simulate import sphere_volume
 
 
@@ -90,7 +90,7 @@ def test_host_machine_carries_the_topology_as_data(tmp_path):
     np.testing.assert_allclose(m.cpu_rates(4), [m.smt_throughput / 2] * 4)
     assert type(m).from_json(m.to_json()) == m
     # a core's shared L1 D and L2 are split between its busy threads
-    c2, c4 = _caches(m, 2), _caches(m, 4)
+    c2, c4 = caches_for(m, 2), caches_for(m, 4)
     assert c4.l1.size_bytes == c2.l1.size_bytes // 2 and c4.l2.size_bytes == c2.l2.size_bytes // 2
     flat = host_machine(n_cpus=2, topology=Topology((0, 1), ((0,), (1,))))
     assert flat.cpu_core == (0, 1) and flat.core_shared == ()

@@ -263,7 +263,7 @@ def test_sweep_spec_takes_a_machine_file_and_machine_axes(tmp_path):
     dotted = load_spec(_spec(tmp_path, 'machine.base = "m/pc.toml"\n'
                              'machine.l2.hit_cycles = [8, 10]\n'))
     assert [p.id for p in dotted] == [p.id for p in pts]
-    # without machine axes the ids are those of before (no machine_axes in the canonical)
+    # a spec without machine axes keeps its point ids (no machine_axes in the canonical)
     plain = load_spec(_spec(tmp_path, ""))
     assert "machine_axes" not in plain[0].canonical()
     op = load_spec(_spec(tmp_path, '"machine.op_cycles.sample" = [50.0]\n'))

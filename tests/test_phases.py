@@ -7,7 +7,7 @@ from machine_models import get_machine
 from renderer.render import RenderSettings, render
 from renderer.volume import Volume
 from sim.phases import AUTO_BUS_LIMIT, run_phase
-from sim.simulate import FrameModel, _caches, simulate_frame
+from sim.simulate import FrameModel, caches_for, simulate_frame
 
 PC = get_machine("power_challenge")
 
@@ -26,7 +26,7 @@ def traversal(trace, machine, P, level):
     """The traversal phase alone, on fresh caches (they are stateful)."""
     fm = FrameModel(trace, machine, P, "paper")
     units = fm.pixel_units()
-    return run_phase("traversal", machine, _caches(machine, P), units,
+    return run_phase("traversal", machine, caches_for(machine, P), units,
                      [fm.pixel_cycles[u] for u in units], fm.pixel_streams, 0.0, level)
 
 

@@ -73,6 +73,27 @@ def test_slack_hides_part_of_a_miss(level):
     assert per_unit == pytest.approx(np.full(6, c * CYC + L - s * CYC), rel=1e-9)
 
 
+def test_read_and_upgrade_epochs_cost_the_same_at_every_level():
+    """Two reads in one epoch and two upgrades in one upgrade-only epoch: one latency plus a
+    slot, then one address slot, at every level."""
+    w = [CpuWork(np.zeros(1), mem_reads=[2], upgrades=[2], read_epochs=[1],
+                 upgrade_epochs=[1])]
+    t = {lv: simulate_phase(PC, w, level=lv).phase_time_s for lv in LEVELS}
+    for lv in LEVELS:
+        assert t[lv] == pytest.approx(t["transaction"], rel=0.05), t
+    assert timing._groups(2, 0, 2, 0, 1, 1) == ((timing.READ, timing.UPGRADE, timing.READ),
+                                                 (timing.UPGRADE,))
+
+
+def test_slack_never_hides_more_than_the_compute_between_epochs():
+    w = [CpuWork(np.full(3, 100.0), mem_reads=np.full(3, 8), read_epochs=np.full(3, 4),
+                 slack_cycles=np.full(3, 40.0))]
+    assert np.all(w[0].slack_cycles == 20.0)  # 100 cycles around 4 epochs: 20 between two
+    t = {lv: simulate_phase(PC, w, level=lv).phase_time_s for lv in LEVELS}
+    for lv in LEVELS:
+        assert t[lv] == pytest.approx(t["transaction"], rel=0.05), t
+
+
 @pytest.mark.parametrize("level", LEVELS)
 def test_one_epoch_of_four_reads_costs_one_latency_and_three_slots(level):
     r = simulate_phase(PC, [CpuWork(np.zeros(5), mem_reads=np.full(5, 4),
@@ -217,9 +238,9 @@ def literal_transaction_model(machine, works, start=0.0):
         t_anchor, c_anchor, cum = start, 0.0, 0.0
         for u in range(w.n_units):
             c = float(w.compute_cycles[u])
-            n_epochs = int(w.read_epochs[u] + w.upgrade_epochs[u])
             groups = timing._groups(int(w.mem_reads[u]), int(w.c2c[u]), int(w.upgrades[u]),
-                                    int(w.writebacks[u]), n_epochs)
+                                    int(w.writebacks[u]), int(w.read_epochs[u]),
+                                    int(w.upgrade_epochs[u]))
             if not any(groups):
                 groups = ()
             chunk = c / (len(groups) + 1)
@@ -238,7 +259,7 @@ def literal_transaction_model(machine, works, start=0.0):
                     if kind != timing.WRITEBACK:
                         waits.append(p)
                 if waits:
-                    x += min(float(w.slack_cycles[u]), chunk)
+                    x += float(w.slack_cycles[u])
                     t = t_anchor + (x - c_anchor) * k.cyc
                     if t > env.now:
                         yield env.timeout(t - env.now)

@@ -48,7 +48,7 @@ def _analytic(mc: Machine, works: Sequence[CpuWork], start: np.ndarray):
     if lo > 0 and totals[:2].max() > 0:
         hi = max(float(timelines(lo)[1].max()) - t0, lo)
         for _ in range(_BISECTIONS):
-            if hi - lo <= 1e-12 * hi:
+            if hi - lo <= 1e-9 * hi:
                 break
             mid = 0.5 * (lo + hi)
             if float(timelines(mid)[1].max()) - t0 > mid:

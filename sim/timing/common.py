@@ -62,7 +62,8 @@ class CpuWork:
               else np.ascontiguousarray(self.slack_cycles, dtype=np.float64).reshape(-1))
         if sl.size != cc.size or not np.all(np.isfinite(sl)) or np.any(sl < 0):
             raise ValueError("slack_cycles must be finite, >= 0, one per unit")
-        object.__setattr__(self, "slack_cycles", sl)
+        # the window cannot hide more than the compute between two epochs
+        object.__setattr__(self, "slack_cycles", np.minimum(sl, cc / (re + ue + 1)))
 
     @property
     def n_units(self) -> int:
@@ -204,12 +205,21 @@ def exposed_s(w: CpuWork, k: _Consts, read_s: float, upgrade_s: float) -> np.nda
     """Per unit, the latency its epochs expose (seconds) when a read takes ``read_s`` and an
     upgrade ``upgrade_s`` from issue to completion.
 
-    The reads of one epoch leave one bus slot apart, so each after the first adds a slot.
+    The reads of one epoch leave one bus slot apart, so each after the first adds a slot;
+    an epoch holds at most ``m`` (the MSHRs), so more reads than that wait for a latency more.
     """
     slack = w.slack_cycles * k.cyc
-    trailing = np.maximum(w.mem_reads + w.c2c - w.read_epochs, 0)
-    return (w.read_epochs * np.maximum(read_s - slack, 0.0) + trailing * max(k.A, k.D)
-            + w.upgrade_epochs * np.maximum(upgrade_s - slack, 0.0))
+    reads = w.mem_reads + w.c2c
+    rounds = np.maximum(w.read_epochs, -(-reads // k.m))
+    among = upgrades_among_reads(w.upgrades, w.read_epochs, w.upgrade_epochs)
+    return (rounds * np.maximum(read_s - slack, 0.0) + (reads - rounds) * max(k.A, k.D)
+            + among * k.A + w.upgrade_epochs * np.maximum(upgrade_s - slack, 0.0))
+
+
+def upgrades_among_reads(upgrades, read_epochs, upgrade_epochs):
+    """Upgrades that go out with a unit's reads: each upgrade-only epoch holds one upgrade,
+    the rest join the read epochs (all are upgrade-only when the unit has no read epoch)."""
+    return np.where(read_epochs == 0, 0, upgrades - np.minimum(upgrade_epochs, upgrades))
 
 
 def _unit_terms(w: CpuWork, k: _Consts) -> dict[str, np.ndarray]:

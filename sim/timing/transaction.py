@@ -23,6 +23,7 @@ from .common import (
     _counts,
     _run,
     _Tick,
+    upgrades_among_reads,
 )
 
 
@@ -205,23 +206,31 @@ def _interleave(nr: int, nc: int, nu: int, nw: int) -> tuple[int, ...]:
 
 
 @lru_cache(maxsize=4096)
-def _groups(nr: int, nc: int, nu: int, nw: int, n_epochs: int) -> tuple[tuple[int, ...], ...]:
-    """A unit's requests at each of its issue points: the blocking ones (reads, transfers,
-    upgrades) cut into ``n_epochs`` near-equal epochs, the write-backs spread over them."""
-    points = max(n_epochs, 1)
-    blocking = _interleave(nr, nc, nu, 0) if nr + nc + nu else ()
+def _groups(nr: int, nc: int, nu: int, nw: int, read_epochs: int,
+            upgrade_epochs: int) -> tuple[tuple[int, ...], ...]:
+    """A unit's requests at each of its issue points: the reads and transfers cut into
+    ``read_epochs`` near-equal epochs, each upgrade-only epoch one upgrade (all of them if
+    there is no read epoch), the other upgrades among the reads, the write-backs spread over
+    every point."""
+    only = nu - int(upgrades_among_reads(nu, read_epochs, upgrade_epochs))
+    blocking = _interleave(nr, nc, nu - only, 0) if nr + nc + nu - only else ()
     out = []
-    for j in range(points):
-        b = blocking[j * len(blocking) // points:(j + 1) * len(blocking) // points]
-        w = (WRITEBACK,) * ((j + 1) * nw // points - j * nw // points)
-        out.append(b + w)
-    return tuple(out)
+    for j in range(read_epochs):
+        out.append(blocking[j * len(blocking) // read_epochs:
+                            (j + 1) * len(blocking) // read_epochs])
+    for j in range(upgrade_epochs):
+        out.append((UPGRADE,) * ((j + 1) * only // upgrade_epochs - j * only // upgrade_epochs))
+    if not out:
+        out.append(())
+    points = len(out)
+    return tuple(g + (WRITEBACK,) * ((j + 1) * nw // points - j * nw // points)
+                 for j, g in enumerate(out))
 
 
 def _tx_cpu(env, cpu: _Cpu, bus: _SplitBus, k: _Consts, start: float, w, out):
     """One CPU at the 'transaction' level: compute chunks, one epoch of requests after each;
     the core runs on for the epoch's slack, then waits for its blocking requests."""
-    cc, nr, nc, nu, nw, ne, sl = w
+    cc, nr, nc, nu, nw, re, ue, sl = w
     m1, cyc, prio, known, issue = k.m - 1, k.cyc, cpu.prio, cpu.known, bus.issue
     t_anchor, c_anchor, cum = start, 0.0, 0.0
     for u in range(len(cc)):
@@ -230,9 +239,9 @@ def _tx_cpu(env, cpu: _Cpu, bus: _SplitBus, k: _Consts, start: float, w, out):
             cum += c
             out[u] = t_anchor + (cum - c_anchor) * cyc
             continue
-        groups = _groups(nr[u], nc[u], nu[u], nw[u], ne[u])
+        groups = _groups(nr[u], nc[u], nu[u], nw[u], re[u], ue[u])
         chunk = c / (len(groups) + 1)
-        slack = min(sl[u], chunk)
+        slack = sl[u]  # at most a chunk (CpuWork)
         for j, group in enumerate(groups, 1):
             x = cum + j * chunk
             t = t_anchor + (x - c_anchor) * cyc
@@ -273,8 +282,8 @@ def _transaction(mc: Machine, works: Sequence[CpuWork], start: np.ndarray):
     outs = []
     for p, (w, s) in enumerate(zip(works, start, strict=True)):
         cols = [getattr(w, f).tolist() for f in ("compute_cycles", "mem_reads", "c2c")]
-        cols += [w.upgrades.tolist(), w.writebacks.tolist(),
-                 (w.read_epochs + w.upgrade_epochs).tolist(), w.slack_cycles.tolist()]
+        cols += [w.upgrades.tolist(), w.writebacks.tolist(), w.read_epochs.tolist(),
+                 w.upgrade_epochs.tolist(), w.slack_cycles.tolist()]
         out = [0.0] * w.n_units
         outs.append(out)
         env.process(_tx_cpu(env, _Cpu(env, 2 + p), bus, k, float(s), cols, out))
