@@ -4,12 +4,20 @@ Simulates every cell of Tables 1-6 and Figure 5 on the calibrated Power Challeng
 committed calibration; ``--calibrate`` refits it), writes them beside the paper's numbers
 (results.json, report.md, figure5.png) with the scenes' work, renders the figures' images
 (the timed scenes) and runs the renderer benchmark.
+
+No half-written run: every file goes to a hidden staging folder and all move into ``--out``
+at the end, under an ``INCOMPLETE`` marker removed last, ``report.md`` the last file
+(:class:`experiments.output.RunFolder`); ``manifest.json`` lists what the run wrote, so that
+a rerun with fewer tables removes the earlier run's files it did not rewrite.  A run refused
+or stopped, even by SIGKILL, leaves no new file under a visible name; the what-if process
+dies with this one (:func:`experiments.signals.die_with_parent`).
 """
 
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -21,10 +29,11 @@ from experiments.bench import format_bench, run_bench
 from experiments.calibration import calibrate, write_calibration
 from experiments.figures import FIGURES, render_figure
 from experiments.machine_check import format_markdown, machine_check
-from experiments.output import save_json
+from experiments.output import MANIFEST, RunFolder, save_json
 from experiments.partition_picture import partition_picture
 from experiments.progress import Progress
 from experiments.scenes import STAND_INS, paper_scene, render_scene, targets, trace_of, work_of
+from experiments.signals import die_with_parent
 from experiments.tables import TABLES, figure5, ray_s, sim
 from experiments.whatif import plot_whatif, run_whatif, whatif_md
 from machine_models import resolve_machine
@@ -244,35 +253,53 @@ def run_calibrate(out: Path | None = None) -> int:
     return 0
 
 
+def outputs() -> tuple[str, ...]:
+    """Every file a full run writes, relative to its folder."""
+    return ("report.md", "results.json", "figure5.png", "whatif.json", "whatif_scaling.png",
+            "figure2_partition.png", "machine_check.json", "bench.json",
+            *(f"figures/{f.name}.png" for f in FIGURES))
+
+
 def run_reproduce(out: Path, quick: bool = False, table: int | None = None,
                   machine=None) -> int:
     """Every table (or one) on ``machine`` (a name, a machine file or a Machine; default
-    the calibrated Power Challenge), written to ``out``."""
+    the calibrated Power Challenge), written to ``out`` all at once at the end (see
+    :class:`experiments.output.RunFolder`): a refused, failed or killed run leaves no new
+    file under a visible name, and a rerun removes the earlier run's files it did not
+    rewrite."""
+    if table is not None and f"table{table}" not in TABLES:
+        raise ValueError(f"--table takes 1 to 6, got {table}")
     machine = resolve_machine(machine or "power_challenge")
     calib = load_calibration()
     if calib is None:
         raise ValueError(f"no calibration file at {CALIBRATION_FILE}; write it with "
                          "`presence-sim reproduce --calibrate`")
-    out.mkdir(parents=True, exist_ok=True)
     image = 128 if quick else 256
     names = list(TABLES) if table is None else [f"table{table}"]
-    if table is not None and f"table{table}" not in TABLES:
-        raise ValueError(f"--table takes 1 to 6, got {table}")
     figs = [] if (quick or table is not None) else list(FIGURES)
     full = table is None
     prog = Progress(1 + len(names) + len(figs) + (4 if full else 0))
-    # the what-if studies are the longest job and independent of the tables: a second
-    # process runs them on the second core (spawned: no fork of a numba-threaded parent)
-    pool = mp.get_context("spawn").Pool(1) if full else None
-    try:
-        return _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine)
-    finally:
-        if pool is not None:
-            pool.terminate()  # ends the what-if process too when the tables failed
-            pool.join()
+    with RunFolder(out, "reproduce", known=outputs()) as run:
+        # the what-if studies are the longest job and independent of the tables: a second
+        # process runs them on the second core (spawned: no fork of a numba-threaded
+        # parent), and ends with this one even when this one is killed
+        pool = mp.get_context("spawn").Pool(1, initializer=die_with_parent,
+                                            initargs=(os.getpid(),)) if full else None
+        try:
+            lines = _reproduce(run, quick, names, figs, full, image, calib, prog, pool,
+                               machine)
+        finally:
+            if pool is not None:
+                pool.terminate()  # ends the what-if process too when the tables failed
+                pool.join()
+    for line in lines + [f"note: {n}" for n in run.notes()]:
+        print(line)
+    print(f"results in {out}/ (report.md, results.json; {MANIFEST} lists this run's files)")
+    return 0
 
 
-def _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine) -> int:
+def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine) -> list[str]:
+    """The run itself, every file written through ``run``; returns the summary lines."""
     pending = pool.apply_async(run_whatif, (machine, image, quick)) if pool else None
     prog.step("scenes")
     scenes_md, scene_rows = scenes_report(image)
@@ -288,28 +315,29 @@ def _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine)
     summ = pr.summary(records)
     for fig in figs:
         prog.step(fig.name)
-        render_figure(fig, out / "figures", image=image)
+        run.write(f"figures/{fig.name}.png",
+                  lambda p, fig=fig: render_figure(fig, p.parent, image=image))
     bench = whatif = check = None
     if full:  # simulated work first, beside the what-if process; the timed benchmark last
         prog.step("figure 2 partition")
-        partition_picture(out / "figure2_partition.png", "brain", cpus=4, image=image)
+        run.write("figure2_partition.png",
+                  lambda p: partition_picture(p, "brain", cpus=4, image=image))
         prog.step("machine check")
         check = machine_check(machine, "transaction", quick=quick)
-        save_json(out / "machine_check.json", check)
+        run.write("machine_check.json", lambda p: save_json(p, check))
         prog.step("what-if studies (second process)")
         whatif = pending.get()
-        save_json(out / "whatif.json", whatif)
-        plot_whatif(whatif, out / "whatif_scaling.png")
+        run.write("whatif.json", lambda p: save_json(p, whatif))
+        run.write("whatif_scaling.png", lambda p: plot_whatif(whatif, p))
         prog.step("benchmark")
         bench = run_bench(repeat=3 if quick else 7, image=256)
-        save_json(out / "bench.json", bench)
+        run.write("bench.json", lambda p: save_json(p, bench))
     prog.close()
     if "table1" in names:
-        pr.figure5_png(out / "figure5.png", records)
-    save_json(out / "results.json", {"machine": machine.to_dict(), "calibration": calib,
-                                     "summary": summ, "image": image, "scenes": scene_rows,
-                                     "adaptive_readings": adaptive_rows,
-                                     "records": records})
+        run.write("figure5.png", lambda p: pr.figure5_png(p, records))
+    run.write("results.json", lambda p: save_json(p, {
+        "machine": machine.to_dict(), "calibration": calib, "summary": summ, "image": image,
+        "scenes": scene_rows, "adaptive_readings": adaptive_rows, "records": records}))
     md = pr.report_md(records, summ, calib, _notes(records, calib, scene_rows, image),
                       scenes_md + "\n\n" + adaptive_md)
     if whatif is not None:
@@ -317,21 +345,21 @@ def _reproduce(out, quick, names, figs, full, image, calib, prog, pool, machine)
             "\n\n![Figure 2](figure2_partition.png)\n"
     if check is not None:
         md += "\n" + format_markdown(check)
-    atomic_write_bytes(out / "report.md", md.encode())
+    run.write("report.md", lambda p: atomic_write_bytes(p, md.encode()))
     a, big, sc = summ["absolute"], summ["absolute_cells_ge_0.03s"], summ["scaling"]
     sm = summ["small_cells_le_0.02s"]
-    print(f"{summ['cells']} cells ({summ['predicted_cells']} predicted) on {machine.name} "
-          f"(calibrated on {calib['calibration_set']})")
-    print(f"absolute error: median |e| {pr._pct(a['median_abs'])} (signed "
-          f"{pr._spct(a['median_signed'])}) over {a['cells']} cells; cells >= 0.03 s: "
-          f"{pr._pct(big['median_abs'])} over {big['cells']}; cells <= 0.02 s within half a "
-          f"tick: {sm['within_half_tick']} of {sm['cells']}")
-    print(f"scaling error: median |e| {pr._pct(sc['median_abs'])} (signed "
-          f"{pr._spct(sc['median_signed'])}) over {sc['cells']} cells")
+    lines = [
+        f"{summ['cells']} cells ({summ['predicted_cells']} predicted) on {machine.name} "
+        f"(calibrated on {calib['calibration_set']})",
+        f"absolute error: median |e| {pr._pct(a['median_abs'])} (signed "
+        f"{pr._spct(a['median_signed'])}) over {a['cells']} cells; cells >= 0.03 s: "
+        f"{pr._pct(big['median_abs'])} over {big['cells']}; cells <= 0.02 s within half a "
+        f"tick: {sm['within_half_tick']} of {sm['cells']}",
+        f"scaling error: median |e| {pr._pct(sc['median_abs'])} (signed "
+        f"{pr._spct(sc['median_signed'])}) over {sc['cells']} cells"]
     if summ["figure5"]:
-        print("Figure 5 speedup error: " + json.dumps(
+        lines.append("Figure 5 speedup error: " + json.dumps(
             {k: round(v, 3) for k, v in summ["figure5"].items()}))
     if bench:
-        print(format_bench(bench))
-    print(f"results in {out}/ (report.md, results.json)")
-    return 0
+        lines.append(format_bench(bench))
+    return lines

@@ -1,16 +1,27 @@
-"""SIGTERM (and SIGHUP) as an exception, so that an interrupted run cleans up after itself.
+"""SIGTERM (and SIGHUP) as an exception, so that an interrupted run cleans up after itself;
+and a worker process that ends with its parent.
 
 Python's default for SIGTERM is to die at once, skipping every ``finally``: a temporary file
 being written would stay behind.  Inside :func:`terminate_cleanly` the signal raises
 :class:`Terminated` instead, which unwinds the stack like Ctrl-C does; the CLI reports it as
 one line and exits with 128 + the signal number, the shell convention.
+
+A worker (the what-if process of ``reproduce``) must not run on for a minute after its parent
+was killed by SIGKILL, which no handler sees: :func:`die_with_parent` asks Linux to kill it
+when the parent ends (``PR_SET_PDEATHSIG``), and elsewhere watches the parent's pid.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import os
 import signal
+import sys
 import threading
+import time
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 class Terminated(BaseException):
@@ -38,3 +49,30 @@ def terminate_cleanly():
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def _watch_parent(parent_pid: int, every_s: float) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(every_s)
+    os._exit(1)
+
+
+def die_with_parent(parent_pid: int, every_s: float = 0.5, prctl: bool = True) -> None:
+    """End this process as soon as ``parent_pid`` (its parent) ends, however it ends.
+
+    A pool initializer: ``Pool(1, initializer=die_with_parent, initargs=(os.getpid(),))``.
+    On Linux the kernel sends SIGKILL at the parent's death; elsewhere (or with ``prctl``
+    False) a daemon thread polls the parent pid every ``every_s`` seconds.
+    """
+    if prctl and sys.platform.startswith("linux"):
+        try:
+            ok = ctypes.CDLL(None, use_errno=True).prctl(
+                PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            ok = False
+        if ok:
+            if os.getppid() != parent_pid:  # the parent ended before the request was made
+                os._exit(1)
+            return
+    threading.Thread(target=_watch_parent, args=(parent_pid, every_s), daemon=True,
+                     name="die-with-parent").start()

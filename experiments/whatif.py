@@ -469,7 +469,7 @@ def cmd_whatif(a) -> int:
         from experiments.partition_picture import cmd_partition_picture
 
         return cmd_partition_picture(a)
-    from experiments.output import save_json
+    from experiments.output import RunFolder, save_json
     from experiments.progress import Progress
     from experiments.whatif_report import format_whatif, plot_whatif, whatif_md
 
@@ -479,9 +479,10 @@ def cmd_whatif(a) -> int:
                      dataset=a.dataset)
     bar.close()
     out = Path(a.out)
-    save_json(out / "whatif.json", res)
-    atomic_write_bytes(out / "whatif.md", whatif_md(res).encode())
-    plot_whatif(res, out / "whatif_scaling.png")
+    with RunFolder(out, "whatif") as run:  # the three files together or none of them
+        run.write("whatif.json", lambda p: save_json(p, res))
+        run.write("whatif.md", lambda p: atomic_write_bytes(p, whatif_md(res).encode()))
+        run.write("whatif_scaling.png", lambda p: plot_whatif(res, p))
     if a.json:
         import json
 
