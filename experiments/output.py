@@ -174,8 +174,11 @@ class RunFolder:
                 break
 
     def _manifest(self) -> dict:
-        try:
-            doc = json.loads((self.out / MANIFEST).read_text())
+        path = self.out / MANIFEST
+        try:  # ours is a few kB; anything else there (a FIFO, a huge file) is not read
+            if path.is_symlink() or not path.is_file() or path.stat().st_size > 1 << 20:
+                return {}
+            doc = json.loads(path.read_text())
         except (OSError, ValueError):
             return {}
         return doc if isinstance(doc, dict) else {}
@@ -192,8 +195,8 @@ class RunFolder:
             dest = self.out / rel
             dest.parent.mkdir(parents=True, exist_ok=True)
             os.replace(self.stage / rel, dest)
-        before = manifest.get(self.command, {}).get("files") if isinstance(
-            manifest.get(self.command), dict) else None
+        entry = manifest.get(self.command)
+        before = entry.get("files") if isinstance(entry, dict) else None
         if isinstance(before, dict):
             self._remove_unwritten(before, set(files))
         else:

@@ -204,6 +204,28 @@ def test_rerun_over_a_run_without_manifest_names_what_it_left(tmp_path, fake, ca
     assert f"{out / 'figure5.png'}: from a run without manifest.json" in stdout
 
 
+def test_run_stopped_while_its_files_move_says_it_is_incomplete(tmp_path, fake, monkeypatch,
+                                                                capsys):
+    """The moves at the end are under the INCOMPLETE marker, report.md the last of them."""
+    from experiments.cli import main
+
+    real = os.replace
+
+    def stop_at_report(src, dst):
+        if Path(dst).name == "report.md" and ".incomplete-" not in str(dst):
+            raise KeyboardInterrupt  # as a kill would, between two renames
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", stop_at_report)
+    out = tmp_path / "out"
+    assert main(["reproduce", "--table", "1", "--out", str(out)]) == 130
+    assert _files(out) == ["INCOMPLETE", "figure5.png", "results.json"]
+    assert "stopped before it finished" in (out / "INCOMPLETE").read_text()
+    monkeypatch.setattr(os, "replace", real)
+    assert main(["reproduce", "--table", "1", "--out", str(out)]) == 0
+    assert _files(out) == ["figure5.png", "manifest.json", "report.md", "results.json"]
+
+
 @pytest.mark.parametrize("args", [["--table", "9"], ["--table", "0"],
                                   ["--machine", "nosuch"], ["--calibrate", "--machine", "x"]])
 def test_refused_run_creates_nothing(tmp_path, capsys, args):
