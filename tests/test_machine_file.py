@@ -215,7 +215,7 @@ def test_reproduce_takes_a_file(tmp_path, monkeypatch):
     from experiments import reproduce
 
     seen = {}
-    monkeypatch.setattr(reproduce, "_reproduce", lambda *a: seen.setdefault("m", a[-1]) and 0)
+    monkeypatch.setattr(reproduce, "_reproduce", lambda *a: seen.setdefault("m", a[-1]) and [])
     p = _file(tmp_path, 'base = "power_challenge"\nmem_latency_ns = 800\n', "slow.toml")
     assert main(["reproduce", "--quick", "--table", "4", "--out", str(tmp_path / "o"),
                  "--machine", str(p)]) == 0
