@@ -12,19 +12,33 @@ As each point finishes the driver appends it to the results file and syncs it
 (``experiments.sweep_results``); when a worker dies, Dask reruns its unfinished points on the
 others, and the points already written stay written.  A rerun after an interrupted or killed
 sweep does only the points missing from the file.
+
+Everything that can be refused is refused before the cluster starts and before the results
+file is opened for writing: the spec (``sweep_spec``), ``--out`` (``sweep_results``), the
+local worker count against the cores (``validate.check_workers``) and ``--scheduler``, which
+must answer a Dask identity request within ``--connect-timeout`` seconds.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
+import socket
 import sys
 import time
 import uuid
 from functools import lru_cache
 
-from experiments.sweep_results import ResultsFile, one_cpu_totals, speedup_of
+from experiments.sweep_results import (
+    ResultsError,
+    ResultsFile,
+    check_results_path,
+    one_cpu_totals,
+    speedup_of,
+)
 from experiments.sweep_spec import Point, machine_digest
+from experiments.validate import UsageError, check_workers
 from sim.speedup import FRAME_DEFINITION
 
 #: result keys that are measurements of this run (wall clocks), kept apart from the numbers
@@ -32,6 +46,11 @@ from sim.speedup import FRAME_DEFINITION
 MEASURED = ("wall_s", "timing_wall_s", "auto_prepass_s", "sim_cycles_per_wall_s")
 #: result keys left out of the file (the schedule itself: large; `simulate --timeline` has it)
 DROPPED = ("timeline",)
+#: seconds a --scheduler has to accept and answer (``--connect-timeout``), and its bounds
+CONNECT_TIMEOUT_S = 5.0
+MAX_CONNECT_TIMEOUT_S = 600.0
+#: the address schemes of a scheduler in another process
+SCHEMES = ("tcp", "tls")
 
 
 class SweepError(ValueError):
@@ -144,31 +163,107 @@ class Counter:
             self.bar.close()
 
 
+def check_connect_timeout(seconds: float) -> None:
+    if not (isinstance(seconds, int | float) and 0 < seconds <= MAX_CONNECT_TIMEOUT_S):
+        raise UsageError(f"--connect-timeout {seconds}: give seconds in (0, "
+                         f"{MAX_CONNECT_TIMEOUT_S:g}]")
+
+
+def _host_port(address: str) -> tuple[str, str, int]:
+    """(scheme, host, port) of a scheduler address, or a UsageError saying what it takes."""
+    scheme, sep, rest = address.strip().rpartition("://")
+    scheme = scheme.lower() if sep else "tcp"
+    fix = "give the address a running Dask scheduler prints, e.g. tcp://127.0.0.1:8786"
+    if scheme not in SCHEMES:
+        raise UsageError(f"--scheduler {address[:100]}: {scheme}:// is not an address another "
+                         f"process can reach; {fix}")
+    host, _, port = rest.rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise UsageError(f"--scheduler {address[:100]}: needs HOST:PORT with a port from 1 to "
+                         f"65535; {fix}")
+    return scheme, host, int(port)
+
+
+async def _identity(address: str, timeout: float) -> dict:
+    from distributed.core import rpc
+
+    async with rpc(address, timeout=timeout) as r:
+        return await r.identity()
+
+
+def check_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> str:
+    """``address`` if a Dask scheduler there answers within ``timeout`` seconds; else a
+    one-line UsageError (refused, unknown host, silent, not a scheduler)."""
+    check_connect_timeout(timeout)
+    scheme, host, port = _host_port(address)
+    where = f"--scheduler {address[:100]}"
+    hint = (f"start one (dask scheduler) or give its address; waited {timeout:g} s "
+            "(--connect-timeout)")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except TimeoutError:
+        raise UsageError(f"{where}: no answer within {timeout:g} s; {hint}") from None
+    except ConnectionRefusedError:
+        raise UsageError(f"{where}: connection refused, no scheduler listens there; "
+                         f"{hint}") from None
+    except socket.gaierror:
+        raise UsageError(f"{where}: unknown host {host!r}; {hint}") from None
+    except OSError as exc:
+        raise UsageError(f"{where}: cannot connect ({exc.strerror or exc}); {hint}") from None
+    full = f"{scheme}://{address.strip().rpartition('://')[2]}"
+    try:
+        info = asyncio.run(asyncio.wait_for(_identity(full, timeout), timeout))
+    except TimeoutError:
+        raise UsageError(f"{where}: accepts connections but does not answer as a Dask "
+                         f"scheduler within {timeout:g} s; {hint}") from None
+    except Exception as exc:  # noqa: BLE001 (any failure to talk Dask is the same refusal)
+        raise UsageError(f"{where}: does not answer as a Dask scheduler "
+                         f"({type(exc).__name__}: {str(exc)[:100]}); {hint}") from None
+    kind = info.get("type") if isinstance(info, dict) else None
+    if kind != "Scheduler":
+        raise UsageError(f"{where}: answers as a Dask {kind or 'peer'}, not a scheduler; give "
+                         "the scheduler's address")
+    return full
+
+
 def local_cluster(workers: int | None):
     """A local cluster of worker processes, one thread each, on this machine's cores."""
     from dask.distributed import LocalCluster
 
-    from machine_models.topology import allowed_cpus
+    from experiments.validate import usable_cores
 
-    n = workers or max(1, len(allowed_cpus()))
+    check_workers(workers)
+    n = workers or usable_cores()
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                         dashboard_address=None, silence_logs=logging.ERROR)
 
 
 def run_sweep(points: list[Point], out, scheduler: str | None = None,
-              workers: int | None = None, stream=None, on_point=None) -> dict:
+              workers: int | None = None, stream=None, on_point=None,
+              connect_timeout: float = CONNECT_TIMEOUT_S, follow_symlink: bool = False) -> dict:
     """Simulate every point not yet in ``out`` on Dask, appending each as it finishes.
 
-    ``scheduler``: address of a running cluster (default: start a local one with
-    ``workers`` processes).  ``on_point(record, client)`` is called after each record is on
-    disk (tests use it to kill a worker mid-sweep).  Returns counts and the wall time.
+    ``scheduler``: address of a running cluster, which must answer within
+    ``connect_timeout`` s (default: start a local one with ``workers`` processes, at most
+    the cores).  ``follow_symlink``: append through an ``out`` symlink that leaves its
+    folder.  ``on_point(record, client)`` is called after each record is on disk (tests
+    use it to kill a worker mid-sweep).  Returns counts and the wall time.
     """
     from dask.distributed import Client, as_completed
 
     stream = sys.stderr if stream is None else stream
     t0 = time.perf_counter()
     unique = list({p.id: p for p in points}.values())
-    with ResultsFile(out) as rf:
+    check_results_path(out, follow_symlink)
+    if scheduler:
+        if workers is not None:
+            raise UsageError("sweep: --workers sizes the local cluster; with --scheduler the "
+                             "cluster's own workers run the points: drop --workers")
+        scheduler = check_scheduler(scheduler, connect_timeout)
+    else:
+        check_workers(workers)
+    with ResultsFile(out, {p.id for p in unique}, follow_symlink) as rf:
         todo = order([p for p in unique if p.id not in rf.done])
         summary = {"points": len(unique), "already_done": len(unique) - len(todo),
                    "run": 0, "dropped_torn_line": rf.dropped_torn, "failed": 0}
@@ -182,7 +277,7 @@ def run_sweep(points: list[Point], out, scheduler: str | None = None,
         cluster = None if scheduler else local_cluster(workers)
         client = counter = None
         try:
-            client = Client(scheduler or cluster, timeout="30s")
+            client = Client(scheduler or cluster, timeout=f"{max(connect_timeout, 30)}s")
             n_workers = len(client.scheduler_info()["workers"])
             stream.write(f"sweep: {len(todo)} points to run ({summary['already_done']} already "
                          f"in {out}) on {n_workers} Dask worker"
@@ -242,18 +337,28 @@ def cmd_sweep(a) -> int:
     if a.scheduler and a.workers is not None:
         raise ValueError("sweep: --workers sizes the local cluster; with --scheduler the "
                          "cluster's own workers run the points: drop --workers")
-    if a.workers is not None and not 1 <= a.workers <= 1024:
-        raise ValueError(f"sweep: --workers takes 1 to 1024, got {a.workers}")
+    if a.connect_timeout is not None and not a.scheduler:
+        raise ValueError("sweep: --connect-timeout bounds the wait for --scheduler; add "
+                         "--scheduler or drop --connect-timeout")
+    timeout = CONNECT_TIMEOUT_S if a.connect_timeout is None else a.connect_timeout
+    check_connect_timeout(timeout)
+    if not a.scheduler:
+        check_workers(a.workers)
     if a.plot is not None:
         from experiments.sweep_plot import check_plot_args
 
         check_plot_args(a.plot, a.x)
     if a.spec is not None:
+        check_results_path(a.out, a.follow_symlink)
         points = load_spec(a.spec)
         try:
-            s = run_sweep(points, a.out, scheduler=a.scheduler, workers=a.workers)
+            s = run_sweep(points, a.out, scheduler=a.scheduler, workers=a.workers,
+                          connect_timeout=timeout, follow_symlink=a.follow_symlink)
         except (KeyboardInterrupt, Terminated) as exc:
-            n = len(read_lines(a.out)[0])
+            try:
+                n = len(read_lines(a.out)[0])
+            except (ResultsError, OSError):
+                n = "already"  # the file changed under the sweep; what it holds is kept
             print(f"presence-sim: sweep stopped; the {n} points finished are kept in {a.out}; "
                   "rerun the same command to do the rest", file=sys.stderr)
             return 130 if isinstance(exc, KeyboardInterrupt) else 128 + exc.signum
@@ -281,8 +386,12 @@ def add_parser(sub) -> None:
                     "(appended to; points already in it are skipped)")
     sw.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. "
                     "tcp://host:8786 (default: a local cluster on this machine's cores)")
-    sw.add_argument("--workers", type=int, help="worker processes of the local cluster "
-                    "(default: one per CPU this process may use)")
+    sw.add_argument("--workers", type=int, help="worker processes of the local cluster, at "
+                    "most the CPUs this process may use (default: one per CPU)")
+    sw.add_argument("--connect-timeout", type=float, metavar="S", help="seconds --scheduler "
+                    f"has to answer (default {CONNECT_TIMEOUT_S:g})")
+    sw.add_argument("--follow-symlink", action="store_true", help="append through an --out "
+                    "symlink that points outside its folder (refused otherwise)")
     sw.add_argument("--plot", help="draw the results in --out to this PNG")
     sw.add_argument("--x", help="the swept axis on the plot's x axis: "
                     "scene, cpus, policy, adaptive, bus, l2, fidelity, image, view, or "

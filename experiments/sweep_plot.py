@@ -1,9 +1,11 @@
 """``sweep --plot``: frame speedup, bus utilisation and load balance against one swept axis.
 
 Reads the results file only (no simulation).  One line per combination of the other axes
-that vary in the file; the load balance is the largest CPU's busy time over the smallest's
-(``cpu_max_s / cpu_min_s``, 1 = even), the speedup ``sim.speedup.FRAME`` against the same
-variant's 1-CPU point (left out where the file has none).
+that vary in the file, and per machine (points simulated on machines with different numbers,
+by ``machine_digest``, are never joined into one line); the load balance is the largest
+CPU's busy time over the smallest's (``cpu_max_s / cpu_min_s``, 1 = even), the speedup
+``sim.speedup.FRAME`` against the same variant's 1-CPU point (left out where the file has
+none).
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ AXIS_PARAM = {"scene": "scene", "cpus": "cpus", "policy": "policy", "adaptive": 
               "bus": "bus_factor", "l2": "l2_factor", "fidelity": "fidelity", "image": "image",
               "view": "view"}
 AXIS_LABEL = {"bus": "bus clock factor", "l2": "L2 size factor", "cpus": "CPUs"}
+#: the pseudo-axis that keeps points of different machines on different lines
+MACHINE = "machine"
 METRICS = (("speedup", "frame speedup"), ("bus_utilization", "bus utilisation"),
            ("load_balance", "load balance (max / min CPU time)"))
 
@@ -35,9 +39,20 @@ def check_plot_args(png: str, x: str | None) -> None:
 
 def value_of(rec: dict, axis: str):
     """A record's value on ``axis`` (None when its point did not sweep that machine field)."""
+    if axis == MACHINE:
+        return machine_of(rec)
     if axis.startswith(MACHINE_AXIS):
         return rec["params"].get("machine_axes", {}).get(axis[len(MACHINE_AXIS):])
-    return rec["params"][AXIS_PARAM[axis]]
+    return rec["params"].get(AXIS_PARAM[axis])
+
+
+def machine_of(rec: dict) -> str:
+    """The machine a record ran on, as a line label: its name (a machine file's stem) and
+    the first digits of its digest, which differ whenever the machine's numbers do."""
+    p = rec["params"]
+    name, digest = p.get("machine"), p.get("machine_digest")
+    name = Path(name).stem if isinstance(name, str) and name else "?"
+    return f"{name}#{str(digest)[:8]}" if digest is not None else name
 
 
 def axes_of(records: list[dict]) -> list[str]:
@@ -46,26 +61,39 @@ def axes_of(records: list[dict]) -> list[str]:
     return [*AXES, *(MACHINE_AXIS + p for p in paths)]
 
 
+def _number(x) -> float | None:
+    ok = isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+    return float(x) if ok else None
+
+
 def metrics_of(rec: dict) -> dict:
     r = rec["results"]
-    lo, hi = r["cpu_min_s"], r["cpu_max_s"]
-    return {"speedup": rec.get("speedup"), "bus_utilization": r["bus_utilization"],
-            "load_balance": hi / lo if lo > 0 else None}
+    lo, hi = _number(r.get("cpu_min_s")), _number(r.get("cpu_max_s"))
+    return {"speedup": _number(rec.get("speedup")),
+            "bus_utilization": _number(r.get("bus_utilization")),
+            "load_balance": _number(hi / lo) if lo and hi is not None and lo > 0 else None}
+
+
+def _order(v) -> tuple:
+    """A sort key that orders numbers by value and anything else by its text."""
+    n = _number(v)
+    return (0, n, "") if n is not None else (1, 0.0, repr(v))
 
 
 def series(records: list[dict], x: str) -> dict[str, list[tuple]]:
     """``{line label: [(x value, metrics), ...]}`` sorted by x, one line per combination of
-    the other axes that take more than one value in ``records``."""
-    varying = [a for a in axes_of(records) if a != x
+    the other axes that take more than one value in ``records``, and per machine."""
+    varying = [a for a in [*axes_of(records), MACHINE] if a != x
                and len({repr(value_of(r, a)) for r in records}) > 1]
     lines: dict[str, list[tuple]] = {}
     for r in records:
-        if value_of(r, x) is None:
+        v = value_of(r, x)
+        if v is None or isinstance(v, list | dict):
             continue
         label = ", ".join(f"{a}={_fmt(value_of(r, a))}" for a in varying) or "all"
-        lines.setdefault(label, []).append((value_of(r, x), metrics_of(r)))
+        lines.setdefault(label, []).append((v, metrics_of(r)))
     for pts in lines.values():
-        pts.sort(key=lambda t: (isinstance(t[0], str), t[0]))
+        pts.sort(key=lambda t: _order(t[0]))
     return dict(sorted(lines.items()))
 
 
@@ -100,9 +128,8 @@ def plot_sweep(results_path: str | Path, png: str | Path, x: str) -> Path:
     if not lines:
         raise ValueError(f"sweep --plot: no result in {results_path} sweeps {x}; choose one of "
                          f"{', '.join(axes_of(records))}")
-    xs = sorted({t[0] for pts in lines.values() for t in pts},
-                key=lambda v: (isinstance(v, str), v))
-    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in xs)
+    xs = sorted({t[0] for pts in lines.values() for t in pts}, key=_order)
+    numeric = all(_number(v) is not None for v in xs)
     pos = (lambda v: v) if numeric else (lambda v: xs.index(v))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
     for ax, (metric, title) in zip(axes, METRICS, strict=True):

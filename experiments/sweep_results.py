@@ -1,16 +1,21 @@
 """A sweep's results file: one JSON object per line, appended and synced as each point ends.
 
-Durability rules:
+The file is the user's data, so it is only ever appended to, with one exception:
 
 * each line is written whole with one ``write`` of ``json + "\\n"``, then flushed and
   ``fsync``-ed before the next point is written, so a finished point survives any crash;
-* a line without its newline at the end of the file is a write cut short (the sweep was
-  killed mid-line): :func:`open_results` drops it by truncating the file back to the last
-  whole line, so that the rerun redoes that point and the file never holds half a line
-  followed by a whole one;
-* any other line that is not a JSON object with an ``id`` (a file edited by hand, or not a
-  results file) is refused with its line number rather than overwritten;
-* one sweep at a time writes a file: the writer holds an exclusive ``flock`` on it.
+* a last line without its newline is dropped (the file truncated back to the last whole
+  line, so that the rerun redoes that point) only when this program could have written it:
+  it starts as every record does, ``{"id": "<the id of a point of this sweep>", ``;
+  any other unterminated last line (a hand edit, a file that is not a results file) is
+  refused with its line number and the file is left as it was;
+* every other line must be a sweep record (:func:`record_problem`), or the file is refused
+  with the line's number; CRLF line ends are read like LF;
+* ``--out`` must be a regular file or absent (a FIFO, a device or a folder is refused before
+  anything is opened for writing), and a symlink is followed only inside the results' folder
+  unless the caller asks (``follow_symlink``);
+* one sweep at a time writes a file: the writer holds an exclusive ``flock`` on it;
+* a run that writes no point leaves no file (nor any folder it created) behind.
 """
 
 from __future__ import annotations
@@ -19,9 +24,18 @@ import fcntl
 import json
 import math
 import os
+import re
+import stat
 from pathlib import Path
 
 from sim.speedup import frame_speedup
+
+#: longest line taken as a record (a record is a few KB); longer lines are refused unparsed
+MAX_LINE_BYTES = 1 << 20
+#: how every record's line begins (``dumps_line`` sorts the keys and ``id`` sorts first)
+HEAD = b'{"id": "'
+_ID_LEN = 16
+_TORN_HEAD = re.compile(rb'\{"id": "([0-9a-f]{16})", ')
 
 
 class ResultsError(ValueError):
@@ -45,53 +59,194 @@ def dumps_line(record: dict) -> str:
     return json.dumps(record, sort_keys=True, default=_json_default, allow_nan=False) + "\n"
 
 
-def read_lines(path: str | Path) -> tuple[list[dict], int, bool]:
-    """The whole records of a results file, the byte length they take, and whether a torn
-    last line follows them.  Raises ResultsError on a bad line that is not the last."""
-    path = Path(path)
+def _kind(mode: int) -> str | None:
+    """What a non-regular file is, for a refusal (None: a regular file)."""
+    if stat.S_ISREG(mode):
+        return None
+    return ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+            else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+
+
+def check_results_path(path: str | Path, follow_symlink: bool = False) -> Path:
+    """Refuse a results path that is not a regular file or absent, a symlink that leads out
+    of the results' folder (unless ``follow_symlink``), or a folder that cannot be written;
+    touches nothing.  The CLI and ``run_sweep`` both call it before any other work."""
+    p = Path(path)
+    if p.is_symlink() and not follow_symlink:
+        try:
+            target, folder = p.resolve(), p.parent.resolve()
+        except (OSError, RuntimeError):
+            raise ResultsError(f"{p}: a symlink that cannot be resolved (a loop?); name the "
+                               "results file itself") from None
+        if not target.is_relative_to(folder):
+            raise ResultsError(f"{p}: a symlink to {target}, outside the results' folder "
+                               f"{folder}; name the file itself, or pass --follow-symlink to "
+                               "append through the link")
     try:
-        data = path.read_bytes()
+        kind = _kind(os.stat(p).st_mode)
     except FileNotFoundError:
+        kind = None
+    except OSError as exc:
+        raise ResultsError(f"{p}: cannot use it as the results file "
+                           f"({exc.strerror or exc})") from None
+    if kind is not None:
+        raise ResultsError(f"{p}: is {kind}, not a results file; name a .jsonl file")
+    folder = p.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent  # the first existing ancestor: the one we would create in
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise ResultsError(f"{p}: cannot write in {folder}; choose another --out")
+    return p
+
+
+def _num(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def record_problem(rec) -> str | None:
+    """What keeps ``rec`` from being a sweep record (the fields the sweep and its plot read),
+    or None."""
+    if not isinstance(rec, dict):
+        return "not a JSON object"
+    if not isinstance(rec.get("id"), str) or not rec["id"]:
+        return "no id"
+    if not isinstance(rec.get("variant"), str):
+        return "no variant"
+    params, results = rec.get("params"), rec.get("results")
+    if not isinstance(params, dict) or not isinstance(params.get("cpus"), int) \
+            or isinstance(params["cpus"], bool) or params["cpus"] < 1:
+        return "no params with a CPU count"
+    if not isinstance(params.get("machine_axes", {}), dict):
+        return "params.machine_axes is not an object"
+    if not isinstance(results, dict) or not _num(results.get("total_s")) \
+            or results["total_s"] < 0:
+        return "no results with a frame time total_s"
+    if rec.get("speedup") is not None and not _num(rec["speedup"]):
+        return "speedup is not a number"
+    return None
+
+
+def could_be_torn(raw: bytes, ids: set[str] | None) -> bool:
+    """Whether an unterminated last line is the start of a record of one of ``ids`` (any
+    id when None): the only last line a kill mid-write can leave."""
+    m = _TORN_HEAD.match(raw)
+    if m:
+        return ids is None or m[1].decode() in ids
+    full = len(HEAD) + _ID_LEN + 3  # '{"id": "' + id + '", '
+    if len(raw) >= full or not raw.startswith(HEAD[:len(raw)]):
+        return False
+    tail = raw[len(HEAD):]
+    rest = tail[_ID_LEN:]
+    if not b'", '.startswith(rest):
+        return False
+    part = tail[:_ID_LEN]
+    if not re.fullmatch(rb"[0-9a-f]*", part):
+        return False
+    return ids is None or any(i.encode().startswith(part) for i in ids)
+
+
+def _parse(raw: bytes):
+    try:
+        return json.loads(raw)
+    except RecursionError:
+        return "nested too deeply to be a record"
+    except ValueError:  # bad JSON or bad UTF-8
+        return "not JSON"
+
+
+def _read_bytes(path: Path) -> bytes | None:
+    """The file's bytes (None when absent), refusing anything but a regular file before
+    reading it (a FIFO would block, a device would never end)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise ResultsError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "rb") as fh:
+        kind = _kind(os.fstat(fd).st_mode)
+        if kind is not None:
+            raise ResultsError(f"{path}: is {kind}, not a results file; name a .jsonl file")
+        return fh.read()
+
+
+def read_lines(path: str | Path, ids: set[str] | None = None) -> tuple[list[dict], int, bool]:
+    """The records of a results file, the byte length they take, and whether a torn last
+    line (one :func:`could_be_torn` of ``ids``) follows them.  Raises ResultsError naming
+    the line on anything else that is not a sweep record."""
+    path = Path(path)
+    data = _read_bytes(path)
+    if data is None:
         return [], 0, False
     records, good = [], 0
     lines = data.split(b"\n")
     for k, raw in enumerate(lines):
-        last = k == len(lines) - 1
-        if last:  # after the final newline: empty, or a line cut short
-            return records, good, bool(raw)
-        try:
-            rec = json.loads(raw)
-        except ValueError:
-            rec = None
-        if not isinstance(rec, dict) or not isinstance(rec.get("id"), str):
-            raise ResultsError(f"{path}: line {k + 1} is not a sweep result (a JSON object "
-                               "with an id); not appending to a file this sweep did not write")
+        if k == len(lines) - 1:  # after the final newline: empty, or a line cut short
+            if not raw:
+                return records, good, False
+            if could_be_torn(raw, ids):
+                return records, good, True
+            raise ResultsError(f"{path}: line {k + 1}, the last, has no newline and is not "
+                               "the start of a record of this sweep; the file was left as it "
+                               "was: finish or remove that line, or choose another --out")
+        body = raw[:-1] if raw.endswith(b"\r") else raw
+        rec = _parse(body) if len(body) <= MAX_LINE_BYTES else "longer than any record"
+        problem = rec if isinstance(rec, str) else record_problem(rec)
+        if problem:
+            raise ResultsError(f"{path}: line {k + 1} is not a sweep record ({problem}); the "
+                               "file was left as it was: fix or remove that line, or choose "
+                               "another --out")
         records.append(rec)
         good += len(raw) + 1
     return records, good, False  # not reached: split() always yields a last element
 
 
 class ResultsFile:
-    """The open results file of a running sweep: ``done`` ids, ``append(record)``."""
+    """The open results file of a running sweep: ``done`` ids, ``append(record)``.
 
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
+    ``ids``: the sweep's point ids (a torn last line must belong to one of them; None takes
+    any id).  ``follow_symlink``: append through a symlink that leaves the folder."""
+
+    def __init__(self, path: str | Path, ids: set[str] | None = None,
+                 follow_symlink: bool = False):
+        self.path = check_results_path(path, follow_symlink)
+        self.appended = 0
+        self._made = []  # folders this run created, innermost last
+        folder = self.path.parent
+        while not folder.exists():
+            self._made.insert(0, folder)
+            folder = folder.parent
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.fh = open(self.path, "ab")  # held (and locked) for the sweep's duration
+        self._made_file = not os.path.lexists(self.path)
+        flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC
+        if not self.path.is_symlink():
+            flags |= os.O_NOFOLLOW  # a link put in place since the check is not followed
+        try:
+            fd = os.open(self.path, flags, 0o644)
+        except OSError as exc:
+            self._remove_made()
+            raise ResultsError(f"{self.path}: cannot open it for appending "
+                               f"({exc.strerror or exc})") from None
+        self.fh = os.fdopen(fd, "ab")  # held (and locked) for the sweep's duration
+        kind = _kind(os.fstat(fd).st_mode)
+        if kind is not None:
+            self.fh.close()
+            raise ResultsError(f"{self.path}: is {kind}, not a results file")
         try:
             fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            self.fh.close()
+            self.fh.close()  # not ours to remove: the other sweep may have just made it
             raise ResultsError(f"{self.path}: another sweep is writing it; wait for it or "
                                "choose another --out") from None
         try:
-            records, good, torn = read_lines(self.path)
+            records, good, torn = read_lines(self.path, ids)
         except BaseException:
             self.close()
             raise
         self.dropped_torn = torn
         if torn:  # a line cut short by a kill: drop it, that point is redone
-            os.truncate(self.path, good)
+            os.ftruncate(self.fh.fileno(), good)
             os.fsync(self.fh.fileno())
         self.records: dict[str, dict] = {}
         for rec in records:
@@ -110,11 +265,24 @@ class ResultsFile:
         self.fh.flush()
         os.fsync(self.fh.fileno())
         self.records[record["id"]] = record
+        self.appended += 1
+
+    def _remove_made(self) -> None:
+        for folder in reversed(self._made):
+            try:
+                folder.rmdir()
+            except OSError:
+                break  # something else was put there meanwhile
 
     def close(self) -> None:
-        if not self.fh.closed:
-            fcntl.flock(self.fh.fileno(), fcntl.LOCK_UN)
-            self.fh.close()
+        """Release the file; one this run created and wrote nothing to is removed again."""
+        if self.fh.closed:
+            return
+        if self._made_file and os.fstat(self.fh.fileno()).st_size == 0:
+            self.path.unlink(missing_ok=True)
+            self._remove_made()
+        fcntl.flock(self.fh.fileno(), fcntl.LOCK_UN)
+        self.fh.close()
 
     def __enter__(self):
         return self

@@ -25,7 +25,11 @@ machine file's field before anything runs.  In TOML a bare ``machine.x = [...]``
 ``machine = `` line the bare form works, and ``machine.base = "..."`` names the machine.
 A policy is a built-in name or a ``module:function`` plug-in (``sim.plugin``; imported from
 the current directory or ``sys.path`` here and on every worker).  Every error in a spec is
-one line that names the key (a ``ValueError``, which the CLI prints with exit status 2).
+one line that names the key (a ``ValueError``, which the CLI prints with exit status 2);
+the values are checked against the model's own bounds (CPU counts the cache model holds,
+machines ``machine_file`` accepts, the memory budget of each point's caches and image) so
+that nothing is refused later inside a Dask worker.  Neither reading nor checking a spec
+starts Dask.
 """
 
 from __future__ import annotations
@@ -35,12 +39,15 @@ import hashlib
 import itertools
 import json
 import math
+import os
 import re
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from experiments.validate import MAX_CPUS, MAX_IMAGE
+from experiments.validate import MAX_IMAGE, check_sim_memory
+from sim.cache import MAX_CPUS
 
 #: axis -> its spec key(s); the plot's ``--x`` takes these names
 AXES = ("scene", "cpus", "policy", "adaptive", "bus", "l2", "fidelity", "image", "view")
@@ -51,10 +58,22 @@ SPEC_KEYS = ("datasets", "cpus", "policies", "adaptive", "bus_factor", "bus_cloc
 DEFAULTS = {"cpus": [1, 4, 8, 12, 16], "policies": ["paper"], "adaptive": [False],
             "fidelity": ["unit"], "image": [256], "view": ["parallel"]}
 MAX_POINTS = 100_000
+#: a spec is a few lines; a larger file is not a spec (and is not read whole)
+MAX_SPEC_BYTES = 1 << 20
+#: values per axis (more than any real grid; each machine value is checked one by one)
+MAX_AXIS = 1024
+#: tables and lists inside each other (``machine.l2.hit_cycles = [..]`` is 3 deep)
+MAX_DEPTH = 4
 
 
 class SpecError(ValueError):
     """A sweep spec that cannot run; the message names the key and what it takes."""
+
+
+def _short(v, limit: int = 60) -> str:
+    """``repr(v)`` cut to ``limit`` characters, so that a message stays one short line."""
+    text = repr(v)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 @dataclass(frozen=True)
@@ -127,15 +146,21 @@ def _axis(spec: dict, key: str) -> list:
     vals = v if isinstance(v, list) else [v]
     if not vals:
         raise SpecError(f"sweep spec: {key} is an empty list; give at least one value")
-    if len(set(map(repr, vals))) != len(vals):
-        raise SpecError(f"sweep spec: {key} lists a value twice: {vals!r}")
+    if len(vals) > MAX_AXIS:
+        raise SpecError(f"sweep spec: {key} has {len(vals)} values, more than {MAX_AXIS}; "
+                        "split the sweep")
+    seen = set()
+    for x in vals:
+        if repr(x) in seen:
+            raise SpecError(f"sweep spec: {key} lists a value twice: {_short(x)}")
+        seen.add(repr(x))
     return vals
 
 
 def _check(key: str, vals: list, ok, what: str) -> None:
     bad = [v for v in vals if not ok(v)]
     if bad:
-        raise SpecError(f"sweep spec: {key} = {bad[0]!r}: {what}")
+        raise SpecError(f"sweep spec: {key} = {_short(bad[0])}: {what}")
 
 
 def _real(v) -> bool:
@@ -161,7 +186,7 @@ def _machine_keys(spec: dict) -> tuple[dict, object, dict[str, list]]:
 
         for path, v in leaves(table):
             if path in axes:
-                raise SpecError(f"sweep spec: machine.{path} is given twice; keep one")
+                raise SpecError(f"sweep spec: machine.{path[:60]} is given twice; keep one")
             axes[path] = v
     return rest, name, axes
 
@@ -173,18 +198,28 @@ def _machine_axis_values(base, axes: dict[str, list]) -> list[tuple[str, list]]:
     numeric = base.numeric_fields()
     out = []
     for path in sorted(axes):
-        key = MACHINE_AXIS + path
+        key = MACHINE_AXIS + path[:60]
         if path not in numeric:
             raise SpecError(f"sweep spec: {key} is not a numeric machine field; the "
-                            f"numeric fields are {', '.join(numeric)}")
+                            f"numeric fields are {_listed(numeric)}")
         vals = _axis({key: axes[path]}, key)
         for v in vals:
             try:
                 with_changes(base, {path: v}, "sweep spec")
             except MachineFileError as exc:
-                raise SpecError(f"sweep spec: {key} = {v!r}: {_inner(exc, path, v)}") from None
+                raise SpecError(f"sweep spec: {key} = {_short(v)}: "
+                                f"{_inner(exc, path, v)[:200]}") from None
         out.append((path, vals))
     return out
+
+
+def _listed(names, limit: int = 200) -> str:
+    """Names joined by commas, cut at ``limit`` characters with how many were left out."""
+    text = ", ".join(names)
+    if len(text) <= limit:
+        return text
+    cut = text[:limit].rsplit(", ", 1)[0]
+    return f"{cut}, ... ({len(names) - cut.count(', ') - 1} more)"
 
 
 def _inner(exc: Exception, path: str, value) -> str:
@@ -205,10 +240,15 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
     from sim.phases import FIDELITIES
     from sim.simulate import POLICIES
 
+    if not isinstance(spec, dict):
+        raise SpecError(f"sweep spec: a spec is a table of axes, not {type(spec).__name__}")
+    if _depth(spec) > MAX_DEPTH:
+        raise SpecError(f"sweep spec: lists or tables nested more than {MAX_DEPTH} deep; a "
+                        "spec's axes are flat lists of numbers or strings")
     spec, name, machine_axes = _machine_keys(spec)
     unknown = sorted(set(spec) - set(SPEC_KEYS))
     if unknown:
-        raise SpecError(f"sweep spec: unknown key {unknown[0]!r}; the keys are "
+        raise SpecError(f"sweep spec: unknown key {_short(unknown[0])}; the keys are "
                         f"{', '.join(SPEC_KEYS)} and machine.<field>")
     if "datasets" not in spec:
         raise SpecError("sweep spec: datasets is missing; list data sets or scene keys, "
@@ -221,12 +261,13 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
         if a in machine_axes and any(k in spec for k in b.split(" or ")):
             raise SpecError(f"sweep spec: give {b} or machine.{a}, not both")
     if not isinstance(name, str):
-        raise SpecError(f"sweep spec: machine = {name!r}: choose one of {', '.join(MACHINES)} "
+        raise SpecError(f"sweep spec: machine = {_short(name)}: choose one of "
+                        f"{', '.join(MACHINES)} "
                         "or name a machine file (.toml or .json)")
     try:
         base = resolve_machine(name, relative_to=base_dir)
     except MachineFileError as exc:
-        raise SpecError(f"sweep spec: machine = {name!r}: {exc}") from None
+        raise SpecError(f"sweep spec: machine = {_short(name)}: {str(exc)[:200]}") from None
     if name not in MACHINES:  # a file: the workers read it by its full path
         name = str((Path(base_dir or ".") / name).resolve())
     scenes = _axis(spec, "datasets")
@@ -239,7 +280,8 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
                         f"for its main scene: {DEFAULT_SCENE})")
     cpus = _axis(spec, "cpus")
     _check("cpus", cpus, lambda v: isinstance(v, int) and not isinstance(v, bool)
-           and 1 <= v <= MAX_CPUS, f"CPU counts are integers from 1 to {MAX_CPUS}")
+           and 1 <= v <= MAX_CPUS, f"CPU counts are integers from 1 to {MAX_CPUS} (what "
+           "the cache model holds)")
     policies = _axis(spec, "policies")
     _check("policies", policies, lambda v: v in POLICIES or (isinstance(v, str)
                                                              and is_plugin_spec(v)),
@@ -265,6 +307,10 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
     l2s = _factors(spec, "l2_factor", "l2_size_bytes", base.l2.size_bytes, int)
     generic = _machine_axis_values(base, machine_axes)
     paths = [p for p, _ in generic]
+    n = (len(scenes) * len(view) * len(adaptive) * len(image) * len(cpus) * len(policies)
+         * len(fidelity) * len(buses) * len(l2s) * math.prod(len(v) for _, v in generic))
+    if n > MAX_POINTS:
+        raise SpecError(f"sweep spec: {n} points, more than {MAX_POINTS}; split the sweep")
     variants = []
     for (bf, hz), (lf, size), *vals in itertools.product(buses, l2s,
                                                          *(v for _, v in generic)):
@@ -275,16 +321,23 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
         except ValueError as exc:
             what = ", ".join([f"bus clock {hz:g} Hz", f"L2 {size} bytes"]
                              + [f"machine.{p} = {v!r}" for p, v in changes.items()])
-            raise SpecError(f"sweep spec: {what}: "
+            raise SpecError(f"sweep spec: {_cut(what)}: "
+                            f"{str(exc).removeprefix('sweep spec: ')[:200]}") from None
+        try:
+            check_sim_memory(m, max(cpus), max(image), "sweep spec")
+        except ValueError as exc:
+            what = ", ".join([f"bus clock {hz:g} Hz", f"L2 {size} bytes"]
+                             + [f"machine.{p} = {v!r}" for p, v in changes.items()])
+            raise SpecError(f"sweep spec: {_cut(what)}: "
                             f"{str(exc).removeprefix('sweep spec: ')}") from None
         variants.append((bf, hz, lf, size, machine_digest(m), changes))
-    n = (len(scenes) * len(view) * len(adaptive) * len(image) * len(cpus) * len(policies)
-         * len(fidelity) * len(variants))
-    if n > MAX_POINTS:
-        raise SpecError(f"sweep spec: {n} points, more than {MAX_POINTS}; split the sweep")
     return [Point(sc, vw, ad, im, p, pol, fid, name, bf, hz, lf, size, dg, dict(ax))
             for sc, vw, ad, im, (bf, hz, lf, size, dg, ax), fid, pol, p in itertools.product(
                 scenes, view, adaptive, image, variants, fidelity, policies, cpus)]
+
+
+def _cut(text: str, limit: int = 120) -> str:
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _factors(spec, fkey, vkey, base, cast) -> list[tuple[float, float | int]]:
@@ -302,26 +355,74 @@ def _factors(spec, fkey, vkey, base, cast) -> list[tuple[float, float | int]]:
         v = base * f
         if cast is int:
             if not float(v).is_integer():
-                raise SpecError(f"sweep spec: {fkey} = {f!r}: {base} x {f!r} is not whole bytes")
+                raise SpecError(f"sweep spec: {fkey} = {f!r}: {base} x {f!r} is not whole "
+                                "bytes")
             v = int(v)
         out.append((float(f), v))
     return out
 
 
-def load_spec(path: str | Path) -> list[Point]:
-    """Read and check a spec file; every problem is one-line SpecError."""
-    path = Path(path)
+def read_spec_text(path: Path) -> str:
+    """A spec file's text: a regular file of at most MAX_SPEC_BYTES of UTF-8, checked before
+    it is read (a FIFO would block, a device never end)."""
     try:
-        text = path.read_text()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError as exc:
         raise SpecError(f"sweep spec {path}: cannot read it ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "rb") as fh:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                    else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                    else "not a regular file")
+            raise SpecError(f"sweep spec {path}: is {kind}; name a .toml file")
+        try:
+            data = fh.read(MAX_SPEC_BYTES + 1)
+        except OSError as exc:
+            raise SpecError(f"sweep spec {path}: cannot read it "
+                            f"({exc.strerror or exc})") from None
+    if len(data) > MAX_SPEC_BYTES:
+        raise SpecError(f"sweep spec {path}: larger than {MAX_SPEC_BYTES} bytes; a spec lists "
+                        "a few axes: split the sweep")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"sweep spec {path}: not UTF-8 text (byte {exc.start}); a spec is a "
+                        "TOML text file") from None
+
+
+def _depth(v) -> int:
+    """How deep lists and tables nest in ``v`` (a scalar is 0), without recursion."""
+    deepest, stack = 0, [(v, 0)]
+    while stack:
+        x, d = stack.pop()
+        deepest = max(deepest, d)
+        if isinstance(x, dict):
+            stack.extend((y, d + 1) for y in x.values())
+        elif isinstance(x, list):
+            stack.extend((y, d + 1) for y in x)
+    return deepest
+
+
+def parse_spec_text(text: str, where: str) -> dict:
+    """A spec's TOML as a dict, or a one-line SpecError (bad TOML, nested too deeply)."""
     try:
         spec = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"sweep spec {path}: not valid TOML ({exc})") from None
+        raise SpecError(f"{where}: not valid TOML ({str(exc)[:150]})") from None
+    except RecursionError:
+        raise SpecError(f"{where}: lists or tables nested too deeply; a spec's axes are flat "
+                        "lists of numbers or strings") from None
     if any(isinstance(v, dict) for k, v in spec.items() if k != "machine"):
-        raise SpecError(f"sweep spec {path}: tables are not taken; write the axes as "
+        raise SpecError(f"{where}: tables are not taken; write the axes as "
                         "top-level keys (datasets = [...], cpus = [...], ...)")
+    return spec
+
+
+def load_spec(path: str | Path) -> list[Point]:
+    """Read and check a spec file; every problem is one-line SpecError."""
+    path = Path(path)
+    spec = parse_spec_text(read_spec_text(path), f"sweep spec {path}")
     try:
         return parse_spec(spec, path.parent)
     except SpecError as exc:

@@ -174,3 +174,63 @@ def check_samples(a, dims, spacing) -> None:
             f"means up to {n:.2g} samples, more than the limit of {MAX_SAMPLES:.0e} (about a "
             "minute of ray casting); raise --step or lower --image, or pass --allow-slow"
         )
+
+
+# ------------------------------------------------- shared by `sweep` and its Python API
+def usable_cores() -> int:
+    """CPUs this process may run on: its affinity mask, lowered by a cgroup CPU quota."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    for quota_file, period_file in (("/sys/fs/cgroup/cpu.max", None),
+                                    ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us",
+                                     "/sys/fs/cgroup/cpu/cpu.cfs_period_us")):
+        try:
+            parts = Path(quota_file).read_text().split()
+            if period_file is not None:
+                parts.append(Path(period_file).read_text().strip())
+            quota, period = int(parts[0]), int(parts[1])
+        except (OSError, ValueError, IndexError):
+            continue  # no such cgroup file, or "max": no quota
+        if quota > 0 and period > 0:
+            n = min(n, max(1, math.ceil(quota / period)))
+    return max(1, n)
+
+
+def check_workers(workers: int | None) -> None:
+    """A local cluster's worker count: 1 to the cores this process may use (each worker is
+    a process with its own copy of the scene; more than the cores only adds memory)."""
+    if workers is None:
+        return
+    cores = usable_cores()
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= cores:
+        raise UsageError(f"--workers {workers}: this process may use {cores} CPU"
+                         f"{'s' if cores != 1 else ''}; give 1 to {cores}, or use --scheduler "
+                         "for a larger cluster")
+
+
+def cache_model_bytes(machine, cpus: int) -> int:
+    """What ``sim.cache.CacheSystem`` allocates for ``cpus`` CPUs of ``machine``: a tag and
+    an LRU word (2 x int64) per line of each CPU's L1 D and L2."""
+    lines = machine.l1d.size_bytes // machine.l1d.line_bytes
+    lines += machine.l2.size_bytes // machine.l2.line_bytes
+    return 16 * int(cpus) * lines
+
+
+def check_sim_memory(machine, cpus: int, image: int | None, where: str) -> None:
+    """Refuse a simulated frame whose cache model (and ``image``'s frame buffers) would not
+    fit the memory budget ($PRESENCE_SIM_MAX_BYTES, else half the RAM), before any work."""
+    from renderer.budget import ENV_VAR, FRAME_BYTES_PER_PIXEL, default_max_bytes, fmt_bytes
+
+    need = cache_model_bytes(machine, cpus)
+    pixels = FRAME_BYTES_PER_PIXEL * int(image) ** 2 if image else 0
+    limit = default_max_bytes()
+    if need + pixels > limit:
+        what = (f"the caches of {cpus} CPU{'s' if cpus != 1 else ''} (L2 "
+                f"{machine.l2.size_bytes} bytes each)")
+        if pixels:
+            what += f" and a {image}x{image} frame"
+        raise UsageError(f"{where}: {what} need about {fmt_bytes(need + pixels)}, more than "
+                         f"the memory budget of {fmt_bytes(limit)}; lower the L2 size, the "
+                         f"CPUs or the image, or raise {ENV_VAR} if the memory is free")

@@ -91,31 +91,32 @@ def test_example_spec_is_the_measured_grid():
 
 
 # ---------------------------------------------------------------- the results file
-def _rec(i: str) -> dict:
-    return {"id": i, "variant": "v", "params": {"cpus": 1}, "results": {"total_s": 1.0}}
+def _rec(c: str) -> dict:
+    return {"id": c * 16, "variant": "v", "params": {"cpus": 1}, "results": {"total_s": 1.0}}
 
 
 def test_torn_last_line_is_dropped_once(tmp_path):
     path = tmp_path / "r.jsonl"
+    a, b, c = "a" * 16, "b" * 16, "c" * 16
     with ResultsFile(path) as rf:
         rf.append(_rec("a"))
         rf.append(_rec("b"))
     whole = path.read_bytes()
     path.write_bytes(whole + dumps_line(_rec("c")).encode()[:17])  # killed mid-write
-    assert [r["id"] for r in load_results(path)] == ["a", "b"]  # readers skip it
-    with ResultsFile(path) as rf:
-        assert rf.dropped_torn and rf.done == {"a", "b"}
+    assert [r["id"] for r in load_results(path)] == [a, b]  # readers skip it
+    with ResultsFile(path, {a, b, c}) as rf:
+        assert rf.dropped_torn and rf.done == {a, b}
         assert path.read_bytes() == whole  # truncated back to the last whole line
         rf.append(_rec("c"))
         with pytest.raises(ResultsError, match="already"):
             rf.append(_rec("a"))
-    assert _ids(path) == Counter({"a": 1, "b": 1, "c": 1})
+    assert _ids(path) == Counter({a: 1, b: 1, c: 1})
     assert path.read_bytes().endswith(b"\n")
 
 
 def test_foreign_line_and_second_writer_refused(tmp_path):
     path = tmp_path / "r.jsonl"
-    path.write_text('{"id": "a"}\nnot json\n{"id": "b"}\n')
+    path.write_text(dumps_line(_rec("a")) + "not json\n" + dumps_line(_rec("b")))
     with pytest.raises(ResultsError, match="line 2"):
         ResultsFile(path)
     assert path.read_text().count("\n") == 3  # left as it was
