@@ -164,10 +164,11 @@ def _read_bytes(path: Path) -> bytes | None:
         return None
     except OSError as exc:
         raise ResultsError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    kind = _kind(os.fstat(fd).st_mode)
+    if kind is not None:
+        os.close(fd)
+        raise ResultsError(f"{path}: is {kind}, not a results file; name a .jsonl file")
     with os.fdopen(fd, "rb") as fh:
-        kind = _kind(os.fstat(fd).st_mode)
-        if kind is not None:
-            raise ResultsError(f"{path}: is {kind}, not a results file; name a .jsonl file")
         return fh.read()
 
 
@@ -228,11 +229,11 @@ class ResultsFile:
             self._remove_made()
             raise ResultsError(f"{self.path}: cannot open it for appending "
                                f"({exc.strerror or exc})") from None
-        self.fh = os.fdopen(fd, "ab")  # held (and locked) for the sweep's duration
         kind = _kind(os.fstat(fd).st_mode)
         if kind is not None:
-            self.fh.close()
+            os.close(fd)
             raise ResultsError(f"{self.path}: is {kind}, not a results file")
+        self.fh = os.fdopen(fd, "ab")  # held (and locked) for the sweep's duration
         try:
             fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

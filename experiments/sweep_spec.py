@@ -203,6 +203,8 @@ def _machine_axis_values(base, axes: dict[str, list]) -> list[tuple[str, list]]:
             raise SpecError(f"sweep spec: {key} is not a numeric machine field; the "
                             f"numeric fields are {_listed(numeric)}")
         vals = _axis({key: axes[path]}, key)
+        _check(key, vals, lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+               f"a numeric field's values are numbers, e.g. {key} = [1, 2]")
         for v in vals:
             try:
                 with_changes(base, {path: v}, "sweep spec")
@@ -369,13 +371,14 @@ def read_spec_text(path: Path) -> str:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError as exc:
         raise SpecError(f"sweep spec {path}: cannot read it ({exc.strerror or exc})") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "not a regular file")
+        raise SpecError(f"sweep spec {path}: is {kind}; name a .toml file")
     with os.fdopen(fd, "rb") as fh:
-        mode = os.fstat(fd).st_mode
-        if not stat.S_ISREG(mode):
-            kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
-                    else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
-                    else "not a regular file")
-            raise SpecError(f"sweep spec {path}: is {kind}; name a .toml file")
         try:
             data = fh.read(MAX_SPEC_BYTES + 1)
         except OSError as exc:
