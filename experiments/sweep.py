@@ -356,10 +356,10 @@ def cmd_sweep(a) -> int:
                           connect_timeout=timeout, follow_symlink=a.follow_symlink)
         except (KeyboardInterrupt, Terminated) as exc:
             try:
-                n = len(read_lines(a.out)[0])
-            except (ResultsError, OSError):
-                n = "already"  # the file changed under the sweep; what it holds is kept
-            print(f"presence-sim: sweep stopped; the {n} points finished are kept in {a.out}; "
+                kept = f"the {len(read_lines(a.out)[0])} points finished are"
+            except (ResultsError, OSError):  # the file changed under the sweep: left as is
+                kept = "the points finished are"
+            print(f"presence-sim: sweep stopped; {kept} kept in {a.out}; "
                   "rerun the same command to do the rest", file=sys.stderr)
             return 130 if isinstance(exc, KeyboardInterrupt) else 128 + exc.signum
         print(f"sweep: {s['run']} points run, {s['already_done']} already in {a.out}, "

@@ -35,6 +35,7 @@ starts Dask.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import hashlib
 import itertools
 import json
@@ -200,11 +201,13 @@ def _machine_axis_values(base, axes: dict[str, list]) -> list[tuple[str, list]]:
     for path in sorted(axes):
         key = MACHINE_AXIS + path[:60]
         if path not in numeric:
-            raise SpecError(f"sweep spec: {key} is not a numeric machine field; the "
+            close = difflib.get_close_matches(path[:60], numeric, 3)
+            hint = f"did you mean {' or '.join(close)}? " if close else ""
+            raise SpecError(f"sweep spec: {key} is not a numeric machine field; {hint}the "
                             f"numeric fields are {_listed(numeric)}")
         vals = _axis({key: axes[path]}, key)
-        _check(key, vals, lambda v: isinstance(v, int | float) and not isinstance(v, bool),
-               f"a numeric field's values are numbers, e.g. {key} = [1, 2]")
+        _check(key, vals, lambda v: isinstance(v, str | int | float | bool),  # the field's
+               f"a numeric field's values are numbers, e.g. {key} = [1, 2]")  # check says more
         for v in vals:
             try:
                 with_changes(base, {path: v}, "sweep spec")
