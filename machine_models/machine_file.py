@@ -128,8 +128,11 @@ def literal(v: Any) -> str:
     if isinstance(v, str):
         return json.dumps(v, ensure_ascii=False)
     if isinstance(v, list | tuple):
-        return "[" + ", ".join(literal(x) for x in v) + "]"
-    raise TypeError(f"no TOML literal for {type(v).__name__}")
+        text = "[" + ", ".join(literal(x) for x in v[:8]) + (", ...]" if len(v) > 8 else "]")
+        return text if len(text) <= 200 else text[:197] + "..."
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {literal(x)}" for k, x in list(v.items())[:8]) + "}"
+    return repr(v)[:200]
 
 
 def _example(path: str) -> str:

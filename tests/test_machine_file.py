@@ -335,3 +335,11 @@ def test_sweep_over_memory_latency_on_a_local_cluster(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     _one_line_error(capsys, ["sweep", "--out", str(out), "--plot", str(png), "--x",
                              "machine.l2.hit_cycles"], "no result", "machine.mem_latency_ns")
+
+
+def test_a_list_holding_a_table_is_one_line(tmp_path, capsys):
+    p = _file(tmp_path, 'base = "power_challenge"\nn_cpus = [{a = 1}]\n', "odd.toml")
+    with pytest.raises(MachineFileError) as e:
+        load_machine(p)
+    msg = str(e.value)
+    assert "\n" not in msg and "n_cpus" in msg and "a list" in msg
