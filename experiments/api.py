@@ -21,7 +21,10 @@ The five lines (a 64 x 64 HiPIP frame, so that the example runs in seconds):
 16 (64, 64, 3)
 
 Times are simulated seconds on the modelled machine, not wall times here.  The same inputs
-give the same results, bit for bit.
+give the same results, bit for bit.  Every argument is checked before any work, by the
+command line's own checks (:mod:`experiments.validate`: the same ranges, the same memory
+budget, $PRESENCE_SIM_MAX_BYTES): a bad one raises a one-line ValueError (a TypeError for a
+value of the wrong type) that names it and what it may be.
 """
 
 from __future__ import annotations
@@ -31,9 +34,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from experiments import scenes as _scenes
+from experiments import validate as _v
 from renderer.render import Frame
 from renderer.trace import Trace
 
@@ -69,22 +71,55 @@ def load_scene(name: str = "brain", **changes) -> Scene:
     >>> s.dataset, s.image, s.adaptive
     ('brain', 64, True)
     """
-    if name in SCENES:
-        return _scenes.paper_scene(name, **changes)
-    return _scenes.scene_for(name, **changes)
+    from dataclasses import fields
+
+    if not isinstance(name, str):
+        raise _v.UsageTypeError(f"name={name!r}: must be a scene or data set name, one of "
+                                f"{', '.join(SCENES)} or a data set (render --list)")
+    known = [f.name for f in fields(Scene)]
+    unknown = sorted(set(changes) - set(known))
+    if unknown:
+        raise _v.UsageTypeError(f"load_scene({name!r}, {unknown[0]}=...): not a scene field; "
+                                f"change one of {', '.join(known)}")
+    for key in ("view", "adaptive", "image"):  # paper_scene takes these before any check
+        if key in changes:
+            _v.check_scene(_scenes.Scene("hipip", 0.0, **{key: changes[key]}))
+    scene = (_scenes.paper_scene(name, **changes) if name in SCENES
+             else _scenes.scene_for(name, **changes))
+    _v.check_scene(scene)
+    return scene
 
 
 def _scene(scene: Scene | str) -> Scene:
-    return load_scene(scene) if isinstance(scene, str) else scene
+    """A scene (a name is loaded), its settings checked."""
+    if isinstance(scene, str):
+        return load_scene(scene)
+    if not isinstance(scene, Scene):
+        raise _v.UsageTypeError(f"scene={scene!r}: must be a Scene (from load_scene) or a "
+                                "scene name")
+    _v.check_scene(scene)
+    return scene
 
 
-def render(scene: Scene | str) -> Frame:
+def _costed(scene: Scene | str, allow_slow: bool) -> Scene:
+    """A checked scene whose frame fits the memory budget and the sample limit."""
+    sc = _scene(scene)
+    if not isinstance(allow_slow, bool):
+        raise _v.UsageTypeError(f"allow_slow={allow_slow!r}: must be True or False")
+    _v.check_scene_cost(sc, allow_slow)
+    return sc
+
+
+def render(scene: Scene | str, allow_slow: bool = False) -> Frame:
     """Render one frame of a scene, with its trace.
 
     Parameters
     ----------
     scene : Scene or str
         From :func:`load_scene` (a name is loaded with the defaults, a 256 x 256 image).
+    allow_slow : bool
+        Render even when the frame's sample estimate is above the limit
+        (``experiments.validate.MAX_SAMPLES``, about a minute), as ``--allow-slow``.
 
     Returns
     -------
@@ -104,11 +139,12 @@ def render(scene: Scene | str) -> Frame:
     >>> int(f.encoding.run_len.sum()) == int(f.encoding.table_t.sum())
     True
     """
-    return _scenes.render_scene(_scene(scene))
+    return _scenes.render_scene(_costed(scene, allow_slow))
 
 
-def trace(scene: Scene | str) -> Trace:
-    """The work trace of a scene's frame (rendered once, then cached in this process).
+def trace(scene: Scene | str, allow_slow: bool = False) -> Trace:
+    """The work trace of a scene's frame (rendered once, then cached in this process);
+    ``allow_slow`` as for :func:`render`.
 
     Examples
     --------
@@ -116,7 +152,7 @@ def trace(scene: Scene | str) -> Trace:
     >>> t.image, t.pix_samples.shape
     (64, (4096,))
     """
-    return _scenes.trace_of(_scene(scene))[0]
+    return _scenes.trace_of(_costed(scene, allow_slow))[0]
 
 
 def machine(name: str | os.PathLike = "power_challenge", **changes):
@@ -141,8 +177,24 @@ def machine(name: str | os.PathLike = "power_challenge", **changes):
     (16, 0.5)
     """
     from machine_models import resolve_machine
+    from machine_models.machine_file import check_simulable
 
-    return resolve_machine(name, **changes)
+    if not isinstance(name, str | os.PathLike):
+        raise _v.UsageTypeError(f"name={name!r}: must be a machine name or a machine file")
+    for key, value in changes.items():
+        mapping = key in ("op_cycles", "sources")
+        ok = isinstance(value, dict) if mapping else key in _NON_NUMERIC or \
+            _v.is_sane_number(value)
+        if not ok:
+            raise _v.UsageTypeError(f"machine({key}={_v.shown(value)}): must be "
+                                    + ("a dict" if mapping else "a number from -1e30 to 1e30"))
+    m = resolve_machine(name, **changes)
+    check_simulable(m, f"machine {m.name!r}")
+    return m
+
+
+#: Machine fields that are not numbers (checked by ``Machine.validate``)
+_NON_NUMERIC = ("name", "cpu_core", "core_shared")
 
 
 _machine_named = machine  # simulate()'s ``machine`` argument shadows the function
@@ -259,16 +311,30 @@ class Result:
         return write_timeline(path, self.as_dict())
 
 
-def _policies(policy) -> tuple:
+def _checked_policies(policy) -> tuple:
+    """``policy`` as a non-empty tuple of policies, each a built-in name or a function."""
+    from sim.plugin import BUILT_IN, as_policy
+
     if isinstance(policy, str) or callable(policy):
-        return (policy,)
-    return tuple(policy)
+        policies = (policy,)
+    elif isinstance(policy, list | tuple):
+        policies = tuple(policy)
+    else:
+        raise _v.UsageTypeError(f"policy={policy!r}: must be a policy name, a partition "
+                                "function or a list of them")
+    if not policies:
+        raise _v.UsageError(f"policy={policy!r}: give at least one policy: "
+                            f"{', '.join(BUILT_IN)}, or a partition function f(P, work)")
+    for p in policies:
+        as_policy(p)
+    return policies
 
 
 def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16,
              machine: str | object = "power_challenge",
              policy: str | Callable | Iterable = "paper", fidelity: str = "unit",
-             balance: str = "fitted", combine: str = "all-buffers") -> Result:
+             balance: str = "fitted", combine: str = "all-buffers",
+             allow_slow: bool = False) -> Result:
     """Simulate a frame on ``cpus`` CPUs of a machine.
 
     Parameters
@@ -295,6 +361,8 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
     combine : str
         How the private partial buffers are merged (:mod:`sim.combine`): ``"all-buffers"``
         (the paper's, every CPU's rows from all P buffers) or ``"touched-rows"``.
+    allow_slow : bool
+        As for :func:`render`, when the scene is rendered for its trace.
 
     Returns
     -------
@@ -312,15 +380,35 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
     >>> len(r.load_balance())
     8
     """
+    from machine_models import Machine
+    from machine_models.machine_file import check_simulable
+    from sim.combine import COMBINES
+    from sim.phases import FIDELITIES
+    from sim.plugin import as_policy
+    from sim.simulate import BALANCE
     from sim.simulate import simulate as _simulate
 
-    m = _machine_named(machine) if isinstance(machine, str | os.PathLike) else machine
-    t = scene_or_trace if isinstance(scene_or_trace, Trace) else trace(scene_or_trace)
-    counts = (cpus,) if isinstance(cpus, int | float) else tuple(cpus)
-    if not counts or any(isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 1
-                         for c in counts):
-        raise ValueError(f"cpus must be a positive integer or a list of them, got {cpus!r}")
-    res = _simulate(t, m, tuple(int(c) for c in counts), _policies(policy), fidelity, balance,
+    counts = _v.check_cpus(cpus, api=True)  # first: the cost of a count grows with it
+    policies = _checked_policies(policy)
+    _v.check_choice("fidelity", fidelity, True, FIDELITIES)
+    _v.check_choice("balance", balance, True, BALANCE)
+    _v.check_choice("combine", combine, True, COMBINES)
+    if isinstance(machine, str | os.PathLike):
+        m = _machine_named(machine)
+    elif isinstance(machine, Machine):
+        m = machine
+        check_simulable(m, f"machine {m.name!r}")
+    else:
+        raise _v.UsageTypeError(f"machine={machine!r}: must be a machine name, a machine file "
+                                "or a Machine (from machine())")
+    if isinstance(scene_or_trace, Trace):
+        t = scene_or_trace
+    elif isinstance(scene_or_trace, Scene | str):
+        t = trace(scene_or_trace, allow_slow)
+    else:
+        raise _v.UsageTypeError(f"scene_or_trace={scene_or_trace!r}: must be a Scene, a Trace "
+                                "or a scene name")
+    res = _simulate(t, m, counts, tuple(as_policy(p) for p in policies), fidelity, balance,
                     combine)
     return Result(res["machine"], res["fidelity"], res["speedup_definition"],
                   tuple(res["runs"]), m.widening(counts))

@@ -4,6 +4,7 @@ other modules register: whatif, machine, sweep, ...)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import sys
@@ -22,6 +23,18 @@ from experiments.cli_args import (
 from renderer.volume import VolumeError
 
 
+@contextlib.contextmanager
+def writing(path, option: str):
+    """Name the output in a failed write (a full disk, a lost mount): the system's message
+    alone does not say which file."""
+    try:
+        yield
+    except OSError as exc:
+        why = exc.strerror or str(exc) or type(exc).__name__
+        raise OSError(f"{option} {path}: cannot write it ({why}); free some space there or "
+                      "choose another place") from exc
+
+
 def cmd_render(a) -> int:
     from experiments.output import save_image
     from renderer import datasets
@@ -34,8 +47,6 @@ def cmd_render(a) -> int:
     lod = volume_from_args(a, a.lod) if a.lod else None
     s = settings_from_args(a, vol)
     tf = transfer_function_for(vol, s)
-    if a.threads is not None and a.threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {a.threads}")
     # an untimed warm frame first: compile/load, gradient and caches, and the memory the
     # frame touches, so that even one timed frame is a steady-state frame
     warm = render(vol, s, tf=tf, reference=a.reference, low_lod=lod, threads=a.threads)
@@ -46,9 +57,11 @@ def cmd_render(a) -> int:
     med = {k: statistics.median(f.timings[k] for f in frames)
            for k in ("projection_s", "traversal_s", "total_s")}
     if a.out:
-        save_image(a.out, last.image)
+        with writing(a.out, "--out"):
+            save_image(a.out, last.image)
     if a.trace:
-        last.trace.save(a.trace)
+        with writing(a.trace, "--trace"):
+            last.trace.save(a.trace)
     report = {"volume": vol.name, "dims": list(vol.dims), "source": vol.source,
               "reference": bool(a.reference), **med,
               "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
@@ -111,12 +124,7 @@ def cmd_bench(a) -> int:
         return 0
     from experiments.bench import format_suite, run_suite
 
-    threads = None
-    if a.threads is not None:
-        if not a.threads.isdigit() or int(a.threads) < 1:
-            raise ValueError(f"--threads takes one thread count >= 1 for the side-by-side run "
-                             f"(a list like 1..8 goes with --host), got {a.threads!r}")
-        threads = int(a.threads)
+    threads = None if a.threads is None else int(a.threads)  # checked by validate.check_args
     names = tuple(n for n in a.datasets.split(",") if n)
     result = run_suite(names, image=a.image, repeat=a.repeat, threads=threads,
                        peers=not a.no_peers, rounds=a.rounds, small=not a.quick,
@@ -165,9 +173,11 @@ def cmd_simulate(a) -> int:
     policies = resolve_policies(a.policy)
     result = simulate(trace, machine, cpus, policies, a.fidelity, a.balance)
     if a.timeline:
-        report.write_timeline(a.timeline, result)
+        with writing(a.timeline, "--timeline"):
+            report.write_timeline(a.timeline, result)
     if a.gantt:
-        report.gantt(a.gantt, result)
+        with writing(a.gantt, "--gantt"):
+            report.gantt(a.gantt, result)
     cal = machine.sources.get("op_cycles.sample", "")
     header = {"what": what, "machine": machine.name, "balance": a.balance,
               "op_costs": "fitted (calibrated)" if cal.startswith("fitted") else

@@ -6,8 +6,8 @@ them; ``experiments.cli`` holds the commands.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
+from experiments.validate import FITS, REFINE_RULES, TEMPLATES, VIEWS
 from renderer.io import RAW_DTYPES
 from renderer.volume import VolumeError
 
@@ -47,12 +47,12 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--encode-threshold", type=float,
                    help="build the encoding at this lower threshold t0 (interactive "
                    "classification: an encoding at t0 serves any threshold >= t0)")
-    p.add_argument("--view", choices=["parallel", "perspective"], default="parallel")
+    p.add_argument("--view", choices=VIEWS, default="parallel")
     p.add_argument("--rotate", type=_triple, default=(0.0, 0.0, 0.0),
                    help="rotation about X,Y,Z in degrees")
     p.add_argument("--image", type=int, default=256, help="image size N (N x N pixels)")
     p.add_argument("--macrocell", type=int, default=2, help="macrocell size m (1 = cells)")
-    p.add_argument("--template", choices=["low", "middle", "high"], default="low")
+    p.add_argument("--template", choices=TEMPLATES, default="low")
     p.add_argument("--adaptive", action="store_true", help="adaptive image sampling")
     p.add_argument("--tile", type=int, default=3, help="adaptive tile size w")
     p.add_argument("--color-diff", type=float, default=25.0,
@@ -67,13 +67,13 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
                    help="perspective eye distance in bounding-sphere radii")
     p.add_argument("--eye", type=_triple, help="perspective eye position x,y,z in voxel "
                    "indices (may lie inside the volume)")
-    p.add_argument("--fit", choices=["box", "sphere"], default="box",
+    p.add_argument("--fit", choices=FITS, default="box",
                    help="camera scale: box, the volume's projected box fills the image (the "
                    "paper's 256^2 images, about one voxel per pixel); sphere, its bounding "
                    "sphere does (any rotation fits; --eye-distance applies)")
     p.add_argument("--pixel-voxels", type=float, help="camera scale in voxels per pixel "
                    "(overrides --fit)")
-    p.add_argument("--refine-rule", choices=["pairwise", "mean"], default="pairwise",
+    p.add_argument("--refine-rule", choices=REFINE_RULES, default="pairwise",
                    help="adaptive: corner colour difference as the largest distance between "
                    "two corners (pairwise) or from the corners' mean")
 
@@ -89,13 +89,12 @@ def volume_from_args(a, which: str | None = None):
     if name is None:
         raise VolumeError("name a data set (see `presence-sim render --list`) or a file")
     need = budget.frame_budget(a.image, not a.no_shading) if which is None else None
-    if not Path(name).suffix and not Path(name).exists():
+    if validate.is_dataset_name(name):
         info = datasets.get_info(name)
         if a.native and f"{name}-native" in datasets.REGISTRY:
             info = datasets.REGISTRY[f"{name}-native"]
-        if need is not None:
-            need.check(f"data set {info.name!r}", info.size, 1 + 4)
-            validate.check_samples(a, info.size, a.spacing or info.spacing)
+        if which is None:
+            validate.check_frame_cost(info, a.image, not a.no_shading, a.step, a.allow_slow)
         return datasets.load_dataset(name, native=a.native)
     vol = load_volume(name, dims=a.dims, dtype=a.dtype, byteorder=a.byteorder,
                       spacing=a.spacing, max_bytes=need, header_bytes=a.header_bytes,

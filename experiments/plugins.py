@@ -11,7 +11,7 @@ import importlib
 import os
 import sys
 
-from sim.plugin import PartitionPolicy
+from sim.plugin import PLUGIN_FAULTS, PartitionPolicy, raised
 
 
 def is_plugin_spec(text: str) -> bool:
@@ -42,14 +42,19 @@ def load_policy(spec: str) -> PartitionPolicy:
         if exc.name and mod_name.startswith(exc.name):
             raise ValueError(f"--policy {spec!r}: no module named {mod_name!r} in the current "
                              f"directory ({cwd}) or on sys.path") from None
-        raise ValueError(f"--policy {spec!r}: importing {mod_name!r} failed: {exc}") from None
-    except Exception as exc:
         raise ValueError(f"--policy {spec!r}: importing {mod_name!r} failed: "
-                         f"{type(exc).__name__}: {exc}") from None
+                         f"{raised(exc)}") from None
+    except PLUGIN_FAULTS as exc:  # a module that raises, or exits, on import
+        raise ValueError(f"--policy {spec!r}: importing {mod_name!r} failed: "
+                         f"{raised(exc)}") from None
     for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ValueError(f"--policy {spec!r}: module {mod_name!r} has no {attr!r}")
-        obj = getattr(obj, part)
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise ValueError(f"--policy {spec!r}: module {mod_name!r} has no {attr!r}") from None
+        except PLUGIN_FAULTS as exc:
+            raise ValueError(f"--policy {spec!r}: looking up {attr!r} in {mod_name!r} failed: "
+                             f"{raised(exc)}") from None
     if not callable(obj):
         raise ValueError(f"--policy {spec!r}: {attr!r} is not a function (it is "
                          f"{type(obj).__name__} {obj!r})")

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -219,7 +220,8 @@ class Machine:
     def core_sharers(self, n_active: int) -> np.ndarray:
         """For each of the first ``n_active`` CPUs, how many of them run on its core."""
         core = [self.cpu_core[c] if c < len(self.cpu_core) else -1 - c for c in range(n_active)]
-        return np.array([core.count(k) for k in core], np.int64)
+        count = Counter(core)  # one pass: a count per CPU would be O(P^2) at P = 1024
+        return np.array([count[k] for k in core], np.int64)
 
     def cpu_rates(self, n_active: int) -> np.ndarray:
         """Compute rate of each of the first ``n_active`` CPUs relative to a thread alone on

@@ -49,8 +49,11 @@ sim.plugin.PartitionError: plug-in partition 'overlap' on 2 CPUs: pixel 1 is in 
 
 from __future__ import annotations
 
+import sysconfig
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -61,6 +64,28 @@ BUILT_IN = ("paper", "interleaved", "shared-buffers", "stealing")
 
 class PartitionError(ValueError):
     """A plug-in partition that cannot be simulated; the message is one line."""
+
+
+#: What a plug-in may raise and be reported for: its bugs, and a ``sys.exit`` that would
+#: otherwise end the whole run with no output (Ctrl-C and SIGTERM still stop the run).
+PLUGIN_FAULTS = (Exception, SystemExit, GeneratorExit)
+_LIBRARY = tuple(str(Path(sysconfig.get_paths()[k])) for k in ("stdlib", "purelib", "platlib"))
+
+
+def raised(exc: BaseException, cap: int = 240) -> str:
+    """One line for an exception a plug-in raised: its type, message and the file and line of
+    the raise (the innermost frame outside Python's and the installed libraries' code)."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    own = [f for f in frames if not f.filename.startswith(_LIBRARY)] or frames
+    text = " ".join(str(exc).split())
+    if len(text) > cap:
+        text = text[:cap - 3] + "..."
+    where = ""
+    if isinstance(exc, SyntaxError) and exc.filename:
+        where = f" at {exc.filename}:{exc.lineno}"
+    elif own:
+        where = f" at {own[-1].filename}:{own[-1].lineno}"
+    return f"{type(exc).__name__}{': ' + text if text else ''}{where}"
 
 
 @dataclass(frozen=True)
@@ -91,9 +116,8 @@ class PartitionPolicy:
         where = f"plug-in partition {self.name!r} on {P} CPU{'s' if P != 1 else ''}"
         try:
             out = self.fn(P, work)
-        except Exception as exc:  # a student's bug, reported as one line
-            raise PartitionError(f"{where}: the function raised {type(exc).__name__}: "
-                                 f"{exc}") from exc
+        except PLUGIN_FAULTS as exc:  # a student's bug, reported as one line
+            raise PartitionError(f"{where}: the function raised {raised(exc)}") from exc
         unit = "tile row" if tile_rows else "pixel"
         blocks = _normalise(out, P, work.size, unit, where)
         _check_cover(blocks, work.size, unit, where)
@@ -130,31 +154,57 @@ def policy_name(policy) -> str:
     return policy.name if isinstance(policy, PartitionPolicy) else str(policy)
 
 
-def _as_ints(a, what: str, where: str) -> np.ndarray:
+def _as_ints(a, what: str, where: str, lo: int, hi: int, unit: str) -> np.ndarray:
+    """``a`` as int64, after checking it as numbers: one-dimensional, integral, finite and
+    in ``lo..hi``, so that no array is built from a value that is not a valid one."""
     try:
         arr = np.asarray(a)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, OverflowError) as exc:
         raise PartitionError(f"{where}: {what} is not an array of integers ({exc})") from None
     if arr.size == 0:
         return np.zeros(0, np.int64)
     if arr.ndim != 1:
         raise PartitionError(f"{where}: {what} must be one-dimensional, got shape {arr.shape}")
-    whole = np.issubdtype(arr.dtype, np.floating) and bool(
-        np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)))
-    if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or whole):
+    if arr.dtype == bool or arr.dtype.kind not in "iuf":
         raise PartitionError(f"{where}: {what} must hold integers, got {arr.dtype} values")
+    if arr.dtype.kind == "f":
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(arr) | (arr != np.round(arr))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise PartitionError(f"{where}: {what} must hold integers, got {arr[k]!r} at "
+                                 f"position {k}")
+    out = (arr < lo) | (arr > hi)
+    if out.any():
+        k = int(np.flatnonzero(out)[0])
+        verb = "hold" if what == "the bounds" else "holds"
+        raise PartitionError(f"{where}: {what} {verb} {unit} {_num(arr[k])}, outside "
+                             f"{lo}..{hi} ({int(out.sum())} such)")
     return arr.astype(np.int64)
 
 
+def _ndim(x) -> int:
+    try:
+        return np.ndim(x)
+    except (ValueError, TypeError):  # ragged nesting
+        return -1
+
+
+def _num(x) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 2**63 else f"{float(x):g}"
+
+
 def _normalise(out, P: int, n: int, unit: str, where: str) -> list[np.ndarray]:
-    """P + 1 bounds or P index arrays -> P int64 arrays (not yet checked for cover)."""
+    """P + 1 bounds or P index arrays -> P int64 arrays (not yet checked for cover).  The
+    bounds are checked as numbers (count, integral, in 0..n, not decreasing) before the
+    blocks are built from them."""
     if isinstance(out, np.ndarray) and out.ndim == 1 and out.dtype != object or (
-            isinstance(out, list | tuple) and all(np.ndim(b) == 0 for b in out)):
-        b = _as_ints(out, "the bounds", where)
-        if b.size != P + 1:
+            isinstance(out, list | tuple) and all(_ndim(b) == 0 for b in out)):
+        if len(out) != P + 1:
             cpus = "is 1 CPU" if P == 1 else f"are {P} CPUs"
-            raise PartitionError(f"{where}: {b.size} bounds make {max(b.size - 1, 0)} blocks, "
-                                 f"but there {cpus} (return P + 1 bounds or P blocks)")
+            raise PartitionError(f"{where}: {len(out)} bounds make {max(len(out) - 1, 0)} "
+                                 f"blocks, but there {cpus} (return P + 1 bounds or P blocks)")
+        b = _as_ints(out, "the bounds", where, 0, n, f"{unit} bound")
         if np.any(np.diff(b) < 0):
             k = int(np.flatnonzero(np.diff(b) < 0)[0])
             raise PartitionError(f"{where}: the bounds fall from {b[k]} to {b[k + 1]} at "
@@ -169,7 +219,7 @@ def _normalise(out, P: int, n: int, unit: str, where: str) -> list[np.ndarray]:
         raise PartitionError(f"{where}: returned {len(out)} blocks for {P} "
                              f"CPU{'s' if P != 1 else ''} (one block per CPU, empty ones "
                              "allowed)")
-    return [np.sort(_as_ints(b, f"block {k}", where)) for k, b in enumerate(out)]
+    return [np.sort(_as_ints(b, f"block {k}", where, 0, n - 1, unit)) for k, b in enumerate(out)]
 
 
 def _check_cover(blocks: list[np.ndarray], n: int, unit: str, where: str) -> None:

@@ -18,7 +18,6 @@ skipped, with the reason; ``experiments/peers/setup.sh`` installs them.
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import statistics
@@ -375,11 +374,11 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_peers(a) -> int:
-    names = [n for n in a.datasets.split(",") if n]
-    peers = tuple(n for n in a.peers.split(",") if n)
-    bad = [n for n in peers if n not in PEERS]
-    if bad:
-        raise SystemExit(f"unknown peer(s) {bad}; choose from {', '.join(PEERS)}")
+    from experiments.validate import check_names
+    from renderer.datasets import REGISTRY
+
+    names = list(check_names(a.datasets, "--datasets", tuple(REGISTRY)))
+    peers = check_names(a.peers, "--peers", PEERS)
     progress = None if a.json else (lambda m: print(m, file=sys.stderr, flush=True))
     res = run_peers(
         names, image=a.image, repeat=a.repeat, peers=peers, out_dir=a.out, progress=progress
@@ -394,10 +393,10 @@ def cmd_peers(a) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.peers.compare")
-    add_parser(p.add_subparsers(dest="cmd", required=True))
-    a = p.parse_args(["peers", *(sys.argv[1:] if argv is None else argv)])
-    return a.func(a)
+    """``presence-sim peers``, with its checks and one-line errors (exit status 2)."""
+    from experiments.cli import main as cli_main
+
+    return cli_main(["peers", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
