@@ -172,7 +172,7 @@ def _as_ints(a, what: str, where: str, lo: int, hi: int, unit: str) -> np.ndarra
             bad = ~np.isfinite(arr) | (arr != np.round(arr))
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise PartitionError(f"{where}: {what} must hold integers, got {arr[k]!r} at "
+            raise PartitionError(f"{where}: {what} must hold integers, got {arr[k].item()!r} at "
                                  f"position {k}")
     out = (arr < lo) | (arr > hi)
     if out.any():
