@@ -74,16 +74,15 @@ def load_scene(name: str = "brain", **changes) -> Scene:
     from dataclasses import fields
 
     if not isinstance(name, str):
-        raise _v.UsageTypeError(f"name={name!r}: must be a scene or data set name, one of "
+        raise _v.UsageTypeError(f"name={_v.shown(name)}: must be a scene or data set name, one of "
                                 f"{', '.join(SCENES)} or a data set (render --list)")
     known = [f.name for f in fields(Scene)]
     unknown = sorted(set(changes) - set(known))
     if unknown:
         raise _v.UsageTypeError(f"load_scene({name!r}, {unknown[0]}=...): not a scene field; "
                                 f"change one of {', '.join(known)}")
-    for key in ("view", "adaptive", "image"):  # paper_scene takes these before any check
-        if key in changes:
-            _v.check_scene(_scenes.Scene("hipip", 0.0, **{key: changes[key]}))
+    if isinstance(changes.get("rotate"), list):
+        changes["rotate"] = tuple(changes["rotate"])  # a scene is a key of the trace cache
     scene = (_scenes.paper_scene(name, **changes) if name in SCENES
              else _scenes.scene_for(name, **changes))
     _v.check_scene(scene)
@@ -95,17 +94,21 @@ def _scene(scene: Scene | str) -> Scene:
     if isinstance(scene, str):
         return load_scene(scene)
     if not isinstance(scene, Scene):
-        raise _v.UsageTypeError(f"scene={scene!r}: must be a Scene (from load_scene) or a "
-                                "scene name")
+        raise _v.UsageTypeError(f"scene={_v.shown(scene)}: must be a Scene (from load_scene) "
+                                "or a scene name")
     _v.check_scene(scene)
     return scene
 
 
+def _check_flag(name: str, value) -> None:
+    if not isinstance(value, bool):
+        raise _v.UsageTypeError(f"{name}={_v.shown(value)}: must be True or False")
+
+
 def _costed(scene: Scene | str, allow_slow: bool) -> Scene:
     """A checked scene whose frame fits the memory budget and the sample limit."""
+    _check_flag("allow_slow", allow_slow)
     sc = _scene(scene)
-    if not isinstance(allow_slow, bool):
-        raise _v.UsageTypeError(f"allow_slow={allow_slow!r}: must be True or False")
     _v.check_scene_cost(sc, allow_slow)
     return sc
 
@@ -180,7 +183,8 @@ def machine(name: str | os.PathLike = "power_challenge", **changes):
     from machine_models.machine_file import check_simulable
 
     if not isinstance(name, str | os.PathLike):
-        raise _v.UsageTypeError(f"name={name!r}: must be a machine name or a machine file")
+        raise _v.UsageTypeError(f"name={_v.shown(name)}: must be a machine name or a machine "
+                                "file")
     for key, value in changes.items():
         mapping = key in ("op_cycles", "sources")
         ok = isinstance(value, dict) if mapping else key in _NON_NUMERIC or \
@@ -320,10 +324,10 @@ def _checked_policies(policy) -> tuple:
     elif isinstance(policy, list | tuple):
         policies = tuple(policy)
     else:
-        raise _v.UsageTypeError(f"policy={policy!r}: must be a policy name, a partition "
+        raise _v.UsageTypeError(f"policy={_v.shown(policy)}: must be a policy name, a partition "
                                 "function or a list of them")
     if not policies:
-        raise _v.UsageError(f"policy={policy!r}: give at least one policy: "
+        raise _v.UsageError(f"policy={_v.shown(policy)}: give at least one policy: "
                             f"{', '.join(BUILT_IN)}, or a partition function f(P, work)")
     for p in policies:
         as_policy(p)
@@ -393,21 +397,22 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
     _v.check_choice("fidelity", fidelity, True, FIDELITIES)
     _v.check_choice("balance", balance, True, BALANCE)
     _v.check_choice("combine", combine, True, COMBINES)
+    _check_flag("allow_slow", allow_slow)
     if isinstance(machine, str | os.PathLike):
         m = _machine_named(machine)
     elif isinstance(machine, Machine):
         m = machine
         check_simulable(m, f"machine {m.name!r}")
     else:
-        raise _v.UsageTypeError(f"machine={machine!r}: must be a machine name, a machine file "
-                                "or a Machine (from machine())")
+        raise _v.UsageTypeError(f"machine={_v.shown(machine)}: must be a machine name, a "
+                                "machine file or a Machine (from machine())")
     if isinstance(scene_or_trace, Trace):
         t = scene_or_trace
     elif isinstance(scene_or_trace, Scene | str):
         t = trace(scene_or_trace, allow_slow)
     else:
-        raise _v.UsageTypeError(f"scene_or_trace={scene_or_trace!r}: must be a Scene, a Trace "
-                                "or a scene name")
+        raise _v.UsageTypeError(f"scene_or_trace={_v.shown(scene_or_trace)}: must be a Scene, "
+                                "a Trace or a scene name")
     res = _simulate(t, m, counts, tuple(as_policy(p) for p in policies), fidelity, balance,
                     combine)
     return Result(res["machine"], res["fidelity"], res["speedup_definition"],

@@ -156,10 +156,15 @@ def first_frame_check(dataset: str = "head", image: int = 256, pairs: int = 3) -
 def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
               threads: int | None = None, peers: bool = True, rounds: int = 3,
               small: bool = True, first_frame: bool = True, progress=None) -> dict:
-    """See the module docstring.  ``repeat`` frames per method, in ``rounds`` turns."""
+    """See the module docstring.  ``repeat`` frames per method, in ``rounds`` turns (the
+    command line's checks, experiments.validate, refuse bad values before any frame)."""
+    from experiments import validate
     from experiments.peers import compare
     from renderer.parallel import cores
 
+    for name, value in (("image", image), ("repeat", repeat), ("rounds", rounds)):
+        validate.check_value(name, value, api=True)
+    validate.check_names(",".join(datasets), "datasets", tuple(datasets_mod.REGISTRY))
     say = progress or (lambda _m: None)
     P = cores() if threads is None else int(threads)
     rot = compare.view()

@@ -18,6 +18,8 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
+import numpy as np
+
 from machine_models.machine_file import MAX_CPUS  # the cache model's bound (sim.cache)
 
 MAX_IMAGE = 16384
@@ -81,7 +83,8 @@ def _opt(name: str) -> str:
 
 
 def shown(v) -> str:
-    text = repr(v)
+    """A value as a message shows it: its repr on one line, at most 80 characters."""
+    text = " ".join(repr(v).split())
     return text if len(text) <= 80 else text[:77] + "..."
 
 
@@ -109,8 +112,11 @@ def check_value(name: str, value, api: bool = False) -> None:
     vals = tuple(value) if isinstance(value, tuple | list) else (value,)
     kind = "integer" if integral else "finite number"
     if api:
-        if count > 1 and (not isinstance(value, tuple | list) or len(vals) != count):
-            raise UsageTypeError(f"{named(name, value, api)}: must be {count} numbers")
+        if count == 1 and isinstance(value, tuple | list):
+            raise UsageTypeError(f"{named(name, value, api)}: must be one number")
+        if count > 1 and (not isinstance(value, tuple) or len(vals) != count):
+            raise UsageTypeError(f"{named(name, value, api)}: must be a tuple of {count} "
+                                 "numbers")
         if not all(_is_real(v) and (not integral or isinstance(v, numbers.Integral))
                    for v in vals):
             raise UsageTypeError(f"{named(name, value, api)}: must be "
@@ -171,7 +177,9 @@ def check_cpus(cpus, api: bool = False) -> tuple[int, ...]:
     """CPU counts (one or a list; on the command line, their text), each from 1 to
     ``MAX_CPUS``, as a tuple of ints."""
     if api:
-        counts = tuple(cpus) if isinstance(cpus, tuple | list | range) else (cpus,)
+        many = isinstance(cpus, tuple | list | range) or (
+            isinstance(cpus, np.ndarray) and cpus.ndim == 1)
+        counts = tuple(cpus) if many else (cpus,)
         ints = all(isinstance(c, numbers.Integral) and not isinstance(c, bool) for c in counts)
     else:
         try:

@@ -7,10 +7,15 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import errno
+import json
 import math
+import os
 import signal
+import subprocess
+import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +25,8 @@ from experiments import validate
 from experiments.cli import main
 from machine_models import POWER_CHALLENGE
 from sim.plugin import PartitionError, as_policy
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class Slow(BaseException):
@@ -118,6 +125,15 @@ def test_bench_and_render_bounds(capsys, no_render, argv, match):
     refused(argv, capsys, match)
 
 
+def test_bench_suite_function_refuses_too():
+    from experiments.bench import run_suite
+
+    with pytest.raises(ValueError, match=r"rounds=0: the value must be an integer in \[1, 1000\]"):
+        run_suite(("hipip",), rounds=0, peers=False)
+    with pytest.raises(ValueError, match="datasets '': is empty; choose from"):
+        run_suite((), peers=False)
+
+
 def test_thread_bound_follows_the_cores():
     assert validate.check_threads(8, "--threads", 2) == 8
     with pytest.raises(validate.UsageError, match="from 1 to 8"):
@@ -156,7 +172,7 @@ def test_cli_and_api_refuse_through_the_same_check(capsys, no_render):
     ({"alpha_max": math.nan}, r"alpha_max=nan: .* in \(0, 1\]"),
     ({"alpha_max": 0.0}, r"alpha_max=0.0: .* in \(0, 1\]"),
     ({"rotate": (math.nan, 0, 0)}, r"rotate=\(nan, 0, 0\): each value must be a finite"),
-    ({"rotate": (1, 2)}, r"rotate=\(1, 2\): must be 3 numbers"),
+    ({"rotate": (1, 2)}, r"rotate=\(1, 2\): must be a tuple of 3 numbers"),
     ({"classification": "weird"}, "classification='weird': not a classification; choose one "
      "of ramp, binary"),
     ({"view": "fisheye"}, "view='fisheye': not a view; choose one of parallel, perspective"),
@@ -199,6 +215,14 @@ def test_a_scene_changed_after_loading_is_checked_too(tiny, no_render):
 def test_api_simulate_values_are_one_line_errors(tiny, no_render, kw, match):
     with pytest.raises((ValueError, TypeError), match=match):
         api.simulate(tiny, **{"cpus": 2, **kw})
+
+
+def test_the_choices_are_the_renderers():
+    from renderer import adaptive, camera
+
+    assert validate.REFINE_RULES == adaptive.RULES
+    assert set(validate.FITS) == set(camera.FITS)
+    assert validate.check_cpus(np.array([1, 4]), api=True) == (1, 4)
 
 
 def test_api_machine_values(no_render):
@@ -369,3 +393,30 @@ def test_trace_integer_message_is_not_garbled(tmp_path):
     with pytest.raises(TraceError) as exc:
         Trace.load(tmp_path / "t.npz")
     assert "integers integers" not in str(exc.value)
+
+
+# ---------------------------------------------------------------- 8. fuzzing (tests/fuzz_api.py)
+def fuzz(n: int, seed: int, real: int, timeout: float) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "fuzz_api.py"), str(n), str(seed),
+                           str(real)], capture_output=True, text=True, timeout=timeout, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    stats = json.loads(proc.stdout.strip().splitlines()[-1])
+    stats["wall_s"] = time.perf_counter() - t
+    assert stats["failures"] == [], "\n".join(stats["failures"][:20])
+    assert stats["cases"] == n and stats["max_rss_mb"] < 1024
+    assert stats["slowest_s"] < 5.0, stats["slow"]
+    assert stats["accepted"] > 0 and stats["refused"] > 0  # the cases reach both outcomes
+    return stats
+
+
+def test_fuzz_api_short():
+    stats = fuzz(200, seed=18, real=0, timeout=120)
+    assert stats["plugin"] == 100 and stats["api"] == 100
+
+
+@pytest.mark.long
+def test_fuzz_api_long():
+    stats = fuzz(10000, seed=1999, real=100, timeout=600)
+    assert stats["ran"] == 100 and stats["wall_s"] < 240
