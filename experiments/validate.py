@@ -206,8 +206,9 @@ def max_threads(cores: int) -> int:
 
 
 def check_threads(n, option: str, cores: int, text: str | None = None) -> int:
-    """A thread count from 1 to ``THREADS_PER_CORE`` times the cores this process may use
-    (``text``: the option's value, when ``n`` is one count of it)."""
+    """A thread count from 1 to ``THREADS_PER_CORE`` times ``cores``, the cores this process
+    may use (:func:`usable_cores`); ``text``: the option's value, when ``n`` is one count of
+    it."""
     hi = max_threads(cores)
     if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 1 <= n <= hi:
         raise UsageError(f"{option} {n if text is None else text}: "
@@ -332,9 +333,7 @@ def check_args(a, defaults) -> None:
         if a.out and a.trace and Path(a.out).resolve() == Path(a.trace).resolve():
             raise UsageError("--out and --trace name the same file; give each its own")
         if a.threads is not None:
-            from machine_models.topology import allowed_cpus
-
-            check_threads(a.threads, "--threads", len(allowed_cpus()))
+            check_threads(a.threads, "--threads", usable_cores())
     elif a.cmd == "simulate":
         parse_cpus(a.cpus)
         check_output(a.timeline, "--timeline", (".json",))
@@ -358,10 +357,9 @@ def check_args(a, defaults) -> None:
 
 
 def _check_bench(a) -> None:
-    from machine_models.topology import allowed_cpus
     from renderer.datasets import REGISTRY
 
-    cores = len(allowed_cpus())
+    cores = usable_cores()
     if a.host:
         from experiments.host_check import parse_threads
 
@@ -451,7 +449,7 @@ def check_scene_cost(scene, allow_slow: bool = False) -> None:
                      scene.settings().step, allow_slow, api=True)
 
 
-# ------------------------------------------------- shared by `sweep` and its Python API
+# ------------------------------------------------- the cores; `sweep` and its Python API
 def usable_cores() -> int:
     """CPUs this process may run on: its affinity mask, lowered by a cgroup CPU quota."""
     try:
