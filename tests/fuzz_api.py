@@ -26,7 +26,6 @@ import json
 import math
 import os
 import random
-import resource
 import signal
 import sys
 import time
@@ -38,6 +37,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 os.environ.setdefault("PRESENCE_SIM_MAX_BYTES", str(1 << 30))
+
+from fuzz_inputs import peak_rss_mb  # noqa: E402
 
 import experiments.api as api  # noqa: E402
 import experiments.scenes  # noqa: E402
@@ -344,7 +345,7 @@ def run(n: int, seed: int, real: int) -> dict:
         if took > 1.0:
             stats["slow"].append(f"case {i} ({kind}): {took:.1f} s")
         stats["slowest_s"] = max(stats["slowest_s"], took)
-    stats["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    stats["max_rss_mb"] = peak_rss_mb()
     return stats
 
 

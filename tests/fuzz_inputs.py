@@ -284,8 +284,20 @@ def run(n: int, seed: int, folder: Path, simulate_valid: int) -> dict:
             (folder / f"failure_{i}.bin").write_bytes(path.read_bytes())
         stats["cases"] += 1
         stats["slowest_s"] = max(stats["slowest_s"], time.perf_counter() - t0)
-    stats["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    stats["max_rss_mb"] = peak_rss_mb()
     return stats
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory since it was exec'd (``VmHWM``: getrusage's
+    ``ru_maxrss`` also counts the pages a forked child shared with a large parent)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import json
 import random
-import resource
 import signal
 import sys
 import time
@@ -23,7 +22,9 @@ import traceback
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT)]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+
+from fuzz_inputs import peak_rss_mb  # noqa: E402
 
 from experiments.sweep_plot import AXES, series  # noqa: E402
 from experiments.sweep_results import (  # noqa: E402
@@ -214,7 +215,7 @@ def run(n: int, seed: int, folder: Path) -> dict:
         stats[kind + "s" if kind == "spec" else kind] += 1
         stats["cases"] += 1
         stats["slowest_s"] = max(stats["slowest_s"], time.perf_counter() - t0)
-    stats["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    stats["max_rss_mb"] = peak_rss_mb()
     return stats
 
 
