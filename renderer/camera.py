@@ -10,9 +10,12 @@ sample it on the same lattice ``z = n * dz``.
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
+
+from .finite import real, reals, show
 
 
 def rotation(degrees: tuple[float, float, float]) -> np.ndarray:
@@ -44,7 +47,16 @@ class Camera:
 
     @property
     def inv(self) -> np.ndarray:
-        return np.linalg.inv(self.lin)
+        try:
+            inv = np.linalg.inv(self.lin)
+        except np.linalg.LinAlgError:
+            inv = np.full((3, 3), np.nan)
+        if not np.all(np.isfinite(inv)):
+            raise ValueError(
+                "the camera's map from voxel index to eye space cannot be inverted (its matrix "
+                f"has determinant {np.linalg.det(self.lin):.3g}): the spacing or the view is "
+                "degenerate; give finite positive spacings of similar size")
+        return inv
 
     def to_eye(self, q: np.ndarray) -> np.ndarray:
         """Eye coordinates of index-space points (..., 3)."""
@@ -75,6 +87,39 @@ class Camera:
         eye = self.eye_index()
         d0 = ex * (-half * s) + ey * (-half * s) + ez
         return np.stack([eye, np.zeros(3), np.zeros(3), d0, ex * s, ey * s])
+
+
+#: Finest-to-coarsest spacing ratio beyond which eye space loses the finest axis in rounding.
+MAX_SPACING_RATIO = 1e6
+MAX_IMAGE = 1 << 16  # pixels a side: beyond any memory budget, still exact in float arithmetic
+#: The spacings a camera is made for: squares and products of extents stay normal floats.
+SPACING_RANGE = (1e-100, 1e100)
+
+
+def length_unit(spacing) -> float:
+    """The length every absolute geometric tolerance is measured in: a power of 16 within a
+    factor of about 4 of the finest spacing.  Tolerances then follow the volume over any
+    range of units, while volumes with spacings of ordinary size (finest 0.27 to 4.28) keep
+    exactly the tolerances their images were calibrated with; a power of two keeps the
+    scaled values exact.  The bounds between powers sit off the powers of two, so a spacing
+    and its rounded image (a column norm of ``Camera.lin``) give the same unit."""
+    finest = float(np.min(np.asarray(spacing, np.float64)))
+    return float(16.0 ** round((np.log2(finest) - 0.1) / 4.0))
+
+
+def check_spacing(spacing) -> np.ndarray:
+    """The spacing as an array, or ValueError when no camera can be made for it."""
+    sp = np.asarray(reals(spacing, "spacing", 3, positive=True), np.float64)
+    lo, hi = SPACING_RANGE
+    if sp.min() < lo or sp.max() > hi:
+        raise ValueError(f"spacing {tuple(float(v) for v in sp)} lies outside [{lo:g}, {hi:g}]; "
+                         "express it in another unit (only the ratios and the image matter)")
+    if sp.max() / sp.min() > MAX_SPACING_RATIO:
+        raise ValueError(
+            f"spacing {tuple(float(v) for v in sp)} spans a ratio of {sp.max() / sp.min():.3g}, "
+            f"more than {MAX_SPACING_RATIO:g}: the finest axis is lost in rounding; "
+            "resample the volume or give spacings of similar size")
+    return sp
 
 
 #: How the camera scale is chosen when no ``pixel_voxels`` is given (see :func:`make_camera`).
@@ -109,14 +154,23 @@ def make_camera(
     """
     if view not in ("parallel", "perspective"):
         raise ValueError(f"view must be 'parallel' or 'perspective', got {view!r}")
-    if image < 2:
-        raise ValueError(f"image size must be at least 2 pixels, got {image}")
-    sp = np.asarray(spacing, np.float64)
+    if isinstance(image, bool) or not isinstance(image, numbers.Integral):
+        raise ValueError(f"image size must be an integer number of pixels, got {show(image)}")
+    if not 2 <= image <= MAX_IMAGE:
+        raise ValueError(f"image size must be from 2 to {MAX_IMAGE} pixels, got {show(image)}")
+    rotate = reals(rotate, "rotate", 3)
+    fov_deg = real(fov_deg, "fov_deg")
+    eye_distance = real(eye_distance, "eye_distance", positive=True)
+    eye = None if eye is None else reals(eye, "eye", 3)
+    pixel_voxels = real(pixel_voxels, "pixel_voxels", positive=True, allow_none=True)
+    sp = check_spacing(spacing)
     ext = (np.asarray(dims, np.float64) - 1.0) * sp
     centre = ext / 2.0
-    radius = max(float(np.linalg.norm(ext)) / 2.0, 1e-6)
-    if pixel_voxels is not None and not (np.isfinite(pixel_voxels) and pixel_voxels > 0):
-        raise ValueError(f"pixel_voxels must be a positive number, got {pixel_voxels!r}")
+    big = 2.0 ** np.frexp(ext.max())[1]  # the norm in units of a power of two: no overflow
+    radius = float(np.linalg.norm(ext / big)) * big / 2.0
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"spacing {tuple(sp)} gives a volume of extent {radius * 2:g}, "
+                         "outside the floating-point range; rescale the spacing")
     if fit not in FITS:
         raise ValueError(f"camera fit must be one of {FITS}, got {fit!r}")
     rot = rotation(rotate)
@@ -127,7 +181,7 @@ def make_camera(
     elif fit == "box":
         corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * ext
         e = (corners - centre) @ rot.T
-        width = max(float(np.ptp(e[:, 0])), float(np.ptp(e[:, 1])), 1e-6) / image
+        width = max(float(np.ptp(e[:, 0])), float(np.ptp(e[:, 1]))) / image
     if view == "parallel":
         off = -rot @ centre + np.array([0.0, 0.0, radius + 1.0])
         pix = 2.0 * radius / image if width is None else width

@@ -19,7 +19,9 @@ centre, so a centre falling between pixels needs no rounding and the bounds stay
 conservative (the paper takes the extreme of the 2-4 surrounding template pixels
 for the same purpose).  Perspective projection bounds each cell by the box of
 its 8 projected vertices, reusing the 4 it shares with the previous cell of the
-run.  Every bound is widened by a margin that covers floating-point drift.
+run.  Every bound is widened by a margin that covers floating-point drift: pixels and
+voxel-index lengths are the same at every scale of the spacing, depths are world lengths,
+so the depth margin is the pixel margin times the volume's ``camera.length_unit``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, length_unit
 from .encoding import Encoding
 
 LEVELS = {"low": 0, "middle": 1, "high": 2}
@@ -72,21 +74,29 @@ def parallel_setup(camera: Camera, enc: Encoding) -> tuple[Template, np.ndarray]
     return tmpl, np.stack([p0, *incs])
 
 
+def _unit(camera: Camera) -> float:
+    """The camera's length unit: the finest world length of one voxel-index step."""
+    return length_unit(np.linalg.norm(camera.lin, axis=0))
+
+
 def drift_margin(camera: Camera, enc: Encoding, vecs: np.ndarray, dtype) -> float:
-    """Bound on the rounding drift of the incremental positions (pixels or depth units)."""
+    """Bound on the rounding drift of the incremental positions, in pixels, or in depth
+    units once multiplied by the camera's length unit."""
     gz, gy, gx = enc.grid_shape
-    cmax = float(np.abs(vecs[0]).max() + gx * np.abs(vecs[1]).max()
-                 + gy * np.abs(vecs[2]).max() + gz * np.abs(vecs[3]).max()) + camera.image
+    a = np.abs(np.asarray(vecs, np.float64))
+    a[:, 2] /= _unit(camera)
+    cmax = float(a[0].max() + gx * a[1].max() + gy * a[2].max() + gz * a[3].max()) + camera.image
     ops = 2 * (gx + gy + gz) + 8
     return 4.0 * ops * float(np.finfo(dtype).eps) * cmax + 1e-9
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf):
+def _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zmargin, tiny, zn, zf):
     """Write one cell's template, centred at pixel (fx, fy) and depth z, into Zn/Zf; the
     number of buffer pixels it updated.  ``hxm, hym, dm``: the template's half-extents with
     the drift margin.  ``level`` > 0 tests each pixel's exact coverage (and, for high, its
-    exact depth) of the cell box."""
+    exact depth) of the cell box; ``margin`` widens the box (index units), ``zmargin`` the
+    depths, and a ray direction component below ``tiny`` counts as parallel to the face."""
     n = zn.shape[0]
     written = 0
     x0 = max(int(np.ceil(fx - hxm)), 0)
@@ -105,7 +115,7 @@ def _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf):
                 for a in range(3):
                     pa = ta[a] * rx + tb[a] * ry
                     ha = th[a] + margin
-                    if abs(tw[a]) > 1e-12:
+                    if abs(tw[a]) > tiny:
                         u0 = (-ha - pa) / tw[a]
                         u1 = (ha - pa) / tw[a]
                         if u0 > u1:
@@ -115,11 +125,11 @@ def _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf):
                     elif abs(pa) > ha:
                         lo = 1.0
                         hi = -1.0
-                if lo > hi + margin:
+                if lo > hi + zmargin:
                     continue
                 if level == 2:
-                    near = z + lo - margin
-                    far = z + hi + margin
+                    near = z + lo - zmargin
+                    far = z + hi + zmargin
             if near < zn[py, px]:
                 zn[py, px] = near
             if far > zf[py, px]:
@@ -175,11 +185,11 @@ def box_candidates(h):
 
 
 @nb.njit(cache=True, nogil=True)
-def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn, zf,
-                      run_pixels):
+def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zmargin, tiny,
+                      zn, zf, run_pixels):
     hxm = hx + margin
     hym = hy + margin
-    dm = d + margin
+    dm = d + zmargin
     c = 0
     for r in range(run_len.shape[0]):
         written = 0
@@ -188,13 +198,14 @@ def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zn
             fy = pos[c, 1]
             z = pos[c, 2]
             c += 1
-            written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zn, zf)
+            written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin,
+                                   zmargin, tiny, zn, zf)
         run_pixels[r] = written
 
 
 @nb.njit(cache=True, nogil=True)
 def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level, ta, tb, tw, th,
-                           margin, cull, zn, zf, run_pixels):
+                           margin, zmargin, tiny, cull, zn, zf, run_pixels):
     """:func:`_incremental_positions` and :func:`_project_parallel` in one pass, with no
     position array, and runs skipped whose cells can reach no pixel centre.
 
@@ -209,7 +220,7 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
     n = zn.shape[0]
     hxm = hx + margin
     hym = hy + margin
-    dm = d + margin
+    dm = d + zmargin
     p0, dxv, dyv, dzv = vecs[0], vecs[1], vecs[2], vecs[3]
     line_pos = p0.copy()
     start = p0.copy()  # stores round to vecs' dtype, as the position array does
@@ -255,7 +266,7 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
                 written += _splat_box(fx, fy, z, hxm, hym, dm, kx, ky, zn, zf)
             else:
                 written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin,
-                                       zn, zf)
+                                       zmargin, tiny, zn, zf)
             fx = fx + dx0
             fy = fy + dx1
             z = z + dx2
@@ -264,8 +275,10 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
 
 
 @nb.njit(cache=True, nogil=True)
-def _project_perspective(run_x, run_len, run_j, run_k, lin, off, cs, margin, pix, z_near,
-                         zn, zf, run_pixels):
+def _project_perspective(run_x, run_len, run_j, run_k, lin, off, cs, margin, zmargin, pix,
+                         z_near, zn, zf, run_pixels):
+    """Each cell's box of projected vertices; ``margin`` widens the cell (index units) and
+    the pixel box, ``zmargin`` the depths."""
     n = zn.shape[0]
     half = n / 2.0 - 0.5
     face = np.empty((2, 4, 3))  # eye coords of the x-faces [previous, next] of a cell
@@ -318,12 +331,12 @@ def _project_perspective(run_x, run_len, run_j, run_k, lin, off, cs, margin, pix
                 near = z_near
                 x0, x1, y0, y1 = 0, n - 1, 0, n - 1
             else:
-                near = zmin - margin
+                near = zmin - zmargin
                 x0 = max(int(np.ceil(pxmin - margin)), 0)
                 x1 = min(int(np.floor(pxmax + margin)), n - 1)
                 y0 = max(int(np.ceil(pymin - margin)), 0)
                 y1 = min(int(np.floor(pymax + margin)), n - 1)
-            far = zmax + margin
+            far = zmax + zmargin
             for py in range(y0, y1 + 1):
                 for px in range(x0, x1 + 1):
                     if near < zn[py, px]:
@@ -338,8 +351,9 @@ _SETUPS: dict = {}
 
 
 def _parallel_setup_cached(camera: Camera, enc: Encoding, dtype: np.dtype):
-    """(template, incremental vectors in ``dtype``, drift margin), once per camera,
-    encoding and precision (the objects are held, so their ids stay theirs)."""
+    """(template, incremental vectors in ``dtype``, drift margin, depth margin, parallel
+    tolerance), once per camera, encoding and precision (the objects are held, so their ids
+    stay theirs)."""
     key = (id(camera), id(enc), dtype.str)
     hit = _SETUPS.get(key)
     if hit is None or hit[0] is not camera or hit[1] is not enc:
@@ -347,8 +361,10 @@ def _parallel_setup_cached(camera: Camera, enc: Encoding, dtype: np.dtype):
             _SETUPS.clear()
         tmpl, vecs = parallel_setup(camera, enc)
         margin = drift_margin(camera, enc, vecs, dtype)
-        hit = _SETUPS[key] = (camera, enc, tmpl, vecs.astype(dtype), margin)
-    return hit[2], hit[3], hit[4]
+        unit = _unit(camera)
+        hit = _SETUPS[key] = (camera, enc, tmpl, vecs.astype(dtype), margin, margin * unit,
+                              1e-12 / unit)
+    return hit[2:]
 
 
 def empty_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -377,23 +393,26 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
     run_pixels = np.zeros(rx.size, np.int64)
     culled = 0
     if camera.kind == "parallel":
-        tmpl, vecs, margin = _parallel_setup_cached(camera, enc, np.dtype(dtype))
+        tmpl, vecs, margin, zmargin, tiny = _parallel_setup_cached(camera, enc, np.dtype(dtype))
         if two_pass:  # the reference: all positions first (eq. 3-6), then every cell
             pos = np.empty((int(rl.sum()), 3), dtype)
             _incremental_positions(rx, rl, rj, rk, vecs, pos)
             _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a,
-                              tmpl.b, tmpl.w, tmpl.h, margin, zn, zf, run_pixels)
+                              tmpl.b, tmpl.w, tmpl.h, margin, zmargin, tiny, zn, zf, run_pixels)
         else:
             # the drift between a run's end cells by multiplication and by additions is
             # below the drift margin itself; the second term covers rounding at the box's sides
             cull = 4.0 * margin + 1e-15 * (tmpl.hx + tmpl.hy)
             culled = _project_parallel_runs(rx, rl, rj, rk, vecs, tmpl.hx,
                                             tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b,
-                                            tmpl.w, tmpl.h, margin, cull, zn, zf, run_pixels)
+                                            tmpl.w, tmpl.h, margin, zmargin, tiny, cull, zn, zf,
+                                            run_pixels)
     else:
-        margin = 1e-9 * (1.0 + float(np.abs(camera.off).max()) + max(enc.grid_shape))
+        unit = _unit(camera)
+        margin = enc.margin + 1e-9 * (1.0 + float(np.abs(camera.off).max()) / unit
+                                      + max(enc.grid_shape))
         _project_perspective(rx, rl, rj, rk, camera.lin, camera.off,
-                             np.asarray(enc.cell_size, np.float64), enc.margin + margin,
+                             np.asarray(enc.cell_size, np.float64), margin, margin * unit,
                              camera.pixel_size, camera.z_near, zn, zf, run_pixels)
     if counts is not None:
         counts["runs_projected"] = int(rx.size) - int(culled)

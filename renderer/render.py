@@ -8,15 +8,17 @@ with the same sampling.
 
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from . import adaptive as ad
-from .camera import Camera, make_camera, rotation
+from .camera import MAX_IMAGE, Camera, length_unit, make_camera, rotation
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
+from .finite import real, reals, show
 from .frame_work import cells, finish, hashable, memo, scratch
 from .parallel import (
     balance_line,
@@ -30,6 +32,7 @@ from .parallel import (
 )
 from .projection import project
 from .trace import FORMAT_VERSION, Trace
+from .trace_check import MAX_RAY_SAMPLES
 from .traversal import cast_rays
 from .volume import Volume
 from .voxels import compact_voxels, gradient_int16, gradient_volume
@@ -65,6 +68,27 @@ class RenderSettings:
     refine_rule: str = "pairwise"  # adaptive: how corner colours are compared (adaptive.RULES)
 
     def validate(self) -> None:
+        """One-line ValueErrors naming the field, before any work (no NaN or huge integer
+        reaches the camera, where it would give a black frame or an OverflowError)."""
+        if isinstance(self.image, bool) or not isinstance(self.image, numbers.Integral) \
+                or not 2 <= self.image <= MAX_IMAGE:
+            raise ValueError(f"image must be an integer from 2 to {MAX_IMAGE} pixels, "
+                             f"got {show(self.image)}")
+        for name in ("macrocell", "tile"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not 1 <= v <= 1 << 16:
+                raise ValueError(f"{name} must be an integer from 1 to {1 << 16}, got {show(v)}")
+        reals(self.rotate, "rotate", 3)
+        real(self.threshold, "threshold", allow_none=True)
+        real(self.encode_threshold, "encode_threshold", allow_none=True)
+        for name in ("step", "fov_deg", "eye_distance", "ert"):
+            real(getattr(self, name), name, positive=True)
+        for name in ("color_diff", "lod_margin"):
+            if not real(getattr(self, name), name) >= 0:
+                raise ValueError(f"{name} must not be negative, got {getattr(self, name)!r}")
+        if self.eye is not None:
+            reals(self.eye, "eye", 3)
+        real(self.pixel_voxels, "pixel_voxels", positive=True, allow_none=True)
         if self.macrocell < 1:
             raise ValueError(f"--macrocell must be >= 1, got {self.macrocell}")
         if not 0.0 < self.ert <= 1.0:
@@ -119,10 +143,15 @@ def voxels(volume: Volume) -> tuple[np.ndarray, float]:
     return _cached_gradient(volume, "voxels", compact_voxels)
 
 
+#: The perspective near plane, in ``camera.length_unit`` of the volume's spacing.
+Z_NEAR = 0.05
+
+
 def camera_for(volume: Volume, s: RenderSettings) -> Camera:
+    z_near = 0.0 if s.view == "parallel" else Z_NEAR * length_unit(volume.spacing)
     return make_camera(volume.dims, volume.spacing, s.view, s.rotate, s.image, s.fov_deg,
-                       s.eye_distance, s.eye, z_near=0.0 if s.view == "parallel" else 0.05,
-                       pixel_voxels=s.pixel_voxels, fit=s.fit)
+                       s.eye_distance, s.eye, z_near=z_near, pixel_voxels=s.pixel_voxels,
+                       fit=s.fit)
 
 
 def _light_world(camera: Camera, rotate) -> np.ndarray:
@@ -311,6 +340,10 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
         camera, frame, light = _view(volume, s)
     else:
         frame, light = camera.ray_frame(), _light_world(camera, s.rotate)
+    diag = float(np.linalg.norm((np.asarray(volume.dims) - 1.0) * volume.spacing))
+    if diag / (s.step * min(volume.spacing)) > MAX_RAY_SAMPLES:
+        raise ValueError(f"sample step {s.step} voxel gives up to {diag / s.step:.3g} samples a "
+                         f"ray, more than {MAX_RAY_SAMPLES}; use a larger step")
     n = camera.image
     timings: dict = {}
     enc = None if reference else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 MAX_IMAGE = 16384
+MAX_RAY_SAMPLES = 1 << 24  # samples a ray may take: the renderer refuses a step that needs more
 #: the documented type of every array (docs/trace-format.md); a checked array is cast to it,
 #: so the replay's compiled kernels always see the types they were compiled for
 DTYPES = {"pix_early": np.uint8, "pix_cast": np.uint8, "tile_refined": np.uint8,
@@ -88,7 +89,7 @@ def check_meta(meta, path: Path) -> dict:
         _numbers(cam[key], shape, path, f"camera.{key}", pos)
     diag = math.sqrt(float((((np.asarray(dims) - 1) * spacing) ** 2).sum()))
     facts = {"n": n, "dims": dims, "max_samples": math.ceil(diag / dz) + 4, "grid": None}
-    if facts["max_samples"] > 1 << 24:
+    if facts["max_samples"] > MAX_RAY_SAMPLES:
         raise _fail(path, f"_meta 'dz' = {dz} gives up to {facts['max_samples']} samples per "
                           "ray, more than 2**24")
     if not meta.get("reference"):

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .finite import reals
+
 
 class VolumeError(ValueError):
     """A volume could not be read or used; the message names the problem and the fix."""
@@ -47,9 +49,10 @@ class Volume:
                 f"volume {self.name!r} holds {bad} NaN or infinite voxels; replace them "
                 "(for example with np.nan_to_num) before rendering"
             )
-        sp = tuple(float(s) for s in self.spacing)
-        if len(sp) != 3 or not all(np.isfinite(s) and s > 0 for s in sp):
-            raise VolumeError(f"spacing must be three positive numbers, got {self.spacing!r}")
+        try:
+            sp = reals(self.spacing, "spacing", 3, positive=True)
+        except ValueError as exc:
+            raise VolumeError(f"volume {self.name!r}: {exc}") from None
         object.__setattr__(self, "spacing", sp)
 
     @property
