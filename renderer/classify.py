@@ -4,6 +4,10 @@ The paper defines the *opacity threshold* t as the smallest scalar value with
 non-zero opacity (section 2.4).  Everything that skips empty space relies on
 "opacity > 0  <=>  value >= t", so the transfer function enforces it: below t the
 opacity is exactly 0, from t on it is at least ``ALPHA_FLOOR``.
+
+Every width is relative to the data (the span from the threshold to the maximum, or the
+threshold's own size), never an absolute number: a volume and its threshold multiplied by
+any positive factor classify alike.
 """
 
 from __future__ import annotations
@@ -13,14 +17,42 @@ from functools import cached_property
 
 import numpy as np
 
+from .finite import real
+
 #: Smallest opacity given to a value at or above the threshold (keeps "value >= t" == "visible").
 ALPHA_FLOOR = 1.0 / 1024.0
 LUT_SIZE = 4096
 
 
+#: The pad above a threshold at the data maximum when the threshold is exactly 0 (any
+#: positive width serves: only values equal to the threshold are visible then).
+_ZERO_PAD = 1e-300
+
+
 def _above(threshold: float, vmax: float) -> float:
-    """A maximum strictly above the threshold, padded relatively (1e-3 is lost above 2**44)."""
-    return float(max(vmax, threshold + max(1e-3, abs(threshold) * 1e-6)))
+    """A maximum strictly above the threshold: the data maximum, or, for a threshold at or
+    above it, the threshold padded by a millionth of itself."""
+    return float(max(vmax, threshold + max(abs(threshold) * 1e-6, _ZERO_PAD)))
+
+
+def check_threshold(threshold: float, lo: float, hi: float, what: str = "the volume") -> float:
+    """The threshold, if it separates something from the background: ``lo < t <= hi`` for
+    data in ``[lo, hi]``.  At or below the minimum every voxel is visible (the image is the
+    volume's opaque box), above the maximum none is (an empty image); a constant volume has
+    no such threshold.  ValueError otherwise, naming the threshold and the data range."""
+    t = real(threshold, "the opacity threshold")
+    if not hi > lo:
+        raise ValueError(f"{what} is constant (every voxel is {lo:g}): no threshold separates an "
+                         "object from the background, so there is nothing to render")
+    if t > hi:
+        why = "lies above the data maximum: no voxel reaches it and the image would be empty"
+    elif t <= lo:
+        why = ("lies at or below the data minimum: every voxel is visible and the image would "
+               "be the volume's opaque box")
+    else:
+        return t
+    raise ValueError(f"opacity threshold {t:g} {why}; choose one in ({lo:g}, {hi:g}], the data "
+                     f"range of {what}")
 
 
 @dataclass(frozen=True)
@@ -41,9 +73,11 @@ class TransferFunction:
         pts = np.asarray(self.points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 5 or len(pts) < 1:
             raise ValueError("transfer function points must be rows (value, r, g, b, alpha)")
+        if not np.all(np.isfinite(pts[:, 0])):
+            raise ValueError("transfer function point values must be finite numbers")
         if np.any(np.diff(pts[:, 0]) < 0):
             raise ValueError("transfer function points must be sorted by value")
-        if np.any((pts[:, 1:] < 0) | (pts[:, 1:] > 1)):
+        if not np.all((pts[:, 1:] >= 0) & (pts[:, 1:] <= 1)):  # NaN fails too
             raise ValueError("transfer function colours and opacities must lie in [0, 1]")
         if not self.vmax > self.threshold:
             raise ValueError(
@@ -60,8 +94,9 @@ class TransferFunction:
         colors: tuple[tuple[float, float, float], ...] = ((0.95, 0.75, 0.6), (1.0, 1.0, 0.95)),
     ) -> TransferFunction:
         """Opacity rising linearly from the threshold to ``alpha_max`` over ``width`` values."""
-        vmax = _above(threshold, vmax)
-        width = float(width if width is not None else max((vmax - threshold) * 0.25, 1e-3))
+        threshold = real(threshold, "the opacity threshold")
+        vmax = _above(threshold, real(vmax, "the data maximum"))
+        width = float(width if width is not None else (vmax - threshold) * 0.25)
         c0, c1 = colors
         top = min(threshold + width, vmax)
         pts = ((threshold, *c0, ALPHA_FLOOR * 8), (top, *c0, alpha_max), (vmax, *c1, alpha_max))
@@ -70,7 +105,8 @@ class TransferFunction:
     @staticmethod
     def binary(threshold: float, vmax: float, color=(0.8, 0.82, 0.9)) -> TransferFunction:
         """Opaque at and above the threshold: the F15 aircraft's binary classification."""
-        vmax = _above(threshold, vmax)
+        threshold = real(threshold, "the opacity threshold")
+        vmax = _above(threshold, real(vmax, "the data maximum"))
         return TransferFunction(float(threshold), ((threshold, *color, 1.0), (vmax, *color, 1.0)),
                                 vmax)
 

@@ -232,13 +232,19 @@ def default_threshold(volume: Volume | str) -> float:
     """The opacity threshold to render with: the registry's for a named data set, else Otsu's.
 
     Otsu's split of a 256-bin histogram separates background from object, which is where the
-    outer surface sits for every volume we have tried (CT air/skin, MRI air/scalp).
+    outer surface sits for every volume we have tried (CT air/skin, MRI air/scalp).  A
+    constant volume has no split: ValueError (``classify.check_threshold``).
     """
     info = _info_of(volume)
     if info is not None:
         return float(info.threshold)
     if isinstance(volume, str):
         raise VolumeError(f"unknown data set {volume!r}; choose one of {', '.join(REGISTRY)}")
+    from renderer.classify import check_threshold
+
+    lo, hi = float(volume.data.min()), float(volume.data.max())
+    if not hi > lo:
+        check_threshold(lo, lo, hi, f"volume {volume.name!r}")
     hist, edges = np.histogram(volume.data, bins=256)
     mids = (edges[:-1] + edges[1:]) / 2
     w0 = np.cumsum(hist)
@@ -246,6 +252,17 @@ def default_threshold(volume: Volume | str) -> float:
     m0 = np.cumsum(hist * mids) / np.maximum(w0, 1)
     m1 = (np.sum(hist * mids) - np.cumsum(hist * mids)) / np.maximum(w1, 1)
     return float(edges[1 + int(np.argmax(w0 * w1 * (m0 - m1) ** 2))])
+
+
+def checked_threshold(volume: Volume, threshold: float | None = None) -> float:
+    """The threshold to render ``volume`` with (``threshold``, else :func:`default_threshold`),
+    refused when it separates nothing (``classify.check_threshold``): the one check the
+    command line and the API share, so neither renders an opaque box or a silent blank."""
+    from renderer.classify import check_threshold
+
+    thr = default_threshold(volume) if threshold is None else threshold
+    lo, hi = float(volume.data.min()), float(volume.data.max())
+    return check_threshold(thr, lo, hi, f"volume {volume.name!r}")
 
 
 def transfer_function(volume: Volume, threshold: float | None = None):
