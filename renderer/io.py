@@ -74,6 +74,20 @@ def _dims3(dims, path: Path, field: str = "dims") -> tuple[int, int, int]:
     return d  # type: ignore[return-value]
 
 
+def _spacing3(values, path: Path, field: str, rule: str) -> tuple[float, float, float]:
+    """Three header spacings, each finite and positive, or a VolumeError naming the file, the
+    field and ``rule`` (what the format says of it), with the way out."""
+    vals = tuple(float(v) for v in values)
+    if len(vals) == 3 and all(math.isfinite(v) and v > 0 for v in vals):
+        return vals  # type: ignore[return-value]
+    bad = next((i for i, v in enumerate(vals) if not (math.isfinite(v) and v > 0)), None)
+    which = "" if bad is None else f" (axis {bad}: {vals[bad]:g})"
+    raise VolumeError(
+        f"{path}: {field} = {' '.join(f'{v:g}' for v in vals)}{which} is not a voxel size: "
+        f"{rule}; fix the header, or pass --spacing SX SY SZ"
+    )
+
+
 def _raw_dtype(dtype, byteorder: str, path: Path) -> np.dtype:
     try:
         name = np.dtype(dtype).name
@@ -238,27 +252,31 @@ def read_raw(
 
 
 # ----------------------------------------------------------------------------- VTK legacy
-def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None) -> Volume:
-    """VTK legacy STRUCTURED_POINTS volume (see :mod:`renderer.vtk_legacy`)."""
+def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None,
+             spacing=None) -> Volume:
+    """VTK legacy STRUCTURED_POINTS volume (see :mod:`renderer.vtk_legacy`); ``spacing``
+    replaces the header's (which is then not checked)."""
     from renderer.vtk_legacy import read_vtk as _read
 
-    return _read(path, max_bytes)
+    return _read(path, max_bytes, spacing=spacing)
 
 
 # ----------------------------------------------------------------------------- NRRD
 def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
-              data_anywhere: bool = False) -> Volume:
-    """NRRD volume (see :mod:`renderer.medical_formats`)."""
+              data_anywhere: bool = False, spacing=None) -> Volume:
+    """NRRD volume (see :mod:`renderer.medical_formats`); ``spacing`` as for :func:`read_vtk`."""
     from renderer.medical_formats import read_nrrd as _read
 
-    return _read(path, max_bytes, data_anywhere)
+    return _read(path, max_bytes, data_anywhere, spacing=spacing)
 
 
-def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None) -> Volume:
-    """NIfTI-1 volume (see :mod:`renderer.medical_formats`)."""
+def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None,
+               spacing=None) -> Volume:
+    """NIfTI-1 volume (see :mod:`renderer.medical_formats`); ``spacing`` as for
+    :func:`read_vtk`."""
     from renderer.medical_formats import read_nifti as _read
 
-    return _read(path, max_bytes)
+    return _read(path, max_bytes, spacing=spacing)
 
 
 _NAME_DIMS = re.compile(r"(\d+)x(\d+)x(\d+)")
@@ -301,11 +319,11 @@ def load_volume(
             path, dims, dtype, byteorder, spacing or (1.0, 1.0, 1.0), header_bytes, max_bytes
         )
     elif low.endswith((".vtk", ".vtk.gz")):
-        vol = read_vtk(path, max_bytes)
+        vol = read_vtk(path, max_bytes, spacing=spacing)
     elif low.endswith((".nrrd", ".nhdr")):
-        vol = read_nrrd(path, max_bytes, data_anywhere)
+        vol = read_nrrd(path, max_bytes, data_anywhere, spacing=spacing)
     elif low.endswith((".nii", ".nii.gz")):
-        vol = read_nifti(path, max_bytes)
+        vol = read_nifti(path, max_bytes, spacing=spacing)
     else:
         raise VolumeError(f"{path}: unsupported volume format; supported files: {FORMATS}")
     if dims is not None and tuple(int(d) for d in dims) != vol.dims:

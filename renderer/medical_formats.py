@@ -6,6 +6,16 @@ MiB), the memory budget is applied to the sizes it declares, decompression stops
 it declares, ASCII samples must fit the declared type, and a detached NRRD header may only
 name a data file in its own folder.  (pynrrd's own data path decompresses without a bound,
 follows ``data file:`` anywhere and loops on ``line skip``.)  Import them from renderer.io.
+
+Spacing is taken as the formats define it, never guessed silently.  NIfTI-1 (nifti1.h,
+``pixdim``): ``pixdim[i]`` is the voxel width along dimension i and is positive, with no
+default, so a zero, negative or non-finite width is refused; ``scl_slope``: voxels are scaled
+by ``scl_slope * x + scl_inter`` when the slope is nonzero, a slope of 0 means no scaling,
+so only a non-finite slope is refused.  NRRD (teem's "Definition of NRRD File Format",
+``spacings`` and ``space directions``): a spacing of NaN, and a direction of ``none``, say
+that the axis has no known spacing, so it is taken as 1 with one warning on stderr; a zero,
+negative or infinite spacing and a zero or non-finite direction vector are refused.  A
+spacing given by the caller replaces the header's, which is then not checked.
 """
 
 from __future__ import annotations
@@ -14,6 +24,7 @@ import io
 import math
 import os
 import re
+import sys
 import warnings
 from pathlib import Path
 
@@ -31,6 +42,7 @@ from renderer.io import (
     _read,
     _require_file,
     _samples,
+    _spacing3,
     _table,
 )
 from renderer.volume import Volume, VolumeError
@@ -80,18 +92,37 @@ def _field(fields: dict, *names, default=None):
     return default
 
 
-def _nrrd_spacing(fields: dict, ndim: int, path: Path) -> list[float]:
+def _nrrd_spacing(fields: dict, ndim: int, path: Path) -> tuple[list[float], str]:
+    """Per-axis spacings as the header gives them (NaN: not known) and the field's name."""
     if "spacings" in fields:
         vals = [float(v) for v in np.ravel(fields["spacings"])]
+        field = "spacings"
     elif "space directions" in fields:
         vecs = np.atleast_2d(np.asarray(fields["space directions"], np.float64))
-        vals = [float(np.linalg.norm(v)) for v in vecs]
+        with np.errstate(over="ignore", invalid="ignore"):
+            vals = [math.nan if np.all(np.isnan(v)) else float(np.linalg.norm(v)) for v in vecs]
         vals = [math.nan] * (ndim - len(vals)) + vals if len(vals) < ndim else vals
+        field = "space directions"
     else:
-        vals = [1.0] * ndim
+        return [1.0] * ndim, ""
     if len(vals) != ndim:
         raise VolumeError(f"{path}: NRRD spacings have {len(vals)} entries for {ndim} axes")
-    return [v if math.isfinite(v) and v > 0 else 1.0 for v in vals]
+    return vals, field
+
+
+def _nrrd_checked_spacing(vals: list[float], field: str, path: Path) -> tuple[float, ...]:
+    """The three kept axes' spacings: unknown ones (NaN, 'none') are 1 with a warning, the
+    others must be finite and positive (see the module docstring)."""
+    unknown = [i for i, v in enumerate(vals) if math.isnan(v)]
+    if unknown:
+        print(f"presence-sim: warning: {path}: NRRD '{field}' gives no spacing for axis "
+              f"{', '.join(map(str, unknown))}; taking 1 (pass --spacing SX SY SZ to set it)",
+              file=sys.stderr)
+    vals = [1.0 if math.isnan(v) else v for v in vals]
+    rule = ("NRRD spacings must be nonzero and finite (NaN marks an unknown one)"
+            if field == "spacings" else
+            "a NRRD space direction must be a finite nonzero vector, or 'none'")
+    return _spacing3(vals, path, f"NRRD '{field}'", rule)
 
 
 def _nrrd_dtype(fields: dict, enc: str, path: Path) -> np.dtype:
@@ -163,8 +194,10 @@ def _skip(fields: dict, name: str, lowest: int, path: Path) -> int:
 
 
 def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
-              data_anywhere: bool = False) -> Volume:
-    """Read a NRRD volume: inline or detached (``data file:``) data, raw/gzip/bzip2/ascii."""
+              data_anywhere: bool = False, spacing=None) -> Volume:
+    """Read a NRRD volume: inline or detached (``data file:``) data, raw/gzip/bzip2/ascii;
+    ``spacing`` replaces the header's."""
+    given = spacing
     path = Path(path)
     _require_file(path)
     fields, pos = _nrrd_header(path)
@@ -176,11 +209,13 @@ def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
         raise VolumeError(f"{path}: NRRD encoding {enc!r} is not supported; use {_NRRD_ENCODINGS}")
     dt = _nrrd_dtype(fields, enc, path)
     sizes = [int(s) for s in np.ravel(fields["sizes"])]
-    spacing = _nrrd_spacing(fields, len(sizes), path)
+    vals, spacing_field = _nrrd_spacing(fields, len(sizes), path)
     while len(sizes) > 3 and sizes[0] == 1:  # a leading length-1 axis (e.g. a 1-vector)
-        sizes, spacing = sizes[1:], spacing[1:]
+        sizes, vals = sizes[1:], vals[1:]
     if len(sizes) != 3:
         raise VolumeError(f"{path}: NRRD sizes {list(sizes)} are not a 3-D volume")
+    spacing = (given if given is not None else
+               _nrrd_checked_spacing(vals, spacing_field, path) if spacing_field else vals)
     dims = _dims3(sizes, path, "NRRD sizes")
     text = enc in _TEXT
     need = math.prod(dims) * (ASCII_BYTES_PER_SAMPLE if text else dt.itemsize)
@@ -257,8 +292,10 @@ def _nifti_header(path: Path):
     return hdr, size
 
 
-def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None) -> Volume:
-    """Read a single-file NIfTI-1 or NIfTI-2 volume (.nii or .nii.gz), either byte order."""
+def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None,
+               spacing=None) -> Volume:
+    """Read a single-file NIfTI-1 or NIfTI-2 volume (.nii or .nii.gz), either byte order;
+    ``spacing`` replaces the header's ``pixdim``."""
     path = Path(path)
     hdr, hsize = _nifti_header(path)
     dim = [int(d) for d in hdr["dim"]]
@@ -283,6 +320,17 @@ def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None) -
             f"{path}: NIfTI vox_offset={vox} is not a byte offset from 0 to {_MAX_VOX_OFFSET}; "
             f"the header is damaged: set vox_offset to {hsize + 4} (the data after the header)"
         )
+    if spacing is None:
+        spacing = _spacing3(hdr["pixdim"][1:4], path, "NIfTI pixdim[1:4]",
+                            "NIfTI-1 defines pixdim[i] as the positive voxel width along "
+                            "dimension i")
+    slope_field = float(hdr["scl_slope"])
+    if not math.isfinite(slope_field):
+        raise VolumeError(
+            f"{path}: NIfTI scl_slope = {slope_field:g} is not a finite number (voxels are "
+            "scaled by scl_slope * x + scl_inter; a slope of 0 means no scaling); set it to a "
+            "finite number, or to 0"
+        )
     _check_budget(path, dims, max_bytes, dt.itemsize)
     offset = max(int(vox), hsize + 4)
     data, _ = _read(path, offset + math.prod(dims) * dt.itemsize)
@@ -295,7 +343,5 @@ def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None) -
     if slope is not None and (slope, inter or 0.0) != (1.0, 0.0):
         arr = arr.astype(np.float64) * slope + (inter or 0.0)
         meta.update(scl_slope=float(slope), scl_inter=float(inter or 0.0))
-    spacing = [abs(float(p)) for p in hdr["pixdim"][1:4]]
-    spacing = [p if math.isfinite(p) and p != 0 else 1.0 for p in spacing]
     return _finish(arr, dims, spacing, path, "nifti", **meta)
 

@@ -193,6 +193,7 @@ def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:
     for z in ("zn", "zf"):
         if np.isnan(a[z]).any():
             raise _fail(path, f"the array {z!r} holds NaN")
+    _check_depths(a["zn"], a["zf"], facts["grid"] is None, path)
     if facts["grid"] is None and runs != {0}:
         raise _fail(path, "a brute-force trace (reference) must have no runs")
     if facts["grid"] is not None:
@@ -211,6 +212,25 @@ def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:
             raise _fail(path, "table_t does not count the runs' cells per scanline")
     if "lattice_x" in a:
         _check_tiles(a, facts["n"], path)
+
+
+def _check_depths(zn: np.ndarray, zf: np.ndarray, reference: bool, path: Path) -> None:
+    """Zn, Zf as a renderer writes them (``projection.empty_buffers`` and ``render``): a
+    brute-force trace bounds no pixel (-inf, +inf); otherwise a pixel either has boundary
+    cells behind it (finite Zn <= Zf) or none (+inf, -inf).  An infinite bound on a viable
+    pixel would make the simulator price the frame as unbounded."""
+    if reference:
+        bad = ~((zn == -np.inf) & (zf == np.inf))
+        rule = "a brute-force trace bounds no pixel: zn = -inf and zf = +inf everywhere"
+    else:
+        viable = zf >= zn
+        bad = np.where(viable, ~(np.isfinite(zn) & np.isfinite(zf)),
+                       ~((zn == np.inf) & (zf == -np.inf)))
+        rule = "a pixel holds finite zn <= zf, or zn = +inf and zf = -inf (no object)"
+    if bad.any():
+        p = int(np.flatnonzero(bad)[0])
+        raise _fail(path, f"pixel {p} has zn = {zn[p]:g}, zf = {zf[p]:g}, which no renderer "
+                          f"writes ({rule})")
 
 
 def _check_tiles(a: dict[str, np.ndarray], n: int, path: Path) -> None:

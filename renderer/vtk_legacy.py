@@ -22,6 +22,7 @@ from renderer.io import (
     _line,
     _read,
     _samples,
+    _spacing3,
     _table,
 )
 from renderer.volume import Volume, VolumeError
@@ -56,7 +57,8 @@ def _looks_like_text(data, pos: int) -> bool:
         and any(b in b" \t\r\n" for b in probe)
 
 
-def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None) -> Volume:
+def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None,
+             spacing=None) -> Volume:
     """Read a VTK legacy STRUCTURED_POINTS file, BINARY (big-endian) or ASCII.
 
     The header is parsed from the first MiB; the samples are then read (and decompressed, for
@@ -73,7 +75,7 @@ def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None) -> 
     mode = mode.strip().upper()
     if mode not in ("BINARY", "ASCII"):
         raise VolumeError(f"{path}: VTK line 3 must be BINARY or ASCII, got {mode!r}")
-    dims = spacing = scalars = None
+    given, dims, spacing, scalars = spacing, None, None, None
     origin = (0.0, 0.0, 0.0)
     while pos < len(buf) and scalars is None:
         text, pos = _line(buf, pos)
@@ -127,5 +129,11 @@ def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None) -> 
             "change line 3 to ASCII"
         )
     arr = _samples(buf, pos, dims, dt, text, path, f"VTK SCALARS {scalars[1]}")
-    spacing = spacing or (1.0, 1.0, 1.0)
+    if given is not None:
+        spacing = given
+    elif spacing is not None:
+        spacing = _spacing3(spacing, path, "VTK SPACING",
+                            "VTK's file format asks for STRUCTURED_POINTS spacings greater than 0")
+    else:
+        spacing = (1.0, 1.0, 1.0)  # VTK's own default for a missing SPACING
     return _finish(arr, dims, spacing, path, "vtk", origin=origin, scalars=scalars[1])
