@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 MAX_IMAGE = 16384
+#: A renderer's camera.lin is a rotation times spacings within camera.MAX_SPACING_RATIO.
+MAX_CAMERA_CONDITION = 1e12
 MAX_RAY_SAMPLES = 1 << 24  # samples a ray may take: the renderer refuses a step that needs more
 #: the documented type of every array (docs/trace-format.md); a checked array is cast to it,
 #: so the replay's compiled kernels always see the types they were compiled for
@@ -87,6 +89,11 @@ def check_meta(meta, path: Path) -> dict:
         if key not in cam:
             raise _fail(path, f"_meta 'camera' lacks {key!r}")
         _numbers(cam[key], shape, path, f"camera.{key}", pos)
+    with np.errstate(all="ignore"):
+        cond = float(np.linalg.cond(np.asarray(cam["lin"], np.float64)))
+    if not cond < MAX_CAMERA_CONDITION:  # a renderer's camera: a rotation times the spacings
+        raise _fail(path, f"_meta 'camera.lin' is singular or nearly so (condition number "
+                          f"{cond:.3g}): a camera maps voxel index to eye space one to one")
     diag = math.sqrt(float((((np.asarray(dims) - 1) * spacing) ** 2).sum()))
     facts = {"n": n, "dims": dims, "max_samples": math.ceil(diag / dz) + 4, "grid": None}
     if facts["max_samples"] > MAX_RAY_SAMPLES:

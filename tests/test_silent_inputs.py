@@ -123,3 +123,18 @@ def test_trace_depth_bounds_no_renderer_writes_are_refused(trace_file, tmp_path,
     one_line(err)
     assert main(["simulate", "--load-trace", str(path), "--cpus", "1,2"]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+@pytest.mark.parametrize("lin", [[[0.0] * 3] * 3, [[1.0, 0, 0], [0, 1.0, 0], [1.0, 1.0, 0]]])
+def test_trace_with_a_singular_camera_is_refused(trace_file, tmp_path, capsys, lin):
+    """Was "presence-sim: error: Singular matrix" from the replay's camera."""
+    t = Trace.load(trace_file)
+    meta = dict(t.meta)
+    meta["camera"] = {**meta["camera"], "lin": lin}
+    path = tmp_path / "lin.npz"
+    Trace(meta, dict(t.arrays)).save(path)
+    with pytest.raises(TraceError, match="'camera.lin' is singular") as err:
+        Trace.load(path)
+    one_line(err)
+    assert main(["simulate", "--load-trace", str(path), "--cpus", "1,2"]) == 2
+    assert "Singular matrix" not in capsys.readouterr().err
