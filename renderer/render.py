@@ -83,9 +83,8 @@ class RenderSettings:
         real(self.encode_threshold, "encode_threshold", allow_none=True)
         for name in ("step", "fov_deg", "eye_distance", "ert"):
             real(getattr(self, name), name, positive=True)
-        for name in ("color_diff", "lod_margin"):
-            if not real(getattr(self, name), name) >= 0:
-                raise ValueError(f"{name} must not be negative, got {getattr(self, name)!r}")
+        real(self.color_diff, "color_diff")  # below 0 refines every tile
+        real(self.lod_margin, "lod_margin")
         if self.eye is not None:
             reals(self.eye, "eye", 3)
         real(self.pixel_voxels, "pixel_voxels", positive=True, allow_none=True)
