@@ -20,6 +20,9 @@ from pathlib import Path
 import numpy as np
 
 MAX_IMAGE = 16384
+#: A renderer's camera.lin is a rotation times spacings within camera.MAX_SPACING_RATIO.
+MAX_CAMERA_CONDITION = 1e12
+MAX_RAY_SAMPLES = 1 << 24  # samples a ray may take: the renderer refuses a step that needs more
 #: the documented type of every array (docs/trace-format.md); a checked array is cast to it,
 #: so the replay's compiled kernels always see the types they were compiled for
 DTYPES = {"pix_early": np.uint8, "pix_cast": np.uint8, "tile_refined": np.uint8,
@@ -86,9 +89,14 @@ def check_meta(meta, path: Path) -> dict:
         if key not in cam:
             raise _fail(path, f"_meta 'camera' lacks {key!r}")
         _numbers(cam[key], shape, path, f"camera.{key}", pos)
+    with np.errstate(all="ignore"):
+        cond = float(np.linalg.cond(np.asarray(cam["lin"], np.float64)))
+    if not cond < MAX_CAMERA_CONDITION:  # a renderer's camera: a rotation times the spacings
+        raise _fail(path, f"_meta 'camera.lin' is singular or nearly so (condition number "
+                          f"{cond:.3g}): a camera maps voxel index to eye space one to one")
     diag = math.sqrt(float((((np.asarray(dims) - 1) * spacing) ** 2).sum()))
     facts = {"n": n, "dims": dims, "max_samples": math.ceil(diag / dz) + 4, "grid": None}
-    if facts["max_samples"] > 1 << 24:
+    if facts["max_samples"] > MAX_RAY_SAMPLES:
         raise _fail(path, f"_meta 'dz' = {dz} gives up to {facts['max_samples']} samples per "
                           "ray, more than 2**24")
     if not meta.get("reference"):
@@ -192,6 +200,7 @@ def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:
     for z in ("zn", "zf"):
         if np.isnan(a[z]).any():
             raise _fail(path, f"the array {z!r} holds NaN")
+    _check_depths(a["zn"], a["zf"], facts["grid"] is None, path)
     if facts["grid"] is None and runs != {0}:
         raise _fail(path, "a brute-force trace (reference) must have no runs")
     if facts["grid"] is not None:
@@ -210,6 +219,25 @@ def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:
             raise _fail(path, "table_t does not count the runs' cells per scanline")
     if "lattice_x" in a:
         _check_tiles(a, facts["n"], path)
+
+
+def _check_depths(zn: np.ndarray, zf: np.ndarray, reference: bool, path: Path) -> None:
+    """Zn, Zf as a renderer writes them (``projection.empty_buffers`` and ``render``): a
+    brute-force trace bounds no pixel (-inf, +inf); otherwise a pixel either has boundary
+    cells behind it (finite Zn <= Zf) or none (+inf, -inf).  An infinite bound on a viable
+    pixel would make the simulator price the frame as unbounded."""
+    if reference:
+        bad = ~((zn == -np.inf) & (zf == np.inf))
+        rule = "a brute-force trace bounds no pixel: zn = -inf and zf = +inf everywhere"
+    else:
+        viable = zf >= zn
+        bad = np.where(viable, ~(np.isfinite(zn) & np.isfinite(zf)),
+                       ~((zn == np.inf) & (zf == -np.inf)))
+        rule = "a pixel holds finite zn <= zf, or zn = +inf and zf = -inf (no object)"
+    if bad.any():
+        p = int(np.flatnonzero(bad)[0])
+        raise _fail(path, f"pixel {p} has zn = {zn[p]:g}, zf = {zf[p]:g}, which no renderer "
+                          f"writes ({rule})")
 
 
 def _check_tiles(a: dict[str, np.ndarray], n: int, path: Path) -> None:
