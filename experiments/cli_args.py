@@ -108,9 +108,7 @@ def settings_from_args(a, volume):
     from renderer import datasets
     from renderer.render import RenderSettings
 
-    thr = a.threshold
-    if thr is None:
-        thr = datasets.default_threshold(volume)
+    thr = datasets.checked_threshold(volume, a.threshold)
     return RenderSettings(
         image=a.image, view=a.view, rotate=tuple(a.rotate), threshold=float(thr),
         encode_threshold=a.encode_threshold, macrocell=a.macrocell, template=a.template,

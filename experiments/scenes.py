@@ -250,6 +250,7 @@ _TRACES: dict = {}
 def render_scene(scene: Scene, trace: bool = True):
     """Render a scene (the frame, with its trace)."""
     vol = datasets.load_dataset(scene.dataset)
+    datasets.checked_threshold(vol, scene.threshold)  # the CLI's check: no opaque box
     lod = datasets.load_dataset(scene.lod) if scene.lod else None
     return render(vol, scene.settings(), tf=scene.transfer_function(vol), trace=trace,
                   low_lod=lod)

@@ -183,7 +183,9 @@ def make_camera(
         e = (corners - centre) @ rot.T
         width = max(float(np.ptp(e[:, 0])), float(np.ptp(e[:, 1]))) / image
     if view == "parallel":
-        off = -rot @ centre + np.array([0.0, 0.0, radius + 1.0])
+        # the image plane one finest voxel in front of the sphere: the sample lattice
+        # z = n * dz then meets the volume alike at every scale of the spacing
+        off = -rot @ centre + np.array([0.0, 0.0, radius + float(sp.min())])
         pix = 2.0 * radius / image if width is None else width
         return Camera("parallel", image, lin, off, pix, tuple(dims), 0.0)
     if not 1.0 <= fov_deg <= 170.0:

@@ -179,9 +179,12 @@ def read_checked(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
 
 def _range(a: np.ndarray, lo, hi, path: Path, name: str) -> None:
     if a.size and (a.dtype.kind not in _INT or a.min() < lo or a.max() > hi):
-        kind = "integers" if a.dtype.kind not in _INT else f"from {lo} to {hi}"
-        bad = a.min() if a.dtype.kind in _INT and a.min() < lo else a.max()
-        raise _fail(path, f"the array {name!r} must hold integers {kind} (found {bad})")
+        if a.dtype.kind not in _INT:
+            raise _fail(path, f"the array {name!r} must hold integers from {lo} to {hi} "
+                        f"(found {a.dtype} values)")
+        bad = a.min() if a.min() < lo else a.max()
+        raise _fail(path, f"the array {name!r} must hold integers from {lo} to {hi} "
+                    f"(found {bad})")
 
 
 def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:

@@ -379,9 +379,6 @@ def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch):
             f"--trace {trace}: cannot write it (No space left on device)")
 
 
-@pytest.mark.xfail(reason="the message is built in renderer/trace_check.py (_range), which "
-                   "this change does not own: `kind = \"integers\"` should be `kind = \"\"`",
-                   strict=False)
 def test_trace_integer_message_is_not_garbled(tmp_path):
     from renderer.trace import Trace, TraceError
 

@@ -64,16 +64,7 @@ def test_values_scaled_by_a_power_of_two_render_bit_for_bit(name, view, power):
     assert other.stats["samples"] == base.stats["samples"]
 
 
-#: The parallel camera puts its image plane one world unit (not one voxel) in front of the
-#: volume, so the sample lattice z = n * dz falls elsewhere in the volume at another scale.
-#: Anchoring it at one voxel moves the samples of every volume whose finest spacing is not 1
-#: (the brain, lobster and headsq): a calibration change, left to be decided.
-PARALLEL_PHASE = pytest.mark.xfail(strict=True, reason="parallel image plane 1 world unit in "
-                                   "front of the volume (camera.make_camera)")
-
-
-@pytest.mark.parametrize("view", [pytest.param("parallel", marks=PARALLEL_PHASE),
-                                  "perspective"])
+@pytest.mark.parametrize("view", VIEWS)
 @FAST
 @given(name=st.sampled_from(sorted(VOLUMES)), exponent=st.floats(-9.0, 9.0))
 @example(name="sphere", exponent=math.log10(2.0))
