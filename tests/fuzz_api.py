@@ -26,7 +26,6 @@ import json
 import math
 import os
 import random
-import signal
 import sys
 import time
 import traceback
@@ -38,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 os.environ.setdefault("PRESENCE_SIM_MAX_BYTES", str(1 << 30))
 
-from fuzz_inputs import peak_rss_mb  # noqa: E402
+from fuzz_inputs import Hang, peak_rss_mb, time_limit  # noqa: E402
 
 import experiments.api as api  # noqa: E402
 import experiments.scenes  # noqa: E402
@@ -49,26 +48,8 @@ CASE_S = 5.0
 NAN, INF = math.nan, math.inf
 
 
-class Hang(BaseException):
-    """A single case ran longer than CASE_S."""
-
-
 class Accepted(BaseException):
     """The API call reached its work with every argument accepted (the work is skipped)."""
-
-
-def _alarm(_signum, _frame):
-    raise Hang()
-
-
-@contextlib.contextmanager
-def time_limit(seconds: float):
-    signal.signal(signal.SIGALRM, _alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
 
 
 # ----------------------------------------------------------------------------- values

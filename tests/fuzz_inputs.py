@@ -274,18 +274,28 @@ def run(n: int, seed: int, folder: Path, simulate_valid: int) -> dict:
                     stats["read_ok" if ok else "refused"] += 1
                     stats["traces"] += 1
         except Hang as exc:
-            where = traceback.extract_tb(exc.__traceback__)
-            tail = " < ".join(f"{Path(w.filename).name}:{w.lineno}" for w in where[-3:][::-1])
-            stats["failures"].append(f"case {i} ({kind}): over {CASE_S} s at {tail}")
+            stats["failures"].append(hang_line(i, kind, exc, CASE_S))
         except Exception as exc:  # the failure this fuzzer looks for
-            where = traceback.extract_tb(exc.__traceback__)[-1]
-            stats["failures"].append(f"case {i} ({kind}): {type(exc).__name__}: {exc} at "
-                                     f"{Path(where.filename).name}:{where.lineno}"[:300])
+            stats["failures"].append(failure_line(i, kind, exc))
             (folder / f"failure_{i}.bin").write_bytes(path.read_bytes())
         stats["cases"] += 1
         stats["slowest_s"] = max(stats["slowest_s"], time.perf_counter() - t0)
     stats["max_rss_mb"] = peak_rss_mb()
     return stats
+
+
+def hang_line(i: int, kind: str, exc: BaseException, limit_s: float) -> str:
+    """A case over its time limit, with where it was when the limit struck."""
+    where = traceback.extract_tb(exc.__traceback__)
+    tail = " < ".join(f"{Path(w.filename).name}:{w.lineno}" for w in where[-3:][::-1])
+    return f"case {i} ({kind}): over {limit_s} s at {tail}"
+
+
+def failure_line(i: int, kind: str, exc: BaseException) -> str:
+    """A case that ended in an exception the project should have turned into one line."""
+    where = traceback.extract_tb(exc.__traceback__)[-1]
+    return (f"case {i} ({kind}): {type(exc).__name__}: {exc} at "
+            f"{Path(where.filename).name}:{where.lineno}")[:300]
 
 
 def peak_rss_mb() -> float:

@@ -12,19 +12,16 @@ torn last line.  Anything else, or a case over 5 s, is a failure.  Prints one JS
 
 from __future__ import annotations
 
-import contextlib
 import json
 import random
-import signal
 import sys
 import time
-import traceback
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from fuzz_inputs import peak_rss_mb  # noqa: E402
+from fuzz_inputs import Hang, failure_line, hang_line, peak_rss_mb, time_limit  # noqa: E402
 
 from experiments.sweep_plot import AXES, series  # noqa: E402
 from experiments.sweep_results import (  # noqa: E402
@@ -51,24 +48,6 @@ KEYS = [*BASE, "cpu", "machine.base", '"machine.l2.size_bytes"', '"machine.n_cpu
         '"machine.bus.clock_hz"', "bus_clock_hz", "l2_size_bytes", "[machine]", '"machine."']
 JSON_VALUES = [None, True, 0, -1, 1, 2**63, 1e308, float("nan"), float("inf"), "x", "",
                [], {}, [1], {"a": 1}, "a" * 16, 1.5]
-
-
-class Hang(BaseException):
-    """A single case ran longer than CASE_S."""
-
-
-def _alarm(_signum, _frame):
-    raise Hang()
-
-
-@contextlib.contextmanager
-def time_limit(seconds: float):
-    signal.signal(signal.SIGALRM, _alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
 
 
 # ----------------------------------------------------------------------------- mutators
@@ -203,13 +182,9 @@ def run(n: int, seed: int, folder: Path) -> dict:
                 else:
                     results_case(rng, folder, stats, records, ids)
         except Hang as exc:
-            where = traceback.extract_tb(exc.__traceback__)
-            tail = " < ".join(f"{Path(w.filename).name}:{w.lineno}" for w in where[-3:][::-1])
-            stats["failures"].append(f"case {i} ({kind}): over {CASE_S} s at {tail}")
+            stats["failures"].append(hang_line(i, kind, exc, CASE_S))
         except Exception as exc:  # the failure this fuzzer looks for
-            where = traceback.extract_tb(exc.__traceback__)[-1]
-            stats["failures"].append(f"case {i} ({kind}): {type(exc).__name__}: {exc} at "
-                                     f"{Path(where.filename).name}:{where.lineno}"[:300])
+            stats["failures"].append(failure_line(i, kind, exc))
             name = "s.toml" if kind == "spec" else "r.jsonl"
             (folder / f"failure_{i}_{name}").write_bytes((folder / name).read_bytes())
         stats[kind + "s" if kind == "spec" else kind] += 1
