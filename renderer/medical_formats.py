@@ -147,6 +147,9 @@ def _data_file(fields: dict, path: Path, anywhere: bool) -> Path | None:
     if spec is None:
         return None
     spec = str(spec).strip()
+    if not spec or "\x00" in spec:
+        raise VolumeError(f"{path}: NRRD 'data file:' names no file ({spec[:60]!r}); name the "
+                          "data file beside the header")
     if spec.upper().startswith("LIST") or len(spec.split()) > 1:
         raise VolumeError(
             f"{path}: multi-file NRRD data ({spec!r}) is not supported; concatenate the "

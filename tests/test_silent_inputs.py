@@ -138,3 +138,15 @@ def test_trace_with_a_singular_camera_is_refused(trace_file, tmp_path, capsys, l
     one_line(err)
     assert main(["simulate", "--load-trace", str(path), "--cpus", "1,2"]) == 2
     assert "Singular matrix" not in capsys.readouterr().err
+
+
+def test_nrrd_data_file_with_a_null_byte_is_one_line(tmp_path):
+    """Found by `make stress` (tests/fuzz_inputs.py, seed 1999, case 1260)."""
+    from renderer.io import load_volume
+
+    (tmp_path / "d.raw").write_bytes(bytes(60))
+    hdr = tmp_path / "x.nhdr"
+    hdr.write_bytes(b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 5 4 3\nencoding: raw\n"
+                    b"data file: d\x00.raw\n")
+    with pytest.raises(VolumeError, match="names no file"):
+        load_volume(hdr)
