@@ -35,7 +35,8 @@ from experiments.progress import Progress
 from experiments.scenes import STAND_INS, paper_scene, render_scene, targets, trace_of, work_of
 from experiments.signals import die_with_parent
 from experiments.tables import TABLES, figure5, ray_s, sim
-from experiments.whatif import plot_whatif, run_whatif, whatif_md
+from experiments.whatif import run_whatif
+from experiments.whatif_report import plot_whatif, whatif_md
 from machine_models import resolve_machine
 from machine_models.calibrated import CALIBRATION_FILE, load_calibration
 from renderer.adaptive import RULES, corner_difference, owner_tiles

@@ -10,7 +10,7 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
-from experiments.whatif import ALT_COMBINE, COMBINE, KINDS, POLS
+from experiments.whatif_frames import ALT_COMBINE, COMBINE, KINDS, POLS
 from renderer.atomic import atomic_write_bytes
 from sim import speedup
 from sim.simulate import EXCLUSIVE_UPDATE_CYCLES
