@@ -34,6 +34,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from experiments import run_cost
 from experiments import scenes as _scenes
 from experiments import validate as _v
 from renderer.render import Frame
@@ -109,7 +110,7 @@ def _costed(scene: Scene | str, allow_slow: bool) -> Scene:
     """A checked scene whose frame fits the memory budget and the sample limit."""
     _check_flag("allow_slow", allow_slow)
     sc = _scene(scene)
-    _v.check_scene_cost(sc, allow_slow)
+    run_cost.check_scene_cost(sc, allow_slow)
     return sc
 
 
@@ -122,7 +123,7 @@ def render(scene: Scene | str, allow_slow: bool = False) -> Frame:
         From :func:`load_scene` (a name is loaded with the defaults, a 256 x 256 image).
     allow_slow : bool
         Render even when the frame's sample estimate is above the limit
-        (``experiments.validate.MAX_SAMPLES``, about a minute), as ``--allow-slow``.
+        (``experiments.run_cost.MAX_SAMPLES``, about a minute), as ``--allow-slow``.
 
     Returns
     -------

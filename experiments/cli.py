@@ -98,7 +98,8 @@ def cmd_bench(a) -> int:
     from experiments.bench import run_bench
 
     if a.host:
-        from experiments.host_check import SCENES, format_host, host_check, parse_threads
+        from experiments.host_check import SCENES, format_host, host_check
+        from experiments.validate import parse_threads
         from machine_models.topology import allowed_cpus
 
         names = tuple(a.scenes.split(",")) if a.scenes else SCENES

@@ -60,7 +60,7 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ert", type=float, default=0.95, help="early ray termination opacity")
     p.add_argument("--step", type=float, default=1.0, help="sample step in voxels")
     p.add_argument("--allow-slow", action="store_true", help="render even when the sample "
-                   "estimate is above the limit (experiments.validate.MAX_SAMPLES)")
+                   "estimate is above the limit (experiments.run_cost.MAX_SAMPLES)")
     p.add_argument("--no-shading", action="store_true", help="no gradient, no Phong shading")
     p.add_argument("--fov", type=float, default=30.0, help="perspective field of view, degrees")
     p.add_argument("--eye-distance", type=float, default=4.0,
@@ -81,7 +81,7 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
 def volume_from_args(a, which: str | None = None):
     """The volume (or, with ``which``, the low-LOD volume), refused up front when a frame of
     it would not fit the memory budget or would take more samples than the limit."""
-    from experiments import validate
+    from experiments import run_cost, validate
     from renderer import budget, datasets
     from renderer.io import load_volume
 
@@ -94,13 +94,13 @@ def volume_from_args(a, which: str | None = None):
         if a.native and f"{name}-native" in datasets.REGISTRY:
             info = datasets.REGISTRY[f"{name}-native"]
         if which is None:
-            validate.check_frame_cost(info, a.image, not a.no_shading, a.step, a.allow_slow)
+            run_cost.check_frame_cost(info, a.image, not a.no_shading, a.step, a.allow_slow)
         return datasets.load_dataset(name, native=a.native)
     vol = load_volume(name, dims=a.dims, dtype=a.dtype, byteorder=a.byteorder,
                       spacing=a.spacing, max_bytes=need, header_bytes=a.header_bytes,
                       data_anywhere=a.allow_outside_data)
     if which is None:
-        validate.check_samples(a, vol.dims, vol.spacing)
+        run_cost.check_samples(a, vol.dims, vol.spacing)
     return vol
 
 

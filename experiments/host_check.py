@@ -54,34 +54,6 @@ def host_scene(dataset: str) -> Scene:
     return scene_for(dataset)
 
 
-def parse_threads(text: str | None, cores: int) -> list[int]:
-    """``"1..4"``, ``"1-4"`` or ``"1,2,4"`` -> sorted thread counts; None -> 1 and ``cores``.
-    Each count is bounded by the cores (``experiments.validate.check_threads``) before any
-    list of them is built.
-
-    >>> parse_threads("1..3,8", 2)
-    [1, 2, 3, 8]
-    """
-    from experiments.validate import UsageError, check_threads
-
-    if not text:
-        return sorted({1, cores})
-    out: set[int] = set()
-    for part in text.split(","):
-        lo, sep, hi = part.replace("..", "-").partition("-")
-        try:
-            ends = (int(lo), int(hi)) if sep else (int(lo), int(lo))
-        except ValueError:
-            ends = ()
-        if not ends or ends[0] > ends[1]:
-            raise UsageError(f"--threads {text}: {part!r} is not a thread count or a range "
-                             "like 1..8; write counts as 1..8 or 1,2,4")
-        for n in ends:
-            check_threads(n, "--threads", cores, text)
-        out.update(range(ends[0], ends[1] + 1))
-    return sorted(out | {1})  # the fit needs the one-thread frame
-
-
 def spread(values) -> dict:
     """Median, min, max and interquartile range of a list of numbers."""
     a = np.asarray(values, float)

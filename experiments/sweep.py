@@ -231,7 +231,7 @@ def local_cluster(workers: int | None):
     """A local cluster of worker processes, one thread each, on this machine's cores."""
     from dask.distributed import LocalCluster
 
-    from experiments.validate import usable_cores
+    from machine_models.topology import usable_cores
 
     check_workers(workers)
     n = workers or usable_cores()

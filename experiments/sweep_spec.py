@@ -47,7 +47,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from experiments.validate import MAX_IMAGE, check_sim_memory
+from experiments.run_cost import check_sim_memory
+from experiments.validate import MAX_IMAGE
 from sim.cache import MAX_CPUS
 
 #: axis -> its spec key(s); the plot's ``--x`` takes these names

@@ -21,13 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from machine_models.machine_file import MAX_CPUS  # the cache model's bound (sim.cache)
+from machine_models.topology import usable_cores
 
 MAX_IMAGE = 16384
 #: threads per core a thread count may ask for: enough to show what oversubscription costs
 THREADS_PER_CORE = 4
-#: samples of one frame above which `render`/`simulate` ask for --allow-slow: about a minute
-#: of ray casting on one core of the 2-core machine this was written on (~20-50 ns a sample)
-MAX_SAMPLES = 2 * 10**9
 #: options that shape a rendered frame; `simulate --load-trace` replays a recorded one instead
 FRAME_OPTIONS = ("volume", "native", "dims", "dtype", "byteorder", "spacing", "lod",
                  "header_bytes", "allow_outside_data", "threshold", "encode_threshold", "view",
@@ -201,6 +199,32 @@ def parse_cpus(text: str) -> tuple[int, ...]:
     return check_cpus(text)
 
 
+def parse_threads(text: str | None, cores: int) -> list[int]:
+    """``"1..4"``, ``"1-4"`` or ``"1,2,4"`` -> sorted thread counts; None -> 1 and ``cores``.
+    Each count is bounded by the cores (:func:`check_threads`) before any
+    list of them is built.
+
+    >>> parse_threads("1..3,8", 2)
+    [1, 2, 3, 8]
+    """
+    if not text:
+        return sorted({1, cores})
+    out: set[int] = set()
+    for part in text.split(","):
+        lo, sep, hi = part.replace("..", "-").partition("-")
+        try:
+            ends = (int(lo), int(hi)) if sep else (int(lo), int(lo))
+        except ValueError:
+            ends = ()
+        if not ends or ends[0] > ends[1]:
+            raise UsageError(f"--threads {text}: {part!r} is not a thread count or a range "
+                             "like 1..8; write counts as 1..8 or 1,2,4")
+        for n in ends:
+            check_threads(n, "--threads", cores, text)
+        out.update(range(ends[0], ends[1] + 1))
+    return sorted(out | {1})  # the fit needs the one-thread frame
+
+
 def max_threads(cores: int) -> int:
     return THREADS_PER_CORE * max(1, int(cores))
 
@@ -361,8 +385,6 @@ def _check_bench(a) -> None:
 
     cores = usable_cores()
     if a.host:
-        from experiments.host_check import parse_threads
-
         parse_threads(a.threads, cores)
         if a.scenes is not None:
             check_names(a.scenes, "--scenes", tuple(REGISTRY))
@@ -375,42 +397,6 @@ def _check_bench(a) -> None:
                 raise UsageError(f"--threads {a.threads}: takes one thread count for the "
                                  "side-by-side run (a list like 1..8 goes with --host)")
             check_threads(int(a.threads), "--threads", cores)
-
-
-def frame_samples(dims, spacing, image: int, step: float) -> float:
-    """An upper estimate of one frame's samples: every pixel's ray crossing the diagonal."""
-    diag = math.sqrt(sum(((d - 1) * s) ** 2 for d, s in zip(dims, spacing, strict=True)))
-    return image**2 * (diag / (step * min(spacing)) + 1)
-
-
-def check_sample_count(dims, spacing, image: int, step: float, allow_slow: bool,
-                       api: bool = False) -> None:
-    """Refuse a frame whose sample estimate is above MAX_SAMPLES, unless ``allow_slow``."""
-    if allow_slow:
-        return
-    n = frame_samples(dims, spacing, image, step)
-    if n > MAX_SAMPLES:
-        what = (f"image={image}" if api else f"--step {step:g} at --image {image}")
-        fix = ("lower image, or pass allow_slow=True" if api else
-               "raise --step or lower --image, or pass --allow-slow")
-        raise UsageError(
-            f"{what} on a {'x'.join(map(str, dims))} volume means up to {n:.2g} samples, more "
-            f"than the limit of {MAX_SAMPLES:.0e} (about a minute of ray casting); {fix}")
-
-
-def check_samples(a, dims, spacing) -> None:
-    """The sample limit of the command line's frame (``--step``, ``--image``)."""
-    check_sample_count(dims, spacing, a.image, a.step, getattr(a, "allow_slow", False))
-
-
-def check_frame_cost(info, image: int, shading: bool, step: float, allow_slow: bool,
-                     spacing=None, api: bool = False) -> None:
-    """A named data set's frame against the memory budget ($PRESENCE_SIM_MAX_BYTES) and the
-    sample limit, from the registry's sizes alone (``info``: its ``DatasetInfo``)."""
-    from renderer import budget
-
-    budget.frame_budget(image, shading).check(f"data set {info.name!r}", info.size, 1 + 4)
-    check_sample_count(info.size, spacing or info.spacing, image, step, allow_slow, api)
 
 
 def check_scene(scene) -> None:
@@ -440,37 +426,7 @@ def check_scene(scene) -> None:
     check_camera(scene.view, given, scene.fit, api=True)
 
 
-def check_scene_cost(scene, allow_slow: bool = False) -> None:
-    """An API scene's frame within the memory budget and the sample limit, as on the command
-    line (:func:`check_frame_cost`)."""
-    from renderer import datasets
-
-    check_frame_cost(datasets.get_info(scene.dataset), scene.image, True,
-                     scene.settings().step, allow_slow, api=True)
-
-
 # ------------------------------------------------- the cores; `sweep` and its Python API
-def usable_cores() -> int:
-    """CPUs this process may run on: its affinity mask, lowered by a cgroup CPU quota."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        n = os.cpu_count() or 1
-    for quota_file, period_file in (("/sys/fs/cgroup/cpu.max", None),
-                                    ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us",
-                                     "/sys/fs/cgroup/cpu/cpu.cfs_period_us")):
-        try:
-            parts = Path(quota_file).read_text().split()
-            if period_file is not None:
-                parts.append(Path(period_file).read_text().strip())
-            quota, period = int(parts[0]), int(parts[1])
-        except (OSError, ValueError, IndexError):
-            continue  # no such cgroup file, or "max": no quota
-        if quota > 0 and period > 0:
-            n = min(n, max(1, math.ceil(quota / period)))
-    return max(1, n)
-
-
 def check_workers(workers: int | None) -> None:
     """A local cluster's worker count: 1 to the cores this process may use (each worker is
     a process with its own copy of the scene; more than the cores only adds memory)."""
@@ -481,29 +437,3 @@ def check_workers(workers: int | None) -> None:
         raise UsageError(f"--workers {workers}: this process may use {cores} CPU"
                          f"{'s' if cores != 1 else ''}; give 1 to {cores}, or use --scheduler "
                          "for a larger cluster")
-
-
-def cache_model_bytes(machine, cpus: int) -> int:
-    """What ``sim.cache.CacheSystem`` allocates for ``cpus`` CPUs of ``machine``: a tag and
-    an LRU word (2 x int64) per line of each CPU's L1 D and L2."""
-    lines = machine.l1d.size_bytes // machine.l1d.line_bytes
-    lines += machine.l2.size_bytes // machine.l2.line_bytes
-    return 16 * int(cpus) * lines
-
-
-def check_sim_memory(machine, cpus: int, image: int | None, where: str) -> None:
-    """Refuse a simulated frame whose cache model (and ``image``'s frame buffers) would not
-    fit the memory budget ($PRESENCE_SIM_MAX_BYTES, else half the RAM), before any work."""
-    from renderer.budget import ENV_VAR, FRAME_BYTES_PER_PIXEL, default_max_bytes, fmt_bytes
-
-    need = cache_model_bytes(machine, cpus)
-    pixels = FRAME_BYTES_PER_PIXEL * int(image) ** 2 if image else 0
-    limit = default_max_bytes()
-    if need + pixels > limit:
-        what = (f"the caches of {cpus} CPU{'s' if cpus != 1 else ''} (L2 "
-                f"{machine.l2.size_bytes} bytes each)")
-        if pixels:
-            what += f" and a {image}x{image} frame"
-        raise UsageError(f"{where}: {what} need about {fmt_bytes(need + pixels)}, more than "
-                         f"the memory budget of {fmt_bytes(limit)}; lower the L2 size, the "
-                         f"CPUs or the image, or raise {ENV_VAR} if the memory is free")

@@ -46,6 +46,24 @@ def allowed_cpus() -> tuple[int, ...]:
         return tuple(range(os.cpu_count() or 1))
 
 
+def usable_cores() -> int:
+    """CPUs this process may run on: its affinity mask, lowered by a cgroup CPU quota."""
+    n = len(allowed_cpus())
+    for quota_file, period_file in (("/sys/fs/cgroup/cpu.max", None),
+                                    ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us",
+                                     "/sys/fs/cgroup/cpu/cpu.cfs_period_us")):
+        try:
+            parts = Path(quota_file).read_text().split()
+            if period_file is not None:
+                parts.append(Path(period_file).read_text().strip())
+            quota, period = int(parts[0]), int(parts[1])
+        except (OSError, ValueError, IndexError):
+            continue  # no such cgroup file, or "max": no quota
+        if quota > 0 and period > 0:
+            n = min(n, max(1, -(-quota // period)))
+    return max(1, n)
+
+
 @dataclass(frozen=True)
 class Topology:
     """Cores and cache sharing of a set of logical CPUs.

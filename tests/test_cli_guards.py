@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from test_io import sample, write_nifti, write_vtk
 
-from experiments import validate
+from experiments import run_cost, validate
 from experiments.cli import main
 from renderer import atomic
 
@@ -74,10 +74,10 @@ def test_step_sample_estimate_refused_unless_asked(capsys):
 
     class A:
         image, step, allow_slow = 256, 0.001, True
-    validate.check_samples(A, (66, 66, 66), (1, 1, 1))  # asked: no refusal
+    run_cost.check_samples(A, (66, 66, 66), (1, 1, 1))  # asked: no refusal
     A.allow_slow = False
     with pytest.raises(validate.UsageError):
-        validate.check_samples(A, (66, 66, 66), (1, 1, 1))
+        run_cost.check_samples(A, (66, 66, 66), (1, 1, 1))
 
 
 @pytest.mark.parametrize("value", ["inf", "nan", "-1", "many"])

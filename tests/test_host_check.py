@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from experiments import host_check as hc
+from experiments import validate
 from machine_models.host import host_machine
 from machine_models.topology import Topology, parse_cpu_list, read_topology
 from renderer.render import RenderSettings, render
@@ -113,10 +114,11 @@ def test_two_smt_siblings_predict_less_than_two_cores(sphere_trace):
 
 
 def test_parse_threads_and_spread():
-    assert hc.parse_threads(None, 4) == [1, 4] and hc.parse_threads(None, 1) == [1]
-    assert hc.parse_threads("2..4", 8) == [1, 2, 3, 4] and hc.parse_threads("1,3-4", 8) == [1, 3, 4]
+    assert validate.parse_threads(None, 4) == [1, 4] and validate.parse_threads(None, 1) == [1]
+    assert validate.parse_threads("2..4", 8) == [1, 2, 3, 4]
+    assert validate.parse_threads("1,3-4", 8) == [1, 3, 4]
     with pytest.raises(ValueError):
-        hc.parse_threads("0..2", 2)
+        validate.parse_threads("0..2", 2)
     s = hc.spread([4.0, 1.0, 3.0, 2.0, 5.0])
     assert (s["median"], s["min"], s["max"], s["q1"], s["q3"], s["n"]) == (3, 1, 5, 2, 4, 5)
 

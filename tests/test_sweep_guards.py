@@ -261,7 +261,8 @@ def test_axis_values_checked_against_the_model(tmp_path, capsys, monkeypatch, li
 
 def test_workers_bounded_by_the_cores(tmp_path, spec, capsys):
     from experiments.sweep import run_sweep
-    from experiments.validate import UsageError, usable_cores
+    from experiments.validate import UsageError
+    from machine_models.topology import usable_cores
 
     out = tmp_path / "r.jsonl"
     done_file(out)
