@@ -388,9 +388,9 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
     from machine_models import Machine
     from machine_models.machine_file import check_simulable
     from sim.combine import COMBINES
+    from sim.frame_model import BALANCE
     from sim.phases import FIDELITIES
     from sim.plugin import as_policy
-    from sim.simulate import BALANCE
     from sim.simulate import simulate as _simulate
 
     counts = _v.check_cpus(cpus, api=True)  # first: the cost of a count grows with it

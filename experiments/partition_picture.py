@@ -152,7 +152,7 @@ def partition_picture(
     from renderer import datasets
     from renderer.partition import classify_tiles
     from renderer.render import render
-    from sim.simulate import FrameModel
+    from sim.frame_model import FrameModel
 
     scene = scene_for(dataset, image, adaptive=True)
     vol = datasets.load_dataset(dataset)

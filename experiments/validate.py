@@ -363,7 +363,7 @@ def check_args(a, defaults) -> None:
         check_output(a.timeline, "--timeline", (".json",))
         check_output(a.gantt, "--gantt", (".png",))
         from experiments.plugins import is_plugin_spec, load_policy
-        from sim.simulate import POLICIES
+        from sim.frame_model import POLICIES
 
         bad = [p for p in a.policy.split(",") if p not in POLICIES and not is_plugin_spec(p)]
         if bad:

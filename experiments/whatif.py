@@ -163,7 +163,7 @@ def run_whatif(machine=None, image=FULL_IMAGE, quick=False, progress=None, datas
     if first is not None:
         at = frame_row(run("adaptive", first, "stealing"))
         scan["stealing_silences_paper_alarm"] = None if "skipped" in at else at["alarms"] == 0
-        from sim.simulate import FrameModel
+        from sim.frame_model import FrameModel
 
         m = machine.widened(first)
         rows = FrameModel(traces["adaptive"], m, first, "paper").tiles()[4]

@@ -13,7 +13,7 @@ from pathlib import Path
 from experiments.whatif_frames import ALT_COMBINE, COMBINE, KINDS, POLS
 from renderer.atomic import atomic_write_bytes
 from sim import speedup
-from sim.simulate import EXCLUSIVE_UPDATE_CYCLES
+from sim.frame_model import EXCLUSIVE_UPDATE_CYCLES
 
 
 def _ms(x) -> str:

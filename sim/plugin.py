@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-#: The built-in policies' names (also in :data:`sim.simulate.POLICIES`); a plug-in may not
+#: The built-in policies' names (also in :data:`sim.frame_model.POLICIES`); a plug-in may not
 #: take one.
 BUILT_IN = ("paper", "interleaved", "shared-buffers", "stealing")
 

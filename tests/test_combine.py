@@ -9,7 +9,8 @@ from machine_models import get_machine
 from renderer.projection import empty_buffers, project
 from renderer.render import RenderSettings, camera_for, render
 from sim import combine as cb
-from sim.simulate import FrameModel, simulate, simulate_frame
+from sim.frame_model import FrameModel
+from sim.simulate import simulate, simulate_frame
 
 PC = get_machine("power_challenge")
 N = 40

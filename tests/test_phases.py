@@ -6,8 +6,9 @@ import pytest
 from machine_models import get_machine
 from renderer.render import RenderSettings, render
 from renderer.volume import Volume
+from sim.frame_model import FrameModel
 from sim.phases import AUTO_BUS_LIMIT, run_phase
-from sim.simulate import FrameModel, caches_for, simulate_frame
+from sim.simulate import caches_for, simulate_frame
 
 PC = get_machine("power_challenge")
 

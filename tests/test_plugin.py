@@ -12,14 +12,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from volumes import sphere_volume
 
+import sim.frame_model
 import sim.plugin
 import sim.simulate
 from experiments.cli import main
 from machine_models import get_machine
 from renderer import partition as pt
 from renderer.render import RenderSettings, render
+from sim.frame_model import FrameModel
 from sim.plugin import PartitionError, PartitionPolicy, as_policy
-from sim.simulate import FrameModel, simulate, simulate_frame
+from sim.simulate import simulate, simulate_frame
 
 PC = get_machine("power_challenge")
 
@@ -163,7 +165,7 @@ def test_policy_names_and_values():
         as_policy(3)
     assert as_policy(lambda P, w: w).name == "plug-in"
     assert as_policy(paper_like).name == "paper_like"
-    assert sim.simulate.POLICIES == sim.plugin.BUILT_IN
+    assert sim.frame_model.POLICIES == sim.plugin.BUILT_IN
 
 
 # -- the command line ---------------------------------------------------------------------

@@ -8,7 +8,8 @@ from machine_models import get_machine
 from renderer import datasets
 from renderer.projection import empty_buffers, project
 from renderer.render import RenderSettings, camera_for, render
-from sim.simulate import FrameModel, simulate, simulate_frame
+from sim.frame_model import FrameModel
+from sim.simulate import simulate, simulate_frame
 
 PC = get_machine("power_challenge")
 
