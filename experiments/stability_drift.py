@@ -1,6 +1,6 @@
 """The drift part of `presence-sim stability`: eq. 3-6 in float32 and float64, stressed.
 
-The cell positions of eq. 3-6 (``renderer.projection.incremental_positions``) over runs up to
+The cell positions of eq. 3-6 (``renderer.positions.incremental_positions``) over runs up to
 1024 cells long, on encodings built directly (no volume), for a sweep of views, against
 direct matrix projection: one row per (geometry, view, dtype) with the max drift over cells
 (pixels, depth units), the margin ``drift_margin`` gives and whether the bound stays
@@ -14,8 +14,8 @@ import numpy as np
 
 from renderer.camera import make_camera
 from renderer.encoding import Encoding
-from renderer.projection import direct_positions as direct
-from renderer.projection import drift_margin, incremental_positions, parallel_setup
+from renderer.positions import direct_positions as direct
+from renderer.positions import drift_margin, incremental_positions, step_vectors
 
 DTYPES = ("float32", "float64")
 DRIFT_KEYS = ("geometry", "cells", "group", "rotate", "dtype", "drift_px", "drift_z")
@@ -77,7 +77,7 @@ def drift_rows(geometries: dict, views: list, dtypes=DTYPES, image: int = 1024) 
         enc = synthetic_encoding(gx, gy, gz, every)
         for group, rot in views:
             cam = make_camera((gx + 1, gy + 1, gz + 1), spacing, rotate=rot, image=image)
-            ref, vecs = direct(cam, enc), parallel_setup(cam, enc)[1]
+            ref, vecs = direct(cam, enc), step_vectors(cam, enc)
             for dt in dtypes:
                 err = np.abs(incremental_positions(cam, enc, np.dtype(dt)) - ref)
                 px, dz = float(err[:, :2].max()), float(err[:, 2].max())

@@ -31,8 +31,9 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .camera import Camera, length_unit
+from .camera import Camera
 from .encoding import Encoding
+from .positions import camera_unit, drift_margin, positions_by_addition, step_vectors
 
 LEVELS = {"low": 0, "middle": 1, "high": 2}
 
@@ -55,39 +56,17 @@ class Template:
 
 
 def parallel_setup(camera: Camera, enc: Encoding) -> tuple[Template, np.ndarray]:
-    """Template M and the incremental vectors: rows P0, dX, dY, dZ in (px, py, z)."""
+    """Template M and the incremental vectors (``positions.step_vectors``)."""
     s = camera.pixel_size
-    half = camera.image / 2.0 - 0.5
     cs = np.asarray(enc.cell_size, np.float64)
     lin = camera.lin
-    centre0 = cs / 2.0
-    e0 = lin @ centre0 + camera.off
-    p0 = np.array([e0[0] / s + half, e0[1] / s + half, e0[2]])
-    incs = [np.array([lin[0, a] * cs[a] / s, lin[1, a] * cs[a] / s, lin[2, a] * cs[a]])
-            for a in range(3)]
     h = cs / 2.0 + enc.margin
     hx = float(sum(abs(lin[0, a]) * h[a] for a in range(3)) / s)
     hy = float(sum(abs(lin[1, a]) * h[a] for a in range(3)) / s)
     d = float(sum(abs(lin[2, a]) * h[a] for a in range(3)))
     inv = camera.inv
     tmpl = Template(hx, hy, d, inv[:, 0] * s, inv[:, 1] * s, inv[:, 2].copy(), h)
-    return tmpl, np.stack([p0, *incs])
-
-
-def _unit(camera: Camera) -> float:
-    """The camera's length unit: the finest world length of one voxel-index step."""
-    return length_unit(np.linalg.norm(camera.lin, axis=0))
-
-
-def drift_margin(camera: Camera, enc: Encoding, vecs: np.ndarray, dtype) -> float:
-    """Bound on the rounding drift of the incremental positions, in pixels, or in depth
-    units once multiplied by the camera's length unit."""
-    gz, gy, gx = enc.grid_shape
-    a = np.abs(np.asarray(vecs, np.float64))
-    a[:, 2] /= _unit(camera)
-    cmax = float(a[0].max() + gx * a[1].max() + gy * a[2].max() + gz * a[3].max()) + camera.image
-    ops = 2 * (gx + gy + gz) + 8
-    return 4.0 * ops * float(np.finfo(dtype).eps) * cmax + 1e-9
+    return tmpl, step_vectors(camera, enc)
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -206,7 +185,7 @@ def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zm
 @nb.njit(cache=True, nogil=True)
 def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level, ta, tb, tw, th,
                            margin, zmargin, tiny, cull, zn, zf, run_pixels):
-    """:func:`_incremental_positions` and :func:`_project_parallel` in one pass, with no
+    """:func:`positions.positions_by_addition` and :func:`_project_parallel` in one pass, with no
     position array, and runs skipped whose cells can reach no pixel centre.
 
     The positions are the same additions in the same precision (``vecs``' dtype), kept
@@ -361,7 +340,7 @@ def _parallel_setup_cached(camera: Camera, enc: Encoding, dtype: np.dtype):
             _SETUPS.clear()
         tmpl, vecs = parallel_setup(camera, enc)
         margin = drift_margin(camera, enc, vecs, dtype)
-        unit = _unit(camera)
+        unit = camera_unit(camera)
         hit = _SETUPS[key] = (camera, enc, tmpl, vecs.astype(dtype), margin, margin * unit,
                               1e-12 / unit)
     return hit[2:]
@@ -396,7 +375,7 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
         tmpl, vecs, margin, zmargin, tiny = _parallel_setup_cached(camera, enc, np.dtype(dtype))
         if two_pass:  # the reference: all positions first (eq. 3-6), then every cell
             pos = np.empty((int(rl.sum()), 3), dtype)
-            _incremental_positions(rx, rl, rj, rk, vecs, pos)
+            positions_by_addition(rx, rl, rj, rk, vecs, pos)
             _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a,
                               tmpl.b, tmpl.w, tmpl.h, margin, zmargin, tiny, zn, zf, run_pixels)
         else:
@@ -408,7 +387,7 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
                                             tmpl.w, tmpl.h, margin, zmargin, tiny, cull, zn, zf,
                                             run_pixels)
     else:
-        unit = _unit(camera)
+        unit = camera_unit(camera)
         margin = enc.margin + 1e-9 * (1.0 + float(np.abs(camera.off).max()) / unit
                                       + max(enc.grid_shape))
         _project_perspective(rx, rl, rj, rk, camera.lin, camera.off,
@@ -418,47 +397,3 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
         counts["runs_projected"] = int(rx.size) - int(culled)
         counts["runs_culled"] = int(culled)
     return zn, zf, run_pixels
-
-
-def direct_positions(camera: Camera, enc: Encoding) -> np.ndarray:
-    """(px, py, z) of every encoded cell centre by direct matrix projection (for drift tests)."""
-    i, j, k = enc.cell_index()
-    cs = np.asarray(enc.cell_size)
-    q = (np.stack([i, j, k], axis=1) + 0.5) * cs
-    e = camera.to_eye(q)
-    half = camera.image / 2.0 - 0.5
-    return np.stack([e[:, 0] / camera.pixel_size + half, e[:, 1] / camera.pixel_size + half,
-                     e[:, 2]], axis=1)
-
-
-@nb.njit(cache=True)
-def _incremental_positions(run_x, run_len, run_j, run_k, vecs, out):
-    p0, dxv, dyv, dzv = vecs[0], vecs[1], vecs[2], vecs[3]
-    line_pos = p0.copy()
-    pos = p0.copy()
-    cur_j = -1
-    cur_k = -1
-    c = 0
-    for r in range(run_x.shape[0]):
-        j = run_j[r]
-        k = run_k[r]
-        if j != cur_j or k != cur_k:  # eq. 4-5 in the form of eq. 6, from cell C(0, 0, 0)
-            for q in range(3):
-                line_pos[q] = (p0[q] + k * dzv[q]) + j * dyv[q]
-            cur_j = j
-            cur_k = k
-        for q in range(3):  # eq. 6: the run's first cell, from the scanline's origin
-            pos[q] = line_pos[q] + run_x[r] * dxv[q]
-        for _ in range(run_len[r]):
-            for q in range(3):  # eq. 3: the next cell of the run
-                out[c, q] = pos[q]
-                pos[q] = pos[q] + dxv[q]
-            c += 1
-
-
-def incremental_positions(camera: Camera, enc: Encoding, dtype=np.float64) -> np.ndarray:
-    """(px, py, z) of every encoded cell centre by the additions of eq. 3-6, in ``dtype``."""
-    _, vecs = parallel_setup(camera, enc)
-    out = np.empty((enc.n_cells, 3), dtype)
-    _incremental_positions(enc.run_x, enc.run_len, enc.run_j, enc.run_k, vecs.astype(dtype), out)
-    return out

@@ -35,7 +35,7 @@ from .trace import FORMAT_VERSION, Trace
 from .trace_check import MAX_RAY_SAMPLES
 from .traversal import cast_rays
 from .volume import Volume
-from .voxels import compact_voxels, gradient_int16, gradient_volume
+from .voxels import sampled_voxels, shading_gradients, voxel_bytes
 
 PHONG = (0.15, 0.7, 0.35, 20.0)  # ambient, diffuse, specular, shininess
 LIGHT_EYE = (-0.35, -0.45, -1.0)  # towards the light, eye space (upper left, in front)
@@ -113,35 +113,6 @@ class Frame:
     encoding: Encoding | None = field(default=None, repr=False)
 
 
-_GRADIENTS: dict = {}
-
-
-def _cached_gradient(volume: Volume, kind: str, build) -> np.ndarray:
-    key = (id(volume.data), kind)
-    hit = _GRADIENTS.get(key)
-    if hit is None or hit[0] is not volume.data:
-        if len(_GRADIENTS) > 8:
-            _GRADIENTS.clear()
-        hit = (volume.data, build(volume))
-        _GRADIENTS[key] = hit
-    return hit[1]
-
-
-def gradients(volume: Volume) -> np.ndarray:
-    """The volume's float32 gradient, computed once and cached."""
-    return _cached_gradient(volume, "float32", gradient_volume)
-
-
-def shading_gradients(volume: Volume) -> np.ndarray:
-    """The compact int16 gradient the caster shades with, computed once and cached."""
-    return _cached_gradient(volume, "int16", gradient_int16)
-
-
-def voxels(volume: Volume) -> tuple[np.ndarray, float]:
-    """The voxels the caster samples (``voxels.compact_voxels``), computed once and cached."""
-    return _cached_gradient(volume, "voxels", compact_voxels)
-
-
 #: The perspective near plane, in ``camera.length_unit`` of the volume's spacing.
 Z_NEAR = 0.05
 
@@ -201,7 +172,7 @@ class RayCaster:
                  frame: np.ndarray | None = None, light: np.ndarray | None = None):
         self.n = camera.image
         self.frame = camera.ray_frame() if frame is None else frame
-        self._compact, self._vscale = voxels(volume)
+        self._compact, self._vscale = sampled_voxels(volume)
         self.vol = self._compact
         self.shading = bool(s.shading)
         self.grad = shading_gradients(volume) if self.shading else _NO_GRADIENT
@@ -472,18 +443,3 @@ def _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles, 
         arrays.update(lattice_x=lx.astype(np.int32), lattice_y=ly.astype(np.int32),
                       tile_refined=refine.astype(np.uint8), tile_rays=rays, tile_filled=filled)
     return Trace(meta, arrays)
-
-
-def voxel_bytes(volume: Volume) -> int:
-    """Bytes per voxel of the volume as a 1999 program would store it: its file's type (a
-    volume resampled to the paper's grid, such as the head's interpolated slices, is stored
-    at its scan's precision, not as the float32 the renderer computes in), else the
-    narrowest type that holds its values."""
-    stored = volume.meta.get("file_dtype")
-    if stored is not None:
-        return int(np.dtype(stored).itemsize)
-    d = volume.data
-    lo, hi = float(d.min()), float(d.max())
-    if np.array_equal(d, np.round(d)) and lo >= 0:
-        return 1 if hi <= 255 else (2 if hi <= 65535 else 4)
-    return 2 if np.array_equal(d, np.round(d)) and lo >= -32768 and hi <= 32767 else 4

@@ -110,3 +110,47 @@ def compact_voxels(volume: Volume) -> tuple[np.ndarray, float]:
         if np.array_equal(qi, q):
             return qi, scale
     return d, 1.0
+
+
+_PREPARED: dict = {}
+
+
+def _prepared(volume: Volume, kind: str, build) -> np.ndarray:
+    key = (id(volume.data), kind)
+    hit = _PREPARED.get(key)
+    if hit is None or hit[0] is not volume.data:
+        if len(_PREPARED) > 8:
+            _PREPARED.clear()
+        hit = (volume.data, build(volume))
+        _PREPARED[key] = hit
+    return hit[1]
+
+
+def gradients(volume: Volume) -> np.ndarray:
+    """The volume's float32 gradient, computed once and cached."""
+    return _prepared(volume, "float32", gradient_volume)
+
+
+def shading_gradients(volume: Volume) -> np.ndarray:
+    """The compact int16 gradient the caster shades with, computed once and cached."""
+    return _prepared(volume, "int16", gradient_int16)
+
+
+def sampled_voxels(volume: Volume) -> tuple[np.ndarray, float]:
+    """The voxels the caster samples (``voxels.compact_voxels``), computed once and cached."""
+    return _prepared(volume, "voxels", compact_voxels)
+
+
+def voxel_bytes(volume: Volume) -> int:
+    """Bytes per voxel of the volume as a 1999 program would store it: its file's type (a
+    volume resampled to the paper's grid, such as the head's interpolated slices, is stored
+    at its scan's precision, not as the float32 the renderer computes in), else the
+    narrowest type that holds its values."""
+    stored = volume.meta.get("file_dtype")
+    if stored is not None:
+        return int(np.dtype(stored).itemsize)
+    d = volume.data
+    lo, hi = float(d.min()), float(d.max())
+    if np.array_equal(d, np.round(d)) and lo >= 0:
+        return 1 if hi <= 255 else (2 if hi <= 65535 else 4)
+    return 2 if np.array_equal(d, np.round(d)) and lo >= -32768 and hi <= 32767 else 4

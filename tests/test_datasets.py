@@ -260,7 +260,7 @@ def test_a_resampled_scan_is_stored_at_its_own_precision(bundled_only):
     """The simulator's volume layout takes a data set's voxels at the type its file holds
     (the head's interpolated slices are still a 16-bit scan), not the float32 the resampled
     grid is computed in; a volume from no file takes the narrowest type its values fit."""
-    from renderer.render import voxel_bytes
+    from renderer.voxels import voxel_bytes
 
     assert load_dataset("head").data.dtype == np.float32
     assert voxel_bytes(load_dataset("head")) == 2

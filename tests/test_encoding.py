@@ -6,12 +6,7 @@ import pytest
 from renderer.boundary import cell_classes, drop_enclosed, merge_macrocells
 from renderer.camera import make_camera
 from renderer.encoding import encode, runs_from_grid
-from renderer.projection import (
-    direct_positions,
-    drift_margin,
-    incremental_positions,
-    parallel_setup,
-)
+from renderer.positions import direct_positions, drift_margin, incremental_positions, step_vectors
 from renderer.volume import Volume
 
 
@@ -89,7 +84,7 @@ def test_incremental_projection_drift_is_bounded(rot):
     assert enc.run_len.max() >= 250
     cam = make_camera(vol.dims, rotate=rot, image=256)
     direct = direct_positions(cam, enc)
-    _, vecs = parallel_setup(cam, enc)
+    vecs = step_vectors(cam, enc)
     for dtype, bound in ((np.float64, 1e-9), (np.float32, 5e-2)):
         drift = np.abs(incremental_positions(cam, enc, dtype).astype(np.float64) - direct).max()
         assert drift <= bound, (dtype, drift)

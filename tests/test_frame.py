@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from volumes import blob_volume
 
 from renderer import render as rr
+from renderer import voxels as rvox
 from renderer.classify import TransferFunction
 from renderer.encoding import encode
 from renderer.projection import project
@@ -51,10 +52,10 @@ def test_no_gradient_is_built_without_shading():
     vol = blob_volume((10, 11, 12), 5)
     s = RenderSettings(image=16, threshold=120.0, shading=False)
     render(vol, s, threads=1)
-    kinds = {k[1] for k in rr._GRADIENTS if k[0] == id(vol.data)}
+    kinds = {k[1] for k in rvox._PREPARED if k[0] == id(vol.data)}
     assert kinds == {"voxels"}
     render(vol, replace(s, shading=True), threads=1)
-    assert "int16" in {k[1] for k in rr._GRADIENTS if k[0] == id(vol.data)}
+    assert "int16" in {k[1] for k in rvox._PREPARED if k[0] == id(vol.data)}
 
 
 def test_the_transfer_function_of_a_frame_is_made_once():

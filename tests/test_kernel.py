@@ -10,8 +10,9 @@ from renderer import voxels as vx
 from renderer.classify import TransferFunction
 from renderer.encoding import encode
 from renderer.projection import project
-from renderer.render import RayCaster, RenderSettings, camera_for, gradients
+from renderer.render import RayCaster, RenderSettings, camera_for
 from renderer.volume import Volume
+from renderer.voxels import gradients
 
 
 @st.composite

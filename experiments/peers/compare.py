@@ -31,7 +31,8 @@ import numpy as np
 from experiments.image_error import best_shift, shift_image
 from experiments.image_error import max_err as max_error
 from renderer import datasets
-from renderer.render import RayCaster, RenderSettings, camera_for, gradients, render
+from renderer.render import RayCaster, RenderSettings, camera_for, render
+from renderer.voxels import gradients
 
 from . import PeerError, PeerUnavailable
 
