@@ -32,22 +32,22 @@ import numpy as np
 
 from renderer.budget import Budget, as_budget
 from renderer.gunzip import inflate
-from renderer.io import (
-    _HEADER_LIMIT,
+from renderer.reading import (
     ASCII_BYTES_PER_SAMPLE,
     ASCII_READ_BYTES,
-    _check_budget,
-    _dims3,
-    _finish,
-    _read,
-    _require_file,
-    _samples,
-    _spacing3,
-    _table,
+    HEADER_LIMIT,
+    check_budget,
+    dims3,
+    finish_volume,
+    read_bounded,
+    require_file,
+    samples_of,
+    spacing3,
+    table,
 )
 from renderer.volume import Volume, VolumeError
 
-_NRRD_TYPES = _table(  # spelled as _nrrd_type() normalises them: spaces to "_", no "_t"
+_NRRD_TYPES = table(  # spelled as _nrrd_type() normalises them: spaces to "_", no "_t"
     "signed_char:i1 int8:i1 uchar:u1 unsigned_char:u1 uint8:u1 short:i2 signed_short:i2 "
     "int16:i2 ushort:u2 unsigned_short:u2 uint16:u2 int:i4 signed_int:i4 int32:i4 uint:u4 "
     "unsigned_int:u4 uint32:u4 longlong:i8 long_long:i8 signed_long_long:i8 int64:i8 "
@@ -61,7 +61,7 @@ _TEXT = ("ascii", "text", "txt")
 def _nrrd_header(path: Path) -> tuple[dict, int]:
     """The header's fields (parsed by pynrrd) and the file offset where inline data start."""
     with open(path, "rb") as f:
-        buf = f.read(_HEADER_LIMIT + 1)
+        buf = f.read(HEADER_LIMIT + 1)
     if not buf.startswith(b"NRRD000"):
         raise VolumeError(f"{path} is not a NRRD file (line 1 must be NRRD000x)")
     end = buf.find(b"\n\n")
@@ -69,10 +69,10 @@ def _nrrd_header(path: Path) -> tuple[dict, int]:
     ends = [(e, e + k) for e, k in ((end, 2), (end2, 3)) if e >= 0]
     if ends:
         stop, pos = min(ends)
-    elif len(buf) <= _HEADER_LIMIT:
+    elif len(buf) <= HEADER_LIMIT:
         stop, pos = len(buf), len(buf)  # a detached header: the whole file
     else:
-        raise VolumeError(f"{path}: NRRD header has no blank line within {_HEADER_LIMIT} bytes")
+        raise VolumeError(f"{path}: NRRD header has no blank line within {HEADER_LIMIT} bytes")
     lines = [ln.rstrip("\r") for ln in buf[:stop].decode("latin-1").split("\n")]
     import nrrd
 
@@ -122,7 +122,7 @@ def _nrrd_checked_spacing(vals: list[float], field: str, path: Path) -> tuple[fl
     rule = ("NRRD spacings must be nonzero and finite (NaN marks an unknown one)"
             if field == "spacings" else
             "a NRRD space direction must be a finite nonzero vector, or 'none'")
-    return _spacing3(vals, path, f"NRRD '{field}'", rule)
+    return spacing3(vals, path, f"NRRD '{field}'", rule)
 
 
 def _nrrd_dtype(fields: dict, enc: str, path: Path) -> np.dtype:
@@ -162,7 +162,7 @@ def _data_file(fields: dict, path: Path, anywhere: bool) -> Path | None:
             f"{path}: NRRD 'data file: {spec}' lies outside the header's folder {home}; move "
             "the data beside the header, or pass --allow-outside-data if you trust this header"
         )
-    _require_file(data)
+    require_file(data)
     return data
 
 
@@ -202,7 +202,7 @@ def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
     ``spacing`` replaces the header's."""
     given = spacing
     path = Path(path)
-    _require_file(path)
+    require_file(path)
     fields, pos = _nrrd_header(path)
     for need in ("type", "sizes", "encoding"):
         if need not in fields:
@@ -219,10 +219,10 @@ def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
         raise VolumeError(f"{path}: NRRD sizes {list(sizes)} are not a 3-D volume")
     spacing = (given if given is not None else
                _nrrd_checked_spacing(vals, spacing_field, path) if spacing_field else vals)
-    dims = _dims3(sizes, path, "NRRD sizes")
+    dims = dims3(sizes, path, "NRRD sizes")
     text = enc in _TEXT
     need = math.prod(dims) * (ASCII_BYTES_PER_SAMPLE if text else dt.itemsize)
-    _check_budget(path, dims, max_bytes, ASCII_READ_BYTES if text else dt.itemsize)
+    check_budget(path, dims, max_bytes, ASCII_READ_BYTES if text else dt.itemsize)
     line_skip = _skip(fields, "line skip", 0, path)
     byte_skip = _skip(fields, "byte skip", -1, path)
     if byte_skip == -1 and text:
@@ -232,7 +232,7 @@ def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
     start = _after_lines(data_path, start, line_skip, path) if line_skip else start
     field = f"NRRD {enc} data of {data_path.name}"
     if enc in _CODEC:
-        slack = _HEADER_LIMIT if byte_skip == -1 else max(byte_skip, 0)
+        slack = HEADER_LIMIT if byte_skip == -1 else max(byte_skip, 0)
         as_budget(max_bytes).check(f"{path} ('byte skip: {byte_skip}')", dims,
                                    dt.itemsize + 4 + slack / math.prod(dims))
         data, more = inflate(data_path, slack + need, start, _CODEC[enc])
@@ -244,7 +244,7 @@ def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
                 f"{' '.join(map(str, dims))} of {dt.name} after a byte skip of {max(skip, 0)} "
                 f"need {max(skip, 0) + need}; fix the header's sizes, type or byte skip"
             )
-        arr = _samples(data, skip, dims, dt, False, path, field)
+        arr = samples_of(data, skip, dims, dt, False, path, field)
     else:
         size = data_path.stat().st_size
         skip = size - start - need if byte_skip == -1 else byte_skip
@@ -256,9 +256,9 @@ def read_nrrd(path: str | os.PathLike, max_bytes: int | Budget | None = None,
                 f"{' '.join(map(str, dims))} of {dt.name} need {need}; fix the header's sizes, "
                 "type or skips, or write the file again"
             )
-        data, _ = _read(data_path, start + skip + need, gz=False)
-        arr = _samples(data, start + skip, dims, dt, text, path, field)
-    return _finish(arr, dims, spacing, path, "nrrd", encoding=enc)
+        data, _ = read_bounded(data_path, start + skip + need, gz=False)
+        arr = samples_of(data, start + skip, dims, dt, text, path, field)
+    return finish_volume(arr, dims, spacing, path, "nrrd", encoding=enc)
 
 
 # ----------------------------------------------------------------------------- NIfTI
@@ -268,7 +268,7 @@ _MAX_VOX_OFFSET = 1 << 30  # header extensions beyond a GiB are damage, not meta
 
 def _nifti_header(path: Path):
     """The nibabel header of a one-file NIfTI-1 or NIfTI-2 volume, read from its first bytes."""
-    head, _ = _read(path, 548)
+    head, _ = read_bounded(path, 548)
     sizes = {int.from_bytes(head[:4], o) for o in ("little", "big")} & set(_NIFTI_KINDS)
     size = min(sizes, default=0)
     if not size or len(head) < size:
@@ -316,7 +316,7 @@ def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None,
             f"{path}: NIfTI datatype {int(hdr['datatype'])} ({dt}) is not a real scalar type; "
             "save the volume as integers or floats (e.g. uint8, int16, uint16, float32)"
         )
-    dims = _dims3(dim[1:4], path, "NIfTI dim[1:4]")
+    dims = dims3(dim[1:4], path, "NIfTI dim[1:4]")
     vox = float(hdr["vox_offset"])
     if not (math.isfinite(vox) and 0 <= vox <= _MAX_VOX_OFFSET):
         raise VolumeError(
@@ -324,7 +324,7 @@ def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None,
             f"the header is damaged: set vox_offset to {hsize + 4} (the data after the header)"
         )
     if spacing is None:
-        spacing = _spacing3(hdr["pixdim"][1:4], path, "NIfTI pixdim[1:4]",
+        spacing = spacing3(hdr["pixdim"][1:4], path, "NIfTI pixdim[1:4]",
                             "NIfTI-1 defines pixdim[i] as the positive voxel width along "
                             "dimension i")
     slope_field = float(hdr["scl_slope"])
@@ -334,10 +334,10 @@ def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None,
             "scaled by scl_slope * x + scl_inter; a slope of 0 means no scaling); set it to a "
             "finite number, or to 0"
         )
-    _check_budget(path, dims, max_bytes, dt.itemsize)
+    check_budget(path, dims, max_bytes, dt.itemsize)
     offset = max(int(vox), hsize + 4)
-    data, _ = _read(path, offset + math.prod(dims) * dt.itemsize)
-    arr = _samples(data, offset, dims, dt, False, path, "NIfTI voxel data")
+    data, _ = read_bounded(path, offset + math.prod(dims) * dt.itemsize)
+    arr = samples_of(data, offset, dims, dt, False, path, "NIfTI voxel data")
     try:
         slope, inter = hdr.get_slope_inter()
     except Exception as e:  # nibabel: a valid slope with a non-finite intercept
@@ -346,5 +346,5 @@ def read_nifti(path: str | os.PathLike, max_bytes: int | Budget | None = None,
     if slope is not None and (slope, inter or 0.0) != (1.0, 0.0):
         arr = arr.astype(np.float64) * slope + (inter or 0.0)
         meta.update(scl_slope=float(slope), scl_inter=float(inter or 0.0))
-    return _finish(arr, dims, spacing, path, "nifti", **meta)
+    return finish_volume(arr, dims, spacing, path, "nifti", **meta)
 

@@ -31,8 +31,8 @@ from .parallel import (
     workers,
 )
 from .projection import project
-from .trace import FORMAT_VERSION, Trace
-from .trace_check import MAX_RAY_SAMPLES
+from .trace import Trace
+from .trace_check import FORMAT_VERSION, MAX_RAY_SAMPLES
 from .traversal import cast_rays
 from .volume import Volume
 from .voxels import sampled_voxels, shading_gradients, voxel_bytes

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+#: The trace format this program writes and reads (docs/trace-format.md).
+FORMAT_VERSION = 1
 MAX_IMAGE = 16384
 #: A renderer's camera.lin is a rotation times spacings within camera.MAX_SPACING_RATIO.
 MAX_CAMERA_CONDITION = 1e12
@@ -60,8 +62,6 @@ def _int(val, lo: int, hi: int, path: Path, key: str) -> int:
 
 def check_meta(meta, path: Path) -> dict:
     """The facts the arrays are checked against: image N, dims, grid, samples bound."""
-    from renderer.trace import FORMAT_VERSION
-
     if not isinstance(meta, dict):
         raise _fail(path, f"_meta is a {type(meta).__name__}, not a JSON object")
     if meta.get("format_version") != FORMAT_VERSION:

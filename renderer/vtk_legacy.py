@@ -12,22 +12,22 @@ from pathlib import Path
 import numpy as np
 
 from renderer.budget import Budget
-from renderer.io import (
-    _HEADER_LIMIT,
+from renderer.reading import (
     ASCII_BYTES_PER_SAMPLE,
     ASCII_READ_BYTES,
-    _check_budget,
-    _dims3,
-    _finish,
-    _line,
-    _read,
-    _samples,
-    _spacing3,
-    _table,
+    HEADER_LIMIT,
+    check_budget,
+    dims3,
+    finish_volume,
+    line_at,
+    read_bounded,
+    samples_of,
+    spacing3,
+    table,
 )
 from renderer.volume import Volume, VolumeError
 
-_VTK_TYPES = _table(
+_VTK_TYPES = table(
     "unsigned_char:u1 char:i1 short:i2 unsigned_short:u2 int:i4 unsigned_int:u4 long:i8 "
     "unsigned_long:u8 float:f4 double:f8"
 )
@@ -66,19 +66,19 @@ def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None,
     are legal VTK and are not read.
     """
     path = Path(path)
-    buf, _ = _read(path, _HEADER_LIMIT)
-    first, pos = _line(buf, 0)
+    buf, _ = read_bounded(path, HEADER_LIMIT)
+    first, pos = line_at(buf, 0)
     if not first.lower().startswith("# vtk datafile"):
         raise VolumeError(f"{path} is not a VTK legacy file (no '# vtk DataFile' line 1)")
-    _, pos = _line(buf, pos)  # title
-    mode, pos = _line(buf, pos)
+    _, pos = line_at(buf, pos)  # title
+    mode, pos = line_at(buf, pos)
     mode = mode.strip().upper()
     if mode not in ("BINARY", "ASCII"):
         raise VolumeError(f"{path}: VTK line 3 must be BINARY or ASCII, got {mode!r}")
     given, dims, spacing, scalars = spacing, None, None, None
     origin = (0.0, 0.0, 0.0)
     while pos < len(buf) and scalars is None:
-        text, pos = _line(buf, pos)
+        text, pos = line_at(buf, pos)
         tok = text.split()
         key = tok[0].upper() if tok else ""
         if key == "DATASET" and (len(tok) < 2 or tok[1].upper() != "STRUCTURED_POINTS"):
@@ -101,7 +101,7 @@ def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None,
             )
     if dims is None or scalars is None:
         raise VolumeError(
-            f"{path}: VTK header (first {_HEADER_LIMIT} bytes) lacks DIMENSIONS or SCALARS; "
+            f"{path}: VTK header (first {HEADER_LIMIT} bytes) lacks DIMENSIONS or SCALARS; "
             "it holds no volume"
         )
     if len(scalars) < 3 or scalars[2].lower() not in _VTK_TYPES:
@@ -116,24 +116,24 @@ def read_vtk(path: str | os.PathLike, max_bytes: int | Budget | None = None,
             "save a single component"
         )
     if buf.startswith(b"LOOKUP_TABLE", pos):
-        _, pos = _line(buf, pos)
-    dims = _dims3(dims, path, "VTK DIMENSIONS")
+        _, pos = line_at(buf, pos)
+    dims = dims3(dims, path, "VTK DIMENSIONS")
     dt = np.dtype(">" + _VTK_TYPES[scalars[2].lower()])
     text = mode == "ASCII"
-    _check_budget(path, dims, max_bytes, ASCII_READ_BYTES if text else dt.itemsize)
+    check_budget(path, dims, max_bytes, ASCII_READ_BYTES if text else dt.itemsize)
     per = ASCII_BYTES_PER_SAMPLE if text else dt.itemsize
-    buf, _ = _read(path, pos + math.prod(dims) * per)
+    buf, _ = read_bounded(path, pos + math.prod(dims) * per)
     if not text and _looks_like_text(buf, pos):
         raise VolumeError(
             f"{path}: VTK line 3 says BINARY but the samples after SCALARS are ASCII numbers; "
             "change line 3 to ASCII"
         )
-    arr = _samples(buf, pos, dims, dt, text, path, f"VTK SCALARS {scalars[1]}")
+    arr = samples_of(buf, pos, dims, dt, text, path, f"VTK SCALARS {scalars[1]}")
     if given is not None:
         spacing = given
     elif spacing is not None:
-        spacing = _spacing3(spacing, path, "VTK SPACING",
+        spacing = spacing3(spacing, path, "VTK SPACING",
                             "VTK's file format asks for STRUCTURED_POINTS spacings greater than 0")
     else:
         spacing = (1.0, 1.0, 1.0)  # VTK's own default for a missing SPACING
-    return _finish(arr, dims, spacing, path, "vtk", origin=origin, scalars=scalars[1])
+    return finish_volume(arr, dims, spacing, path, "vtk", origin=origin, scalars=scalars[1])

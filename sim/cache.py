@@ -9,7 +9,7 @@ W = 1 up to 64 CPUs. The directory is a two-level table over the simulated physi
 space (< 2**40, as on the R10000): one top entry per 4096 L2 lines points into a pool of mask
 chunks allocated on first touch, so memory follows the touched address range (8 * W bytes per L2
 line of it). ``contents()`` and ``directory()`` expose the state for checks;
-``python -m sim.cache`` prints the kernel's speed (``sim.cache_bench``); the compiled kernel
+``python -m sim.cache_bench`` prints the kernel's speed; the compiled kernel
 is ``sim.cache_kernel``.
 
 Rules (``sim.cache_reference.ReferenceCache`` is a slow, plain-Python twin used by the tests):
@@ -200,8 +200,3 @@ class CacheSystem:
                 res[(i << _CB) + off] = int.from_bytes(chunk[off].astype("<u8").tobytes(), "little")
         return res
 
-
-if __name__ == "__main__":  # the benchmark lives in sim.cache_bench
-    from sim.cache_bench import main
-
-    main()

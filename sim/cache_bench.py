@@ -1,4 +1,4 @@
-"""Speed of the ``sim.cache`` kernel: ``python -m sim.cache [N_CPUS ...]`` (default 16 and 128).
+"""Speed of the ``sim.cache`` kernel: ``python -m sim.cache_bench [N_CPUS ...]`` (16, 128).
 
 Accesses per second, best of three runs from cold caches, on the Power Challenge geometry.
 """

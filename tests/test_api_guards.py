@@ -358,9 +358,9 @@ def test_peers_unknown_peer_is_the_usual_one_line(capsys, no_render):
     refused(["peers", "--peers", "nosuch"], capsys, "--peers 'nosuch': 'nosuch' not known; "
             "choose from volpack, vtk")
     refused(["peers", "--datasets", "nosuch"], capsys, "--datasets 'nosuch'")
-    from experiments.peers import compare
+    from experiments.peers.__main__ import peers_main
 
-    assert compare.main(["--peers", "nosuch"]) == 2
+    assert peers_main(["--peers", "nosuch"]) == 2
     assert capsys.readouterr().err.startswith("presence-sim: error: --peers 'nosuch'")
 
 

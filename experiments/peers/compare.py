@@ -391,14 +391,3 @@ def cmd_peers(a) -> int:
         if a.out:
             print(f"wrote {Path(a.out) / 'peers.json'}, peers.txt and the images")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``presence-sim peers``, with its checks and one-line errors (exit status 2)."""
-    from experiments.cli import main as cli_main
-
-    return cli_main(["peers", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
