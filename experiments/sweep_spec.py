@@ -244,7 +244,7 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
     from machine_models import MACHINES
     from machine_models.machine_file import MachineFileError, resolve_machine, with_changes
     from sim.phases import FIDELITIES
-    from sim.simulate import POLICIES
+    from sim.frame_model import POLICIES
 
     if not isinstance(spec, dict):
         raise SpecError(f"sweep spec: a spec is a table of axes, not {type(spec).__name__}")
