@@ -243,8 +243,8 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
     from experiments.scenes import DEFAULT_SCENE, SCENE_KEYS
     from machine_models import MACHINES
     from machine_models.machine_file import MachineFileError, resolve_machine, with_changes
-    from sim.phases import FIDELITIES
     from sim.frame_model import POLICIES
+    from sim.phases import FIDELITIES
 
     if not isinstance(spec, dict):
         raise SpecError(f"sweep spec: a spec is a table of axes, not {type(spec).__name__}")
