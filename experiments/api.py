@@ -22,7 +22,7 @@ The five lines (a 64 x 64 HiPIP frame, so that the example runs in seconds):
 
 Times are simulated seconds on the modelled machine, not wall times here.  The same inputs
 give the same results, bit for bit.  Every argument is checked before any work, by the
-command line's own checks (:mod:`experiments.validate`: the same ranges, the same memory
+command line's own checks (:mod:`experiments.support.validate`: the same ranges, the same memory
 budget, $PRESENCE_SIM_MAX_BYTES): a bad one raises a one-line ValueError (a TypeError for a
 value of the wrong type) that names it and what it may be.
 """
@@ -34,9 +34,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from experiments import run_cost
-from experiments import scenes as _scenes
-from experiments import validate as _v
+from experiments.paper import scenes as _scenes
+from experiments.support import run_cost
+from experiments.support import validate as _v
 from renderer.render import Frame
 from renderer.trace import Trace
 
@@ -57,7 +57,7 @@ def load_scene(name: str = "brain", **changes) -> Scene:
         ``"lobster-high"``, ``"f15"``, ...) or a data set name (``"hipip"`` is
         ``"hipip-low"``; ``presence-sim render --list`` shows every data set).
     **changes
-        Fields of :class:`experiments.scenes.Scene` to change: ``image`` (N of the N x N
+        Fields of :class:`experiments.paper.scenes.Scene` to change: ``image`` (N of the N x N
         image, the paper's 256 by default), ``adaptive``, ``view`` (``"parallel"`` or
         ``"perspective"``), ``threshold``, ``rotate``, ...
 
@@ -123,7 +123,7 @@ def render(scene: Scene | str, allow_slow: bool = False) -> Frame:
         From :func:`load_scene` (a name is loaded with the defaults, a 256 x 256 image).
     allow_slow : bool
         Render even when the frame's sample estimate is above the limit
-        (``experiments.run_cost.MAX_SAMPLES``, about a minute), as ``--allow-slow``.
+        (``experiments.support.run_cost.MAX_SAMPLES``, about a minute), as ``--allow-slow``.
 
     Returns
     -------
@@ -445,6 +445,6 @@ def partition_picture(path: str | os.PathLike, dataset: str = "brain", cpus: int
     >>> mine["row_bounds"]
     [0, 1, 32]
     """
-    from experiments.partition_picture import partition_picture as _picture
+    from experiments.paper.partition_picture import partition_picture as _picture
 
     return _picture(path, dataset=dataset, cpus=cpus, image=image, tile=tile, policy=policy)

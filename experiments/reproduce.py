@@ -7,10 +7,10 @@ committed calibration; ``--calibrate`` refits it), writes them beside the paper'
 
 No half-written run: every file goes to a hidden staging folder and all move into ``--out``
 at the end, under an ``INCOMPLETE`` marker removed last, ``report.md`` the last file
-(:class:`experiments.output.RunFolder`); ``manifest.json`` lists what the run wrote, so that
+(:class:`experiments.support.output.RunFolder`); ``manifest.json`` lists what the run wrote, so that
 a rerun with fewer tables removes the earlier run's files it did not rewrite.  A run refused
 or stopped, even by SIGKILL, leaves no new file under a visible name; the what-if process
-dies with this one (:func:`experiments.signals.die_with_parent`).
+dies with this one (:func:`experiments.support.signals.die_with_parent`).
 """
 
 from __future__ import annotations
@@ -24,20 +24,27 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import paper_report as pr
-from experiments.bench import format_bench, run_bench
-from experiments.calibration import calibrate, write_calibration
-from experiments.figures import FIGURES, render_figure
-from experiments.machine_check import format_markdown, machine_check
-from experiments.output import MANIFEST, RunFolder, save_json
-from experiments.partition_picture import partition_picture
-from experiments.progress import Progress
-from experiments.scenes import STAND_INS, paper_scene, render_scene, targets, trace_of, work_of
-from experiments.signals import die_with_parent
-from experiments.tables import TABLES, figure5, ray_s, sim
-from experiments.whatif import run_whatif
-from experiments.whatif_report import plot_whatif, whatif_md
-from machine_models import resolve_machine
+from experiments.bench.suite import format_bench, run_bench
+from experiments.paper import report as pr
+from experiments.paper.calibration import calibrate, write_calibration
+from experiments.paper.figures import FIGURES, render_figure
+from experiments.paper.partition_picture import partition_picture
+from experiments.paper.scenes import (
+    STAND_INS,
+    paper_scene,
+    render_scene,
+    targets,
+    trace_of,
+    work_of,
+)
+from experiments.paper.tables import TABLES, figure5, ray_s, sim
+from experiments.studies.machine_check import format_markdown, machine_check
+from experiments.studies.whatif import run_whatif
+from experiments.studies.whatif_report import plot_whatif, whatif_md
+from experiments.support.output import MANIFEST, RunFolder, save_json
+from experiments.support.progress import Progress
+from experiments.support.signals import die_with_parent
+from machine_models import machine_help, resolve_machine
 from machine_models.calibrated import CALIBRATION_FILE, load_calibration
 from renderer.adaptive import RULES, corner_difference, owner_tiles
 from renderer.atomic import atomic_write_bytes
@@ -95,7 +102,8 @@ def scenes_report(image: int) -> tuple[str, list[dict]]:
                      "adaptive_sample_saving": None if ada is None else
                      1 - ada["samples"] / max(w["samples"], 1)})
     md = ["## The timed scenes", "",
-          "Each table's scene (experiments/scenes.py), the work it asks for, and what the paper "
+          "Each table's scene (experiments/paper/scenes.py), the work it asks for, and what the "
+          "paper "
           "states: the boundary-cell fraction (Tables 1-2), and the adaptive saving its times "
           "imply (brain 60%, head 47% of traversal time).", "",
           "| scene | boundary cells (paper) | rays | samples/ray | shaded share | early "
@@ -265,7 +273,7 @@ def run_reproduce(out: Path, quick: bool = False, table: int | None = None,
                   machine=None) -> int:
     """Every table (or one) on ``machine`` (a name, a machine file or a Machine; default
     the calibrated Power Challenge), written to ``out`` all at once at the end (see
-    :class:`experiments.output.RunFolder`): a refused, failed or killed run leaves no new
+    :class:`experiments.support.output.RunFolder`): a refused, failed or killed run leaves no new
     file under a visible name, and a rerun removes the earlier run's files it did not
     rewrite."""
     if table is not None and f"table{table}" not in TABLES:
@@ -364,3 +372,32 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
     if bench:
         lines.append(format_bench(bench))
     return lines
+
+
+def cmd_reproduce(a) -> int:
+    if a.calibrate:
+        if a.machine is not None:
+            raise ValueError("reproduce --calibrate fits the power_challenge op costs; drop "
+                             "--machine, or run reproduce --machine without --calibrate")
+        return run_calibrate()
+    return run_reproduce(out=Path(a.out), quick=a.quick, table=a.table, machine=a.machine)
+
+
+
+def add_parser(sub) -> None:
+    rp = sub.add_parser("reproduce", help="the main job: reproduce the paper's results",
+                        description="Simulate Tables 1-6 and Figure 5 on the calibrated Power "
+                        "Challenge model beside the paper's numbers, render the figures' "
+                        "images, run the benchmark; results go to --out.  --calibrate "
+                        "refits the calibration (the CT head's one-CPU column, and one "
+                        "parameter per stand-in scene) into the committed calibration file.")
+    rp.add_argument("--calibrate", action="store_true",
+                    help="refit the calibration and write machine_models/"
+                    "power_challenge_calibration.json")
+    rp.add_argument("--out", default="out")
+    rp.add_argument("--quick", action="store_true", help="128 x 128 images, tables only")
+    rp.add_argument("--table", type=int, help="reproduce one table (1-6) only")
+    rp.add_argument("--machine", help=machine_help() + " (default: power_challenge, the "
+                    "calibrated model; the calibration itself is not refitted)")
+    rp.set_defaults(func=cmd_reproduce)
+

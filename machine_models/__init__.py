@@ -19,7 +19,7 @@ from .calibrated import calibrated_power_challenge
 from .host import host_machine
 from .machine_file import MachineFileError, load_machine, resolve_machine
 from .power_challenge import POWER_CHALLENGE, R10K_OP_CYCLES, power_challenge
-from .registry import MACHINE_HELP, MACHINES, get_machine
+from .registry import MACHINE_HELP, MACHINES, get_machine, machine_help
 
 __all__ = [
     "OP_KEYS",
@@ -28,6 +28,7 @@ __all__ = [
     "FrozenDict",
     "MACHINES",
     "MACHINE_HELP",
+    "machine_help",
     "Machine",
     "MachineFileError",
     "MachineSpecError",

@@ -30,3 +30,10 @@ def get_machine(name: str, **overrides: Any) -> Machine:
     except KeyError:
         raise KeyError(f"unknown machine {name!r}; known machines: {sorted(MACHINES)}") from None
     return factory(**overrides)
+
+
+def machine_help() -> str:
+    """The ``--machine`` option's help: the registered models, or a machine file."""
+    return ("machine model: " + "; ".join(f"{k}: {v}" for k, v in MACHINE_HELP.items())
+            + "; or a machine file FILE.toml|FILE.json (`presence-sim machine show NAME "
+            "--toml` writes one to start from; docs/machine.md)")

@@ -2,7 +2,7 @@
 
 A crash or a full disk never leaves a half-written result under the final name.  The
 temporary is removed when the write is interrupted by any exception (SIGTERM included, once
-:func:`experiments.signals.terminate_cleanly` turns it into one); one left by a hard kill is
+:func:`experiments.support.signals.terminate_cleanly` turns it into one); one left by a hard kill is
 recognisable by its name (``.<target>.<random>.presence-tmp``) and removed by the next write
 into the same folder once it is older than :data:`STALE_S`, so that a concurrent writer's
 live temporary is never touched.

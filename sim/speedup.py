@@ -5,7 +5,7 @@ what-if scaling rows, the "frame speedup" columns of ``simulate`` and ``whatif``
     ``total_s(1 CPU) / total_s(P CPUs)`` of the same scene and policy: the whole simulated
     frame, projection + combine of the partial buffers + traversal, barriers included.
 
-``FIGURE5`` (only the ``figure5`` records of ``experiments.tables`` and the Figure 5 plot):
+``FIGURE5`` (only the ``figure5`` records of ``experiments.paper.tables`` and the Figure 5 plot):
     ``(projection + traversal)(1) / (projection + traversal)(P)``, summed from Table 1's
     cells, because that is how the paper's Figure 5 is built and its Table 1 reports the
     combine of the partial buffers on its own row (< 0.01 s). One CPU has no partial buffers

@@ -17,3 +17,11 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "long" in item.keywords:
             item.add_marker(skip)
+
+
+def pytest_sessionstart(session):
+    """Import every command module before any test patches what they import, so that a name
+    one binds at import time (``from m import f``) is the real one in every later test."""
+    from experiments.cli import build_parser
+
+    build_parser()

@@ -40,7 +40,7 @@ os.environ.setdefault("PRESENCE_SIM_MAX_BYTES", str(1 << 30))
 from fuzz_inputs import Hang, peak_rss_mb, time_limit  # noqa: E402
 
 import experiments.api as api  # noqa: E402
-import experiments.scenes  # noqa: E402
+import experiments.paper.scenes  # noqa: E402
 import sim.simulate  # noqa: E402
 from sim.plugin import PartitionError, as_policy  # noqa: E402
 
@@ -199,18 +199,18 @@ class Env:
                     api.simulate(sc, cpus=[1, 2], fidelity=fidelity, combine=combine,
                                  policy=["paper", "stealing"] + (
                                      [] if adaptive else ["interleaved", "shared-buffers"]))
-        self._render, self._simulate = experiments.scenes.render_scene, sim.simulate.simulate
+        self._render, self._simulate = experiments.paper.scenes.render_scene, sim.simulate.simulate
 
     @contextlib.contextmanager
     def work(self, real: bool):
         def skip(*_a, **_k):
             raise Accepted()
-        experiments.scenes.render_scene = self._render if real else skip
+        experiments.paper.scenes.render_scene = self._render if real else skip
         sim.simulate.simulate = self._simulate if real else skip
         try:
             yield
         finally:
-            experiments.scenes.render_scene, sim.simulate.simulate = self._render, \
+            experiments.paper.scenes.render_scene, sim.simulate.simulate = self._render, \
                 self._simulate
 
 

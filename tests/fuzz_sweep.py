@@ -23,14 +23,14 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from fuzz_inputs import Hang, failure_line, hang_line, peak_rss_mb, time_limit  # noqa: E402
 
-from experiments.sweep_plot import AXES, series  # noqa: E402
-from experiments.sweep_results import (  # noqa: E402
+from experiments.sweep.plot import AXES, series  # noqa: E402
+from experiments.sweep.results import (  # noqa: E402
     ResultsError,
     ResultsFile,
     dumps_line,
     load_results,
 )
-from experiments.sweep_spec import SpecError, load_spec, parse_spec  # noqa: E402
+from experiments.sweep.spec import SpecError, load_spec, parse_spec  # noqa: E402
 
 CASE_S = 5.0
 BASE = {"datasets": '["hipip"]', "cpus": "[1, 4]", "policies": '["paper", "interleaved"]',

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 import experiments.api as api
-import experiments.plugins
+import experiments.support.plugins
 
 
 def test_doctests():
     """Every public function's example (64 x 64 frames) runs and gives what it shows."""
     assert doctest.testmod(api).failed == 0
-    assert doctest.testmod(experiments.plugins).failed == 0
+    assert doctest.testmod(experiments.support.plugins).failed == 0
 
 
 def test_every_public_function_has_an_example():

@@ -1,6 +1,6 @@
 """Fail fast at the CLI, API, bench and plug-in boundaries (issue 18): every bad value is one
 line naming it and what it may be, found before any work, and the API refuses what the CLI
-refuses through the same checks (experiments/validate.py)."""
+refuses through the same checks (experiments/support/validate.py)."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 import experiments.api as api
-from experiments import validate
 from experiments.cli import main
+from experiments.support import validate
 from machine_models import POWER_CHALLENGE
 from sim.plugin import PartitionError, as_policy
 
@@ -71,13 +71,13 @@ def refused(argv, capsys, *match) -> str:
 
 @pytest.fixture
 def no_render(monkeypatch):
-    import experiments.bench
-    import experiments.host_check
-    import experiments.scenes
+    import experiments.bench.host_check
+    import experiments.bench.suite
+    import experiments.paper.scenes
     import renderer.render
 
-    no_work(monkeypatch, (renderer.render, "render"), (experiments.scenes, "render_scene"),
-            (experiments.bench, "run_suite"), (experiments.host_check, "host_check"))
+    no_work(monkeypatch, (renderer.render, "render"), (experiments.paper.scenes, "render_scene"),
+            (experiments.bench.suite, "run_suite"), (experiments.bench.host_check, "host_check"))
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +126,7 @@ def test_bench_and_render_bounds(capsys, no_render, argv, match):
 
 
 def test_bench_suite_function_refuses_too():
-    from experiments.bench import run_suite
+    from experiments.bench.suite import run_suite
 
     with pytest.raises(ValueError, match=r"rounds=0: the value must be an integer in \[1, 1000\]"):
         run_suite(("hipip",), rounds=0, peers=False)
@@ -358,19 +358,15 @@ def test_peers_unknown_peer_is_the_usual_one_line(capsys, no_render):
     refused(["peers", "--peers", "nosuch"], capsys, "--peers 'nosuch': 'nosuch' not known; "
             "choose from volpack, vtk")
     refused(["peers", "--datasets", "nosuch"], capsys, "--datasets 'nosuch'")
-    from experiments.peers.__main__ import peers_main
-
-    assert peers_main(["--peers", "nosuch"]) == 2
-    assert capsys.readouterr().err.startswith("presence-sim: error: --peers 'nosuch'")
 
 
 def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch):
-    import experiments.output
+    import experiments.support.output
     import renderer.trace
 
     def full(path, data):
         raise OSError(errno.ENOSPC, "No space left on device")
-    monkeypatch.setattr(experiments.output, "atomic_write_bytes", full)
+    monkeypatch.setattr(experiments.support.output, "atomic_write_bytes", full)
     monkeypatch.setattr(renderer.trace, "atomic_write_bytes", full)
     out, trace = tmp_path / "a.png", tmp_path / "t.npz"
     refused(["render", "hipip", "--image", "8", "--out", out], capsys,

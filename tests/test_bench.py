@@ -2,7 +2,7 @@
 
 import pytest
 
-from experiments import bench
+from experiments.bench import suite as bench
 
 
 def test_paired_ratios_are_taken_within_each_round():

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from experiments.calibration import CALIBRATION_TABLE, GROUP_OF, GROUPS, TOLERANCE
-from experiments.scenes import STAND_INS, paper_scene, targets
-from experiments.tables import proj_s, ray_s, sim
+from experiments.paper.calibration import CALIBRATION_TABLE, GROUP_OF, GROUPS, TOLERANCE
+from experiments.paper.scenes import STAND_INS, paper_scene, targets
+from experiments.paper.tables import proj_s, ray_s, sim
 from machine_models import get_machine
 from machine_models.calibrated import load_calibration
 from machine_models.power_challenge import R10K_OP_CYCLES

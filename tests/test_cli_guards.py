@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from test_io import sample, write_nifti, write_vtk
 
-from experiments import run_cost, validate
 from experiments.cli import main
+from experiments.support import run_cost, validate
 from renderer import atomic
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -155,7 +155,6 @@ def test_memory_error_is_one_line(capsys, monkeypatch):
 
     def boom(_a):
         raise MemoryError()
-    monkeypatch.setattr(cli, "cmd_bench", boom)
     monkeypatch.setattr(cli, "build_parser", _parser_with(cli, "bench", boom))
     one_line_error(["bench"], capsys, "out of memory")
 

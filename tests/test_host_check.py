@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import host_check as hc
-from experiments import validate
+from experiments.bench import host_check as hc
+from experiments.support import validate
 from machine_models.host import host_machine
 from machine_models.topology import Topology, parse_cpu_list, read_topology
 from renderer.render import RenderSettings, render
@@ -124,7 +124,7 @@ def test_parse_threads_and_spread():
 
 
 def test_read_stat_is_tolerant_and_keeps_steal_apart(tmp_path):
-    from experiments import host_load
+    from experiments.bench import host_load
 
     (tmp_path / "stat").write_text("cpu  100 0 50 1000 10 0 0 30 0 0\n")
     busy, steal = host_load.read_stat(tmp_path / "stat")

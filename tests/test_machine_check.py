@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from experiments.cli import main
-from experiments.machine_check import STREAM_8CPU_BUS_MB_S, machine_check
+from experiments.studies.machine_check import STREAM_8CPU_BUS_MB_S, machine_check
 from machine_models import POWER_CHALLENGE
 from sim import microbench as mb
 from sim.timing import LEVELS, CpuWork, simulate_phase

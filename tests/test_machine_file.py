@@ -173,7 +173,7 @@ def test_simulate_from_a_file_is_the_simulation_of_the_name(tmp_path, capsys):
         capsys.readouterr()
         assert main(["simulate", *SCENE, "--cpus", "1,4", "--json", "--machine", machine]) == 0
         got[key] = json.loads(capsys.readouterr().out)
-    from experiments.sweep import MEASURED
+    from experiments.sweep.run import MEASURED
 
     def simulated(res):
         return [{k: v for k, v in r.items() if k not in MEASURED} for r in res["runs"]]
@@ -224,8 +224,8 @@ def test_reproduce_takes_a_file(tmp_path, monkeypatch):
 
 
 def test_whatif_takes_a_file_and_marks_widened_rows(tmp_path, monkeypatch, capsys):
-    from experiments import whatif
-    from experiments.whatif_report import format_whatif
+    from experiments.studies import whatif
+    from experiments.studies.whatif_report import format_whatif
 
     p = _file(tmp_path, 'base = "power_challenge"\nn_cpus = 2\n', "pc2.toml")
     res = whatif.run_whatif(machine=str(p), image=32, counts=(1, 2, 4), dataset="hipip")
@@ -247,8 +247,8 @@ def _spec(tmp_path, text: str) -> Path:
 
 
 def test_sweep_spec_takes_a_machine_file_and_machine_axes(tmp_path):
-    from experiments.sweep import machine_of
-    from experiments.sweep_spec import load_spec
+    from experiments.sweep.run import machine_of
+    from experiments.sweep.spec import load_spec
 
     (tmp_path / "m").mkdir()
     _file(tmp_path / "m", 'base = "power_challenge"\nmem_latency_ns = 500\n', "pc.toml")
@@ -290,8 +290,8 @@ def test_bad_machine_axes_are_one_line_before_any_work(tmp_path, capsys, text, w
 
 
 def test_sweep_policy_axis_takes_a_plugin(tmp_path, monkeypatch):
-    from experiments.sweep import run_point
-    from experiments.sweep_spec import load_spec
+    from experiments.sweep.run import run_point
+    from experiments.sweep.spec import load_spec
 
     (tmp_path / "halves_part.py").write_text(
         "import numpy as np\n\ndef halves(P, work):\n"
@@ -320,7 +320,7 @@ def test_with_changes_checks_like_a_file():
 @pytest.mark.slow
 def test_sweep_over_memory_latency_on_a_local_cluster(tmp_path, capsys):
     pytest.importorskip("dask.distributed")
-    from experiments.sweep_results import load_results
+    from experiments.sweep.results import load_results
 
     spec = _spec(tmp_path, '"machine.mem_latency_ns" = [325, 1000]\n')
     out, png = tmp_path / "r.jsonl", tmp_path / "p.png"

@@ -2,7 +2,7 @@
 
 import math
 
-from experiments import paper_report as pr
+from experiments.paper import report as pr
 
 
 def _rec(table, row, cpus, paper, sim, **kw):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from experiments.cli import main
-from experiments.scenes import boundary_fraction_curve, threshold_for_fraction
+from experiments.paper.scenes import boundary_fraction_curve, threshold_for_fraction
 from renderer import datasets
 from renderer.encoding import encode
 

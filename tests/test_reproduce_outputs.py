@@ -170,7 +170,7 @@ def test_next_run_removes_a_killed_runs_staging_folder(tmp_path, fake, capsys):
 
 def test_rerun_with_fewer_tables_removes_the_earlier_runs_files(tmp_path, fake, capsys):
     from experiments.cli import main
-    from experiments.figures import FIGURES
+    from experiments.paper.figures import FIGURES
 
     out = tmp_path / "out"
     assert main(["reproduce", "--out", str(out)]) == 0
@@ -262,7 +262,7 @@ def _disk_full(path, data):
 def test_disk_full_names_the_file(tmp_path, fake, monkeypatch, capsys):
     from experiments.cli import main
 
-    monkeypatch.setattr("experiments.output.atomic_write_bytes", _disk_full)
+    monkeypatch.setattr("experiments.support.output.atomic_write_bytes", _disk_full)
     out = tmp_path / "out"
     assert main(["reproduce", "--table", "4", "--out", str(out)]) == 2
     err = _errors(capsys)
@@ -272,27 +272,27 @@ def test_disk_full_names_the_file(tmp_path, fake, monkeypatch, capsys):
 
 
 def test_whatif_writes_its_three_files_together(tmp_path, monkeypatch, capsys):
-    import experiments.whatif as wi
+    import experiments.studies.whatif as wi
     from experiments.cli import main
 
     monkeypatch.setattr(wi, "run_whatif", lambda **k: {"fake": True})
-    monkeypatch.setattr("experiments.whatif_report.format_whatif", lambda res: "")
-    monkeypatch.setattr("experiments.whatif_report.whatif_md", lambda res: "")
-    monkeypatch.setattr("experiments.whatif_report.plot_whatif", lambda res, p: _write(p))
+    monkeypatch.setattr("experiments.studies.whatif_report.format_whatif", lambda res: "")
+    monkeypatch.setattr("experiments.studies.whatif_report.whatif_md", lambda res: "")
+    monkeypatch.setattr("experiments.studies.whatif_report.plot_whatif", lambda res, p: _write(p))
     out = tmp_path / "w"
-    monkeypatch.setattr("experiments.output.atomic_write_bytes", _disk_full)
+    monkeypatch.setattr("experiments.support.output.atomic_write_bytes", _disk_full)
     assert main(["whatif", "--quick", "--out", str(out)]) == 2
     err = _errors(capsys)
     assert len(err) == 1 and str(out / "whatif.json") in err[0], err
     assert not out.exists()
-    monkeypatch.setattr("experiments.output.atomic_write_bytes", _write)
+    monkeypatch.setattr("experiments.support.output.atomic_write_bytes", _write)
     assert main(["whatif", "--quick", "--out", str(out)]) == 0
     assert _files(out) == ["manifest.json", "whatif.json", "whatif.md", "whatif_scaling.png"]
 
 
 _CHILD = """
 import os, sys, time
-from experiments.signals import die_with_parent
+from experiments.support.signals import die_with_parent
 die_with_parent(os.getppid(), every_s=0.05, prctl=sys.argv[2] == "prctl")
 open(sys.argv[1], "w").write(str(os.getpid()))
 time.sleep(60)

@@ -5,8 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from experiments.cli import build_parser, scene_of_args
-from experiments.scenes import (
+from experiments.cli import build_parser
+from experiments.cli.args import scene_of_args
+from experiments.paper.scenes import (
     SCENE_KEYS,
     paper_scene,
     scene_for,
@@ -106,9 +107,9 @@ def test_template_reads_count_two_to_four_template_pixels():
 def test_doctests_of_scenes_and_adaptive():
     import doctest
 
-    import experiments.scenes
+    import experiments.paper.scenes
     import renderer.adaptive
 
-    for mod in (experiments.scenes, renderer.adaptive):
+    for mod in (experiments.paper.scenes, renderer.adaptive):
         res = doctest.testmod(mod)
         assert res.failed == 0 and res.attempted > 0, mod.__name__

@@ -16,8 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from experiments import stability
-from experiments.stability import (
+from experiments.studies import stability
+from experiments.studies.stability import (
     GEOMETRIES,
     check,
     drift_rows,

@@ -1,7 +1,7 @@
 """The study command's simulator part: the fidelity table and plot from real rows."""
 
-from experiments.fidelity import fidelity_study
-from experiments.study import fidelity_md, plot_fidelity
+from experiments.studies.fidelity import fidelity_study
+from experiments.studies.study import fidelity_md, plot_fidelity
 
 
 def test_fidelity_rows_table_and_plot(tmp_path):

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from experiments import study_renderer as st
+from experiments.studies import study_renderer as st
 from renderer.classify import TransferFunction
 from renderer.render import RenderSettings, render
 from renderer.volume import Volume

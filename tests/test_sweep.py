@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments.sweep_results import ResultsError, ResultsFile, dumps_line, load_results
-from experiments.sweep_spec import SpecError, load_spec, parse_spec
+from experiments.sweep.results import ResultsError, ResultsFile, dumps_line, load_results
+from experiments.sweep.spec import SpecError, load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"datasets": ["hipip"], "cpus": [1, 4], "policies": ["paper", "interleaved"],
@@ -86,7 +86,7 @@ def test_spec_grid_and_ids():
 
 
 def test_example_spec_is_the_measured_grid():
-    pts = load_spec(ROOT / "experiments" / "sweeps" / "example.toml")
+    pts = load_spec(ROOT / "experiments" / "sweep" / "examples" / "example.toml")
     assert len(pts) == 2 * 5 * 2
 
 
@@ -126,7 +126,7 @@ def test_foreign_line_and_second_writer_refused(tmp_path):
 
 
 def test_speedups_and_plot_series_from_the_file(tmp_path):
-    from experiments.sweep_plot import series
+    from experiments.sweep.plot import series
 
     path = tmp_path / "r.jsonl"
     recs = []
@@ -172,7 +172,7 @@ def test_plot_from_the_file_alone_and_its_checks(tmp_path, capsys):
 def test_counter_is_a_bar_on_a_terminal_and_lines_in_a_log():
     import io
 
-    from experiments.sweep import Counter as Bar
+    from experiments.sweep.run import Counter as Bar
 
     class Tty(io.StringIO):
         def isatty(self):
@@ -191,7 +191,7 @@ def test_counter_is_a_bar_on_a_terminal_and_lines_in_a_log():
 def test_worker_with_another_machine_model_refuses(monkeypatch):
     import dataclasses
 
-    from experiments.sweep import SweepError, run_point
+    from experiments.sweep.run import SweepError, run_point
 
     p = parse_spec(TINY)[0]
     with pytest.raises(SweepError, match="not the one the sweep was planned on"):
@@ -241,9 +241,9 @@ def _client(cluster):
 
 @pytest.mark.slow
 def test_sweep_on_cluster_matches_in_process(cluster, tmp_path):
-    from experiments.scenes import trace_of
-    from experiments.sweep import _machine, run_sweep, scene_of, split_result
-    from experiments.sweep_plot import plot_sweep
+    from experiments.paper.scenes import trace_of
+    from experiments.sweep.plot import plot_sweep
+    from experiments.sweep.run import _machine, run_sweep, scene_of, split_result
     from sim.simulate import simulate_frame
 
     _client(cluster).close()
@@ -278,7 +278,7 @@ def test_sweep_on_cluster_matches_in_process(cluster, tmp_path):
 
 @pytest.mark.slow
 def test_worker_killed_mid_sweep_loses_nothing(cluster, tmp_path):
-    from experiments.sweep import run_sweep
+    from experiments.sweep.run import run_sweep
 
     client = _client(cluster)
     pids = client.run(os.getpid)
@@ -310,7 +310,7 @@ def test_worker_killed_mid_sweep_loses_nothing(cluster, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_killed_driver_rerun_gives_every_point_once(cluster, tmp_path, sig):
-    from experiments.sweep import run_sweep
+    from experiments.sweep.run import run_sweep
 
     spec = tmp_path / "s.toml"
     spec.write_text(_toml(SLOW))

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments.sweep_results import ResultsError, ResultsFile, dumps_line, load_results
-from experiments.sweep_spec import SpecError, load_spec, parse_spec
+from experiments.sweep.results import ResultsError, ResultsFile, dumps_line, load_results
+from experiments.sweep.spec import SpecError, load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"datasets": ["hipip"], "cpus": [1, 4], "policies": ["paper"], "fidelity": "unit",
@@ -32,7 +32,7 @@ SPEC = 'datasets = ["hipip"]\ncpus = [1, 4]\npolicies = ["paper"]\nfidelity = "u
 @pytest.fixture(autouse=True)
 def no_cluster(monkeypatch):
     """Every test here must be decided before a cluster would start; and within 5 s."""
-    import experiments.sweep as sweep
+    import experiments.sweep.run as sweep
 
     def refuse(_workers):
         raise AssertionError("a local Dask cluster was started")
@@ -260,8 +260,8 @@ def test_axis_values_checked_against_the_model(tmp_path, capsys, monkeypatch, li
 
 
 def test_workers_bounded_by_the_cores(tmp_path, spec, capsys):
-    from experiments.sweep import run_sweep
-    from experiments.validate import UsageError
+    from experiments.support.validate import UsageError
+    from experiments.sweep.run import run_sweep
     from machine_models.topology import usable_cores
 
     out = tmp_path / "r.jsonl"
@@ -279,7 +279,7 @@ def test_workers_bounded_by_the_cores(tmp_path, spec, capsys):
 
 # ------------------------------------------------------------- --plot keeps machines apart
 def test_plot_separates_machines(tmp_path):
-    from experiments.sweep_plot import plot_sweep, series
+    from experiments.sweep.plot import plot_sweep, series
 
     out = tmp_path / "r.jsonl"
     recs = records() + records(machine="f" * 16)
@@ -292,7 +292,7 @@ def test_plot_separates_machines(tmp_path):
 
 # ------------------------------------------------------------- refused runs leave nothing
 def test_refused_run_creates_nothing(tmp_path, spec, capsys):
-    import experiments.sweep as sweep
+    import experiments.sweep.run as sweep
 
     new = tmp_path / "new" / "deeper"
     refused(["sweep", str(spec), "--out", str(new / "r.jsonl"), "--scheduler", "inproc://x"],

@@ -9,9 +9,9 @@ import math
 import pytest
 from volumes import sphere_volume
 
-from experiments import whatif, whatif_frames, whatif_ranges, whatif_report
-from experiments.partition_picture import partition_picture
-from experiments.progress import Progress
+from experiments.paper.partition_picture import partition_picture
+from experiments.studies import whatif, whatif_frames, whatif_ranges, whatif_report
+from experiments.support.progress import Progress
 from machine_models import get_machine
 from renderer.render import RenderSettings, render
 from sim.simulate import simulate_frame

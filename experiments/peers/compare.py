@@ -23,16 +23,15 @@ import platform
 import statistics
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from experiments.image_error import best_shift, shift_image
-from experiments.image_error import max_err as max_error
+from experiments.support.image_error import FINE_STEP, best_shift, psnr, shift_image
+from experiments.support.image_error import fine_reference as fine
+from experiments.support.image_error import max_err as max_error
 from renderer import datasets
-from renderer.render import RayCaster, RenderSettings, camera_for, render
-from renderer.voxels import gradients
+from renderer.render import RenderSettings, render
 
 from . import PeerError, PeerUnavailable
 
@@ -44,7 +43,6 @@ LABELS = {
     "volpack": "VolPack shear-warp",
     "vtk": "VTK FixedPointRayCast",
 }
-FINE_STEP = 1.0 / 8.0
 GOAL = (
     "presence-accelerated frame at least as fast as VolPack's classified-volume frame, "
     "with higher PSNR"
@@ -52,7 +50,7 @@ GOAL = (
 
 
 def view() -> tuple[float, float, float]:
-    from experiments.scenes import FRONT
+    from experiments.paper.scenes import FRONT
 
     return FRONT
 
@@ -61,7 +59,7 @@ def dataset_threshold(name: str) -> float:
     """The comparison's opacity threshold: head at a 3.2% boundary-cell fraction (Table 2),
     HiPIP at the paper's 10, any other data set at its registry default."""
     if name == "head":
-        from experiments.scenes import rule_threshold
+        from experiments.paper.scenes import rule_threshold
 
         return float(rule_threshold("head"))
     if name == "hipip":
@@ -69,37 +67,9 @@ def dataset_threshold(name: str) -> float:
     return float(datasets.default_threshold(name))
 
 
-def psnr(img: np.ndarray, ref: np.ndarray) -> float:
-    """Peak signal-to-noise ratio in dB over the RGB channels, peak 1 (``np.log10``: it can
-    differ from ``experiments.image_error.psnr`` in the last bit, so past results stay)."""
-    mse = float(np.mean((np.asarray(img, np.float64) - np.asarray(ref, np.float64)) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
-
-
 def fine_reference(vol, tf, s: RenderSettings) -> tuple[np.ndarray, str]:
-    """Brute force in float64, samples every 1/8 voxel, no early ray termination.
-
-    Uses ``experiments.study_renderer.fine_reference`` when that module provides it, else
-    casts the same rays here: float64 copies of the voxels, gradients and table handed to
-    ``renderer.render.RayCaster``.
-    """
-    try:
-        from experiments.study_renderer import fine_reference as shared
-
-        img = np.asarray(shared(vol, tf, s, step=FINE_STEP), np.float64)
-        return img, "experiments.study_renderer.fine_reference"
-    except Exception:  # absent, or being changed under us: cast the same rays here
-        pass
-    rs = replace(s, step=FINE_STEP, ert=1.0, adaptive=False)
-    cam = camera_for(vol, rs)
-    caster = RayCaster(vol, tf, cam, rs)
-    caster.vol = np.ascontiguousarray(vol.data, np.float64)
-    caster.grad = np.ascontiguousarray(gradients(vol), np.float64)
-    caster.lut = np.ascontiguousarray(caster.lut, np.float64)
-    n = cam.image
-    rgb, st = np.zeros((n * n, 3)), np.zeros((n * n, 4), np.int64)
-    caster.cast(np.arange(n * n), None, None, rgb, st)
-    return np.clip(rgb.reshape(n, n, 3), 0.0, 1.0), "experiments.peers.compare.fine_reference"
+    """The fine reference every image here is scored against, and the name of what cast it."""
+    return fine(vol, tf, s), "experiments.support.image_error.fine_reference"
 
 
 def _ours(vol, tf, s: RenderSettings, reference: bool, repeat: int) -> dict:
@@ -337,7 +307,7 @@ def format_table(result: dict) -> str:
 
 
 def _save_png(path: Path, img: np.ndarray) -> None:
-    from experiments.output import save_image
+    from experiments.support.output import save_image
 
     save_image(path, np.clip(np.asarray(img, np.float32), 0.0, 1.0))
 
@@ -375,7 +345,7 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_peers(a) -> int:
-    from experiments.validate import check_names
+    from experiments.support.validate import check_names
     from renderer.datasets import REGISTRY
 
     names = list(check_names(a.datasets, "--datasets", tuple(REGISTRY)))

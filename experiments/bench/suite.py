@@ -1,0 +1,447 @@
+"""`presence-sim bench`: the renderer's speed against brute force and its peers, side by side.
+
+``run_suite`` (the command's default) times, per data set and in one process, our
+presence-accelerated and brute-force frames on one thread and on every core, and
+VolPack's and VTK's frames when they are installed (``experiments/peers``), in rounds
+that take turns so machine noise hits every method alike; it reports medians with
+their spread, the per-sample cost, PSNR against the fine reference, and the issue's
+targets as measured.  ``run_bench`` is the older one-data-set, one-core summary
+(``presence-sim reproduce`` uses it).  Nothing here is asserted: the numbers are printed.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+from experiments.bench.host_probe import compute_probe
+from renderer import datasets
+from renderer import datasets as datasets_mod
+from renderer.encoding import encode
+from renderer.render import RenderSettings, render
+
+BENCH_VIEW = (-90.0, 180.0, 0.0)  # the head upright, seen from the front (as in Figure 4)
+PROBE_REPEAT = 3  # pure-compute probes per round (about 0.1 s): the threads the box gives
+
+
+def _median_time(fn, repeat: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
+
+
+def run_bench(dataset: str = "head", image: int = 256, repeat: int = 7,
+              native: bool = False) -> dict:
+    vol = datasets.load_dataset(dataset, native=native)
+    thr = datasets.default_threshold(vol)
+    tf = datasets.transfer_function(vol, thr)
+    s = RenderSettings(image=image, view="parallel", rotate=BENCH_VIEW, threshold=thr)
+    render(vol, s, tf=tf, threads=1)  # compile the kernels and fill the caches once
+    render(vol, s, tf=tf, reference=True, threads=1)
+    pre_s, enc = _median_time(lambda: encode(vol, thr, s.macrocell), max(3, repeat // 2))
+    frames = [render(vol, s, tf=tf, threads=1) for _ in range(repeat)]
+    acc = statistics.median(f.timings["total_s"] for f in frames)
+    proj = statistics.median(f.timings["projection_s"] for f in frames)
+    trav = statistics.median(f.timings["traversal_s"] for f in frames)
+    refs = [render(vol, s, tf=tf, reference=True, threads=1) for _ in range(max(3, repeat // 2))]
+    brute = statistics.median(f.timings["total_s"] for f in refs)
+    f, r = frames[-1], refs[-1]
+    mem = enc.memory_bytes()
+    return {
+        "dataset": vol.name, "dims": list(vol.dims), "source": vol.source, "image": image,
+        "view": "parallel", "rotate": list(BENCH_VIEW), "threshold": thr,
+        "macrocell": s.macrocell, "template": s.template,
+        "accelerated_frame_s": acc, "projection_s": proj, "traversal_s": trav,
+        "brute_force_frame_s": brute, "speedup": brute / acc,
+        "preprocess_s": pre_s, "paper_preprocess_s": 18.3 if dataset == "head" else None,
+        "frame_under_33ms": acc < 0.033, "preprocess_under_1s": pre_s < 1.0,
+        "max_abs_image_diff": float(np.abs(f.image - r.image).max()),
+        "boundary_cells_found": enc.boundary_cells_found,
+        "boundary_fraction": enc.boundary_cells_found / enc.volume_cells,
+        "boundary_macrocells": enc.n_cells, "runs": enc.n_runs,
+        "rays": f.stats["rays"], "rays_brute_force": r.stats["rays"],
+        "samples_per_ray": f.stats["samples"] / max(f.stats["rays"], 1),
+        "samples_per_ray_brute_force": r.stats["samples"] / max(r.stats["rays"], 1),
+        "encoding_bytes": mem["stored"], "encoding_bytes_eq2": mem["eq2"],
+        "volume_bytes_uint8": vol.data.size, "encoding_over_volume": mem["stored"] / vol.data.size,
+        "repeat": repeat,
+    }
+
+
+def format_bench(b: dict) -> str:
+    yes = {True: "yes", False: "NO"}
+    lines = [
+        f"bench: {b['dataset']} {'x'.join(map(str, b['dims']))} ({b['source']}), "
+        f"{b['image']}x{b['image']} parallel, threshold {b['threshold']:g}, m={b['macrocell']}, "
+        f"{b['template']} template, one core, medians of {b['repeat']}",
+        f"  accelerated frame      {b['accelerated_frame_s'] * 1e3:8.2f} ms  (projection "
+        f"{b['projection_s'] * 1e3:.2f} + traversal {b['traversal_s'] * 1e3:.2f})"
+        f"  under 33 ms: {yes[b['frame_under_33ms']]}",
+        f"  brute-force frame      {b['brute_force_frame_s'] * 1e3:8.2f} ms",
+        f"  speedup                {b['speedup']:8.2f} x   (target >= 10x; same image: max "
+        f"|diff| = {b['max_abs_image_diff']:.2g})",
+        f"  boundary detection + encoding {b['preprocess_s']:.3f} s (paper: 18.3 s on the head)"
+        f"  under 1 s: {yes[b['preprocess_under_1s']]}",
+        f"  boundary cells {b['boundary_cells_found']} ({100 * b['boundary_fraction']:.2f}% of "
+        f"cells), {b['boundary_macrocells']} macrocells kept in {b['runs']} runs",
+        f"  samples per ray {b['samples_per_ray']:.1f} (brute force "
+        f"{b['samples_per_ray_brute_force']:.1f}); rays {b['rays']} (brute force "
+        f"{b['rays_brute_force']})",
+        f"  encoding {b['encoding_bytes'] / 1024:.1f} KiB (eq. 2: "
+        f"{b['encoding_bytes_eq2'] / 1024:.1f} KiB) = {100 * b['encoding_over_volume']:.2f}% "
+        "of the 8-bit volume",
+    ]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ the suite
+SUITE_DATASETS = ("head", "hipip", "brain")
+PSNR_TARGET_DB = 37.9  # the head's PSNR before the kernel was rebuilt (issue 9)
+
+
+def _spread(times: list[float]) -> dict:
+    t = sorted(times)
+    q = np.quantile(t, [0.25, 0.75]) if t else [float("nan")] * 2
+    return {"median_s": statistics.median(t), "min_s": t[0], "max_s": t[-1],
+            "q1_s": float(q[0]), "q3_s": float(q[1]), "n": len(t), "times_s": times}
+
+
+def _ours_frames(vol, tf, s, reference: bool, threads: int, k: int):
+    out = []
+    frame = None
+    for _ in range(k):
+        t0 = time.perf_counter()
+        frame = render(vol, s, tf=tf, reference=reference, threads=threads)
+        out.append((time.perf_counter() - t0, frame.timings["total_s"]))
+    return out, frame
+
+
+def first_frame_check(dataset: str = "head", image: int = 256, pairs: int = 3) -> dict:
+    """`presence-sim render` in fresh processes, taking turns: one frame, and the median
+    of five; ``pairs`` of each (a single frame on a shared machine is mostly noise)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    def run(repeat: int) -> dict:
+        code = "from experiments.cli import main; main()"
+        p = subprocess.run([sys.executable, "-c", code, "render", dataset, "--image", str(image),
+                            "--repeat", str(repeat), "--json"], capture_output=True, text=True,
+                           env={**os.environ}, check=True)
+        return json.loads(p.stdout.strip().splitlines()[-1])
+
+    firsts, fives = [], []
+    for _ in range(pairs):
+        firsts.append(run(1))
+        fives.append(run(5))
+    first = statistics.median(f["total_s"] for f in firsts)
+    five = statistics.median(f["total_s"] for f in fives)
+    ratio = first / five
+    return {"dataset": dataset, "pairs": pairs,
+            "first_render_total_s": first,
+            "first_render_totals_s": [f["total_s"] for f in firsts],
+            "repeat5_median_total_s": five,
+            "repeat5_medians_s": [f["total_s"] for f in fives],
+            "first_render_compile_s": statistics.median(f["compile_s"] for f in firsts),
+            "first_render_setup_s": statistics.median(f["caster_setup_s"] for f in firsts),
+            "ratio": ratio, "within_20_percent": bool(abs(ratio - 1.0) <= 0.2)}
+
+
+def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
+              threads: int | None = None, peers: bool = True, rounds: int = 3,
+              small: bool = True, first_frame: bool = True, progress=None) -> dict:
+    """See the module docstring.  ``repeat`` frames per method, in ``rounds`` turns (the
+    command line's checks, experiments.support.validate, refuse bad values before any frame)."""
+    from experiments.peers import compare
+    from experiments.support import validate
+    from renderer.parallel import cores
+
+    for name, value in (("image", image), ("repeat", repeat), ("rounds", rounds)):
+        validate.check_value(name, value, api=True)
+    validate.check_names(",".join(datasets), "datasets", tuple(datasets_mod.REGISTRY))
+    say = progress or (lambda _m: None)
+    P = cores() if threads is None else int(threads)
+    rot = compare.view()
+    status = compare.peer_status() if peers else {}
+    per_round = max(1, -(-repeat // rounds))
+    result = {"image": image, "repeat": per_round * rounds, "rounds": rounds, "threads": P,
+              "view": list(rot), "machine": {**compare._machine(), "cpu_model": _cpu_model()},
+              "peers": status, "datasets": {}}
+    for name in datasets:
+        vol = datasets_mod.load_dataset(name)
+        thr = compare.dataset_threshold(name)
+        tf = datasets_mod.transfer_function(vol, thr)
+        s = RenderSettings(image=image, view="parallel", rotate=rot, threshold=thr)
+        methods = [("presence", 1), ("brute", 1)]
+        if P > 1:
+            methods += [("presence", P), ("brute", P)]
+        say(f"{name}: warm-up and fine reference")
+        images, frames = {}, {}
+        for m, th in methods:
+            f = render(vol, s, tf=tf, reference=m == "brute", threads=th)
+            images[(m, th)] = f.image
+            frames[(m, th)] = f
+        ref, ref_by = compare.fine_reference(vol, tf, s)
+        wall = {key: [] for key in methods}
+        inner = {key: [] for key in methods}
+        peer_times: dict = {}
+        peer_runs: dict = {}
+        by_round: list[dict] = []  # each round's median frame per method, for paired ratios
+        for rnd in range(rounds):
+            say(f"{name}: round {rnd + 1}/{rounds}")
+            medians = {}
+            if P > 1:  # what the shared machine gives P threads of pure compute right now
+                medians["probe"] = compute_probe([1, P], PROBE_REPEAT)[P]["speedup"]
+            for key in methods:
+                got, frames[key] = _ours_frames(vol, tf, s, key[0] == "brute", key[1], per_round)
+                wall[key] += [w for w, _ in got]
+                inner[key] += [t for _, t in got]
+                medians[f"{key[0]}_{key[1]}t"] = statistics.median(w for w, _ in got)
+            for peer in compare.PEERS:
+                if not peers or not status.get(peer, {}).get("available"):
+                    continue
+                r = compare._run_peer(peer, vol, tf, rot, image, per_round)
+                peer_runs[peer] = r
+                if r["status"] == "ok":
+                    peer_times.setdefault(peer, []).extend(r["times_s"])
+                    medians[peer] = statistics.median(r["times_s"])
+            by_round.append(medians)
+        entry = {"dims": list(vol.dims), "threshold": thr, "source": vol.source,
+                 "fine_reference_by": ref_by, "methods": {}}
+        for key in methods:
+            m, th = key
+            f = frames[key]
+            row = {"method": m, "threads": th, "frame": _spread(wall[key]),
+                   "projection_plus_traversal": _spread(inner[key]),
+                   "psnr_db": compare.psnr(f.image, ref),
+                   "identical_to_one_thread": bool(np.array_equal(f.image, images[(m, 1)])),
+                   "rays": f.stats["rays"], "samples": f.stats["samples"],
+                   "shaded": f.stats["shaded"],
+                   "ns_per_sample": 1e9 * statistics.median(inner[key])
+                   / max(f.stats["samples"], 1),
+                   "projection_s": f.timings["projection_s"],
+                   "traversal_s": f.timings["traversal_s"]}
+            if m == "presence":
+                row["runs_projected"] = f.stats.get("runs_projected")
+                row["same_image_as_brute_force"] = bool(np.array_equal(f.image,
+                                                                       images[("brute", th)]))
+            entry["methods"][f"{m}_{th}t"] = row
+        for peer in compare.PEERS:
+            r = peer_runs.get(peer)
+            if r is None:
+                why = "not requested" if not peers else status.get(peer, {}).get("reason", "")
+                entry["methods"][peer] = {"method": peer, "status": "skipped", "reason": why}
+                continue
+            row = {"method": peer, "status": r["status"]}
+            if r["status"] == "ok":
+                row.update(frame=_spread(peer_times[peer]), psnr_db=compare.psnr(r["image"], ref),
+                           info=r["info"])
+            else:
+                row["reason"] = r.get("reason", "")
+            entry["methods"][peer] = row
+        ms = entry["methods"]
+        for th in sorted({1, P}):
+            acc, bru = ms.get(f"presence_{th}t"), ms.get(f"brute_{th}t")
+            if acc and bru:
+                entry[f"speedup_vs_brute_{th}t"] = (bru["frame"]["median_s"]
+                                                    / acc["frame"]["median_s"])
+        if P > 1:
+            entry["thread_speedup"] = (ms["presence_1t"]["frame"]["median_s"]
+                                       / ms[f"presence_{P}t"]["frame"]["median_s"])
+        vp = ms.get("volpack", {})
+        if vp.get("status") == "ok":
+            entry["ours_1t_over_volpack"] = (ms["presence_1t"]["frame"]["median_s"]
+                                             / vp["frame"]["median_s"])
+        entry["paired_by_round"] = _paired(by_round, P)
+        result["datasets"][name] = entry
+    if small:
+        say("hipip at 64x64")
+        result["hipip_64"] = _small_frame(repeat=max(21, repeat), threads=P)
+    if first_frame:
+        say("first render in a fresh process")
+        result["first_frame"] = first_frame_check("head", image)
+    result["machine_after"] = compare._machine()
+    result["targets"] = targets(result)
+    return result
+
+
+def _paired(by_round: list[dict], P: int) -> dict:
+    """The suite's ratios taken within each round, from that round's medians (the methods of
+    one round ran within seconds of each other, so a change of the shared machine's speed
+    between rounds cancels), beside the ratios of the whole run's medians; and each round's
+    pure-compute speedup on P threads (``host_probe.compute_probe``), the most the machine
+    gave the frames' threads then."""
+    def ratios(num: str, den: str) -> list[float]:
+        return [m[num] / m[den] for m in by_round if num in m and den in m]
+
+    out = {"speedup_vs_brute_1t": ratios("brute_1t", "presence_1t"),
+           "ours_1t_over_volpack": ratios("presence_1t", "volpack")}
+    if P > 1:
+        out[f"speedup_vs_brute_{P}t"] = ratios(f"brute_{P}t", f"presence_{P}t")
+        out["thread_speedup"] = ratios("presence_1t", f"presence_{P}t")
+        out["compute_probe_thread_speedup"] = [m["probe"] for m in by_round if "probe" in m]
+    return {k: v for k, v in out.items() if v}
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine()
+
+
+def _small_frame(repeat: int, threads: int) -> dict:
+    from experiments.peers import compare
+
+    vol = datasets_mod.load_dataset("hipip")
+    thr = compare.dataset_threshold("hipip")
+    tf = datasets_mod.transfer_function(vol, thr)
+    s = RenderSettings(image=64, view="parallel", rotate=compare.view(), threshold=thr)
+    out = {}
+    counts = sorted({1, threads})
+    for th in counts:
+        render(vol, s, tf=tf, threads=th)
+    times: dict = {th: [] for th in counts}
+    inner: dict = {th: [] for th in counts}
+    for _ in range(repeat):
+        for th in counts:
+            t0 = time.perf_counter()
+            f = render(vol, s, tf=tf, threads=th)
+            times[th].append(time.perf_counter() - t0)
+            inner[th].append(f.timings["total_s"])
+    for th in counts:
+        out[f"{th}t"] = {"render_call": _spread(times[th]),
+                         "projection_plus_traversal": _spread(inner[th])}
+    return out
+
+
+def targets(r: dict) -> dict:
+    """The issue's done-when targets, as measured in this run (None: not measured)."""
+    d = r["datasets"]
+    out = {}
+    P = r["threads"]
+    head = d.get("head")
+    if head:
+        vp = head["methods"].get("volpack", {})
+        ours = head["methods"]["presence_1t"]
+        out["head_1t_at_most_volpack"] = (None if vp.get("status") != "ok" else
+                                          bool(ours["frame"]["median_s"]
+                                               <= vp["frame"]["median_s"]))
+        out["head_psnr_at_least_37_9_db"] = bool(ours["psnr_db"] >= PSNR_TARGET_DB)
+        out["head_speedup_vs_brute_at_least_10x"] = {
+            f"{th}t": bool(head[f"speedup_vs_brute_{th}t"] >= 10.0)
+            for th in sorted({1, P}) if f"speedup_vs_brute_{th}t" in head}
+        if P > 1:
+            out["head_two_threads_at_least_1_8x"] = bool(head["thread_speedup"] >= 1.8)
+            out["head_image_identical_across_threads"] = bool(
+                head["methods"][f"presence_{P}t"]["identical_to_one_thread"])
+    hip = d.get("hipip")
+    if hip:
+        vp = hip["methods"].get("volpack", {})
+        out["hipip_at_most_1_5x_volpack"] = (None if vp.get("status") != "ok" else
+                                             bool(hip["ours_1t_over_volpack"] <= 1.5))
+    if "hipip_64" in r:
+        out["hipip_64_under_1ms"] = {k: bool(v["render_call"]["median_s"] < 1e-3)
+                                     for k, v in r["hipip_64"].items()}
+    if "first_frame" in r:
+        out["first_render_within_20_percent"] = r["first_frame"]["within_20_percent"]
+    return out
+
+
+def _ms(sp: dict) -> str:
+    return (f"{sp['median_s'] * 1e3:8.2f} ms [{sp['min_s'] * 1e3:.2f}-{sp['max_s'] * 1e3:.2f}, "
+            f"IQR {sp['q1_s'] * 1e3:.2f}-{sp['q3_s'] * 1e3:.2f}]")
+
+
+def format_suite(r: dict) -> str:
+    m = r["machine"]
+    lines = [f"bench: {r['image']}x{r['image']} parallel, view rotate={tuple(r['view'])}, "
+             f"{r['repeat']} frames per method in {r['rounds']} interleaved rounds; "
+             f"{m.get('cpu_model', m['processor'])} x{m['cpus']}, load "
+             f"{m['load_average_1_5_15']}",
+             "  frame = wall time of one render() call (median [min-max, IQR]); PSNR against "
+             "brute force in float64 at step 1/8 without early termination"]
+    for name, e in r["datasets"].items():
+        lines.append(f"{name} {'x'.join(map(str, e['dims']))}, threshold {e['threshold']:g}")
+        for key, row in e["methods"].items():
+            if row.get("status", "ok") != "ok":
+                lines.append(f"  {key:12s} {row['status']}: {row.get('reason', '')}")
+                continue
+            extra = ""
+            if "ns_per_sample" in row:
+                extra = (f"  {row['ns_per_sample']:6.1f} ns/sample, {row['samples']} samples"
+                         + ("" if row["identical_to_one_thread"] else "  IMAGE DIFFERS"))
+            lines.append(f"  {key:12s} {_ms(row['frame'])}  PSNR {row['psnr_db']:6.2f} dB{extra}")
+        for th in sorted({1, r["threads"]}):
+            if f"speedup_vs_brute_{th}t" in e:
+                lines.append(f"  accelerated vs brute force, {th} thread(s): "
+                             f"{e[f'speedup_vs_brute_{th}t']:.2f}x")
+        if "thread_speedup" in e:
+            lines.append(f"  {r['threads']} threads vs 1: {e['thread_speedup']:.2f}x")
+        if "ours_1t_over_volpack" in e:
+            lines.append(f"  ours (1 thread) / VolPack: {e['ours_1t_over_volpack']:.2f}")
+        for k, v in e.get("paired_by_round", {}).items():
+            lines.append(f"  {k} within each round: median {statistics.median(v):.2f} "
+                         f"[{', '.join(f'{x:.2f}' for x in v)}]")
+    if "hipip_64" in r:
+        for k, v in r["hipip_64"].items():
+            inner = v["projection_plus_traversal"]["median_s"]
+            lines.append(f"hipip 64x64, {k}: render() {_ms(v['render_call'])}; projection + "
+                         f"traversal {inner * 1e3:.2f} ms, the rest "
+                         f"{(v['render_call']['median_s'] - inner) * 1e3:.2f} ms")
+    if "first_frame" in r:
+        ff = r["first_frame"]
+        lines.append(f"first render (fresh processes, median of {ff['pairs']}): "
+                     f"{ff['first_render_total_s'] * 1e3:.1f} ms vs --repeat 5 "
+                     f"{ff['repeat5_median_total_s'] * 1e3:.1f} ms "
+                     f"(ratio {ff['ratio']:.2f}; compile/load "
+                     f"{ff['first_render_compile_s'] * 1e3:.0f} ms and gradient "
+                     f"{ff['first_render_setup_s'] * 1e3:.0f} ms reported apart)")
+    lines.append("targets: " + ", ".join(f"{k}={v}" for k, v in r["targets"].items()))
+    return "\n".join(lines)
+
+
+def format_suite_markdown(r: dict) -> str:
+    """The suite as the README's table: one row per data set and method."""
+    m = r["machine"]
+    head = (f"{r['image']}x{r['image']}, medians of {r['repeat']} frames per method in "
+            f"{r['rounds']} interleaved rounds, on {m.get('cpu_model', m['processor'])} with "
+            f"{m['cpus']} cores "
+            f"(load average {m['load_average_1_5_15'][0]:.1f} at the start); frame = one "
+            "render() call, PSNR against the fine reference")
+    lines = [head, "", "| data set | method | threads | ms / frame (median) | min-max | "
+             "PSNR dB | ns / sample |", "|---|---|---|---|---|---|---|"]
+    names = {"presence": "presence-accelerated (ours)", "brute": "brute force (ours)",
+             "volpack": "VolPack shear-warp", "vtk": "VTK fixed-point ray cast"}
+    for name, e in r["datasets"].items():
+        for row in e["methods"].values():
+            if row.get("status", "ok") != "ok":
+                continue
+            f = row["frame"]
+            ns = f"{row['ns_per_sample']:.0f}" if "ns_per_sample" in row else ""
+            th = row.get("threads", row.get("info", {}).get("threads", 1))
+            lines.append(f"| {name} | {names[row['method']]} | {th} | "
+                         f"{f['median_s'] * 1e3:.1f} | {f['min_s'] * 1e3:.1f}-"
+                         f"{f['max_s'] * 1e3:.1f} | {row['psnr_db']:.1f} | {ns} |")
+    keys = sorted({k for e in r["datasets"].values() for k in e.get("paired_by_round", {})})
+    if keys:
+        lines += ["", "Ratios within each round (median [each round]):", "",
+                  "| data set | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+        for name, e in r["datasets"].items():
+            pr = e.get("paired_by_round", {})
+            cells = [f"{statistics.median(pr[k]):.2f} [{', '.join(f'{x:.2f}' for x in pr[k])}]"
+                     if k in pr else "" for k in keys]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

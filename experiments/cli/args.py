@@ -1,0 +1,156 @@
+"""The command line's shared arguments: a volume (name or file), the render settings, and
+the paper scene a bare data set name stands for.  ``render`` and ``simulate`` both take
+them; ``experiments.cli`` holds the commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from experiments.support.validate import FITS, REFINE_RULES, TEMPLATES, VIEWS
+from renderer.io import RAW_DTYPES
+from renderer.volume import VolumeError
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
+    return vals
+
+
+def add_volume_args(p: argparse.ArgumentParser) -> None:
+    """A data set name or a file, shared by render and simulate."""
+    p.add_argument("volume", nargs="?", help="data set name (see --list) or a volume file "
+                   "(.raw/.raw.gz with --dims/--dtype, .vtk, .nrrd/.nhdr, .nii/.nii.gz)")
+    p.add_argument("--list", action="store_true", help="list the named data sets and exit")
+    p.add_argument("--native", action="store_true",
+                   help="use a data set at its native size, not resampled to the paper's")
+    p.add_argument("--dims", nargs=3, type=int, metavar=("X", "Y", "Z"), help="raw file size")
+    p.add_argument("--dtype", choices=list(RAW_DTYPES), help="raw file voxel type")
+    p.add_argument("--byteorder", choices=["little", "big"], default="little")
+    p.add_argument("--header-bytes", type=int, default=0,
+                   help="raw file: bytes to skip before the voxels")
+    p.add_argument("--allow-outside-data", action="store_true", help="let a detached NRRD "
+                   "header (.nhdr) name a data file outside its own folder")
+    p.add_argument("--spacing", type=_triple, help="voxel spacing sx,sy,sz")
+    p.add_argument("--lod", help="low-LOD volume (data set name or file) for boundary "
+                   "estimation; rays still sample the full volume")
+
+
+def add_render_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threshold", type=float, help="opacity threshold (default: the data "
+                   "set's)")
+    p.add_argument("--encode-threshold", type=float,
+                   help="build the encoding at this lower threshold t0 (interactive "
+                   "classification: an encoding at t0 serves any threshold >= t0)")
+    p.add_argument("--view", choices=VIEWS, default="parallel")
+    p.add_argument("--rotate", type=_triple, default=(0.0, 0.0, 0.0),
+                   help="rotation about X,Y,Z in degrees")
+    p.add_argument("--image", type=int, default=256, help="image size N (N x N pixels)")
+    p.add_argument("--macrocell", type=int, default=2, help="macrocell size m (1 = cells)")
+    p.add_argument("--template", choices=TEMPLATES, default="low")
+    p.add_argument("--adaptive", action="store_true", help="adaptive image sampling")
+    p.add_argument("--tile", type=int, default=3, help="adaptive tile size w")
+    p.add_argument("--color-diff", type=float, default=25.0,
+                   help="adaptive refinement threshold, Euclidean RGB distance in 0-255")
+    p.add_argument("--ert", type=float, default=0.95, help="early ray termination opacity")
+    p.add_argument("--step", type=float, default=1.0, help="sample step in voxels")
+    p.add_argument("--allow-slow", action="store_true", help="render even when the sample "
+                   "estimate is above the limit (experiments.support.run_cost.MAX_SAMPLES)")
+    p.add_argument("--no-shading", action="store_true", help="no gradient, no Phong shading")
+    p.add_argument("--fov", type=float, default=30.0, help="perspective field of view, degrees")
+    p.add_argument("--eye-distance", type=float, default=4.0,
+                   help="perspective eye distance in bounding-sphere radii")
+    p.add_argument("--eye", type=_triple, help="perspective eye position x,y,z in voxel "
+                   "indices (may lie inside the volume)")
+    p.add_argument("--fit", choices=FITS, default="box",
+                   help="camera scale: box, the volume's projected box fills the image (the "
+                   "paper's 256^2 images, about one voxel per pixel); sphere, its bounding "
+                   "sphere does (any rotation fits; --eye-distance applies)")
+    p.add_argument("--pixel-voxels", type=float, help="camera scale in voxels per pixel "
+                   "(overrides --fit)")
+    p.add_argument("--refine-rule", choices=REFINE_RULES, default="pairwise",
+                   help="adaptive: corner colour difference as the largest distance between "
+                   "two corners (pairwise) or from the corners' mean")
+
+
+def volume_from_args(a, which: str | None = None):
+    """The volume (or, with ``which``, the low-LOD volume), refused up front when a frame of
+    it would not fit the memory budget or would take more samples than the limit."""
+    from experiments.support import run_cost, validate
+    from renderer import budget, datasets
+    from renderer.io import load_volume
+
+    name = a.volume if which is None else which
+    if name is None:
+        raise VolumeError("name a data set (see `presence-sim render --list`) or a file")
+    need = budget.frame_budget(a.image, not a.no_shading) if which is None else None
+    if validate.is_dataset_name(name):
+        info = datasets.get_info(name)
+        if a.native and f"{name}-native" in datasets.REGISTRY:
+            info = datasets.REGISTRY[f"{name}-native"]
+        if which is None:
+            run_cost.check_frame_cost(info, a.image, not a.no_shading, a.step, a.allow_slow)
+        return datasets.load_dataset(name, native=a.native)
+    vol = load_volume(name, dims=a.dims, dtype=a.dtype, byteorder=a.byteorder,
+                      spacing=a.spacing, max_bytes=need, header_bytes=a.header_bytes,
+                      data_anywhere=a.allow_outside_data)
+    if which is None:
+        run_cost.check_samples(a, vol.dims, vol.spacing)
+    return vol
+
+
+def settings_from_args(a, volume):
+    from renderer import datasets
+    from renderer.render import RenderSettings
+
+    thr = datasets.checked_threshold(volume, a.threshold)
+    return RenderSettings(
+        image=a.image, view=a.view, rotate=tuple(a.rotate), threshold=float(thr),
+        encode_threshold=a.encode_threshold, macrocell=a.macrocell, template=a.template,
+        adaptive=a.adaptive, tile=a.tile, color_diff=a.color_diff, ert=a.ert, step=a.step,
+        shading=not a.no_shading, fov_deg=a.fov, eye_distance=a.eye_distance,
+        eye=None if a.eye is None else tuple(a.eye), fit=a.fit, pixel_voxels=a.pixel_voxels,
+        refine_rule=a.refine_rule)
+
+
+def transfer_function_for(volume, settings):
+    from renderer import datasets
+
+    return datasets.transfer_function(volume, settings.threshold)
+
+
+#: Render options a paper scene takes from the command line (others leave the scene).
+_SCENE_OPTIONS = {"threshold": "threshold", "view": "view", "rotate": "rotate", "image": "image",
+                  "adaptive": "adaptive", "encode_threshold": "encode_threshold",
+                  "macrocell": "macrocell", "refine_rule": "refine_rule", "fit": "fit",
+                  "pixel_voxels": "pixel_voxels"}
+
+
+def _given(a, parser_defaults: dict) -> set[str]:
+    """Render options the user set to something other than their defaults."""
+    return {k for k, v in parser_defaults.items() if hasattr(a, k) and getattr(a, k) != v}
+
+
+def scene_of_args(a):
+    """The paper scene a bare data set name stands for, with the options given applied; None
+    for files, other names, or options no scene carries."""
+    from dataclasses import replace
+
+    from experiments.paper.scenes import DEFAULT_SCENE, scene_for
+
+    if a.volume not in DEFAULT_SCENE or a.native or a.lod:
+        return None
+    probe = argparse.ArgumentParser()
+    add_render_args(probe)
+    given = _given(a, vars(probe.parse_args([])))
+    if given - set(_SCENE_OPTIONS):
+        return None
+    sc = scene_for(a.volume)
+    changes = {_SCENE_OPTIONS[k]: (tuple(getattr(a, k)) if k == "rotate" else getattr(a, k))
+               for k in given}
+    return replace(sc, **changes)

@@ -1,0 +1,187 @@
+"""``presence-sim render`` and ``presence-sim simulate``: one frame drawn, one frame timed on
+the simulated multiprocessor.  Both take a volume and its scene through
+:mod:`experiments.cli.args`."""
+
+from __future__ import annotations
+
+import json
+import statistics
+
+from experiments.cli.args import (
+    add_render_args,
+    add_volume_args,
+    scene_of_args,
+    settings_from_args,
+    transfer_function_for,
+    volume_from_args,
+)
+from experiments.support.output import writing
+from machine_models import machine_help
+
+
+def cmd_render(a) -> int:
+    from experiments.support.output import save_image
+    from renderer import datasets
+    from renderer.render import render
+
+    if a.list:
+        print(datasets.dataset_table())
+        return 0
+    vol = volume_from_args(a)
+    lod = volume_from_args(a, a.lod) if a.lod else None
+    s = settings_from_args(a, vol)
+    tf = transfer_function_for(vol, s)
+    # an untimed warm frame first: compile/load, gradient and caches, and the memory the
+    # frame touches, so that even one timed frame is a steady-state frame
+    warm = render(vol, s, tf=tf, reference=a.reference, low_lod=lod, threads=a.threads)
+    frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod,
+                     threads=a.threads)
+              for _ in range(max(1, a.repeat))]
+    last = frames[-1]
+    med = {k: statistics.median(f.timings[k] for f in frames)
+           for k in ("projection_s", "traversal_s", "total_s")}
+    if a.out:
+        with writing(a.out, "--out"):
+            save_image(a.out, last.image)
+    if a.trace:
+        with writing(a.trace, "--trace"):
+            last.trace.save(a.trace)
+    report = {"volume": vol.name, "dims": list(vol.dims), "source": vol.source,
+              "reference": bool(a.reference), **med,
+              "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
+              "threads": last.timings["threads"],
+              "compile_s": warm.timings["compile_s"],
+              "caster_setup_s": warm.timings["caster_setup_s"],
+              "warm_frame_total_s": warm.timings["total_s"],
+              "boundary_cells": last.stats.get("boundary_cells", 0),
+              "runs": last.stats.get("runs", 0), **last.stats}
+    if a.json:
+        print(json.dumps(report))
+    else:
+        kind = "brute force" if a.reference else "presence-accelerated"
+        print(f"{vol.name} {vol.dims[0]}x{vol.dims[1]}x{vol.dims[2]} ({kind}, {s.view}, "
+              f"threshold {s.threshold:g}): frame {med['total_s'] * 1e3:.1f} ms "
+              f"(projection {med['projection_s'] * 1e3:.1f}, traversal "
+              f"{med['traversal_s'] * 1e3:.1f}; median of {len(frames)}), "
+              f"{report['rays']} rays, {report['samples']} samples"
+              + (f", {report['boundary_cells']} boundary cells in {report['runs']} runs"
+                 if not a.reference else "")
+              + f"; {report['threads']} thread{'s' if report['threads'] > 1 else ''}"
+              + f"; not in the frame time: a warm-up frame "
+                f"({report['warm_frame_total_s'] * 1e3:.1f} ms)"
+              + (f", kernel compile/load {report['compile_s'] * 1e3:.0f} ms, gradient and voxel "
+                 f"set-up {report['caster_setup_s'] * 1e3:.0f} ms"
+                 if report["compile_s"] + report["caster_setup_s"] > 1e-3 else ""))
+        for path in (a.out, a.trace):
+            if path:
+                print(f"wrote {path}")
+    return 0
+
+
+
+def cmd_simulate(a) -> int:
+    from experiments.paper.scenes import trace_of
+    from experiments.support.plugins import resolve_policies
+    from experiments.support.validate import parse_cpus
+    from machine_models import resolve_machine
+    from renderer import datasets
+    from renderer.render import render
+    from renderer.trace import Trace
+    from sim import report
+    from sim.simulate import simulate
+
+    if a.list:
+        print(datasets.dataset_table())
+        return 0
+    machine = resolve_machine(a.machine)
+    scene = None
+    if a.load_trace:
+        trace = Trace.load(a.load_trace)
+        what = f"trace {a.load_trace}"
+    else:
+        scene = scene_of_args(a)
+        if scene is not None:
+            trace = trace_of(scene)[0]
+            what = f"scene {scene.title()}"
+        else:
+            vol = volume_from_args(a)
+            lod = volume_from_args(a, a.lod) if a.lod else None
+            s = settings_from_args(a, vol)
+            trace = render(vol, s, tf=transfer_function_for(vol, s), trace=True,
+                           low_lod=lod).trace
+            what = f"volume {vol.name}, {s.view}, threshold {s.threshold:g} (not a paper scene)"
+    cpus = parse_cpus(a.cpus)
+    policies = resolve_policies(a.policy)
+    result = simulate(trace, machine, cpus, policies, a.fidelity, a.balance)
+    if a.timeline:
+        with writing(a.timeline, "--timeline"):
+            report.write_timeline(a.timeline, result)
+    if a.gantt:
+        with writing(a.gantt, "--gantt"):
+            report.gantt(a.gantt, result)
+    cal = machine.sources.get("op_cycles.sample", "")
+    header = {"what": what, "machine": machine.name, "balance": a.balance,
+              "op_costs": "fitted (calibrated)" if cal.startswith("fitted") else
+              "first-principles estimates (not calibrated)",
+              "scene": None if scene is None else scene.describe(),
+              "machine_cpus": machine.n_cpus, "widened": machine.widening(cpus)}
+    if a.json:
+        slim = {**result, "header": header,
+                "runs": [{k: v for k, v in r.items() if k != "timeline"}
+                         for r in result["runs"]]}
+        print(json.dumps(slim))
+    else:
+        print(f"{what}; machine {machine.name}, op costs {header['op_costs']}, "
+              f"image partition balanced by {a.balance}")
+        if header["widened"]:
+            print(f"{header['widened']}: the counts above {machine.n_cpus} run with identical "
+                  "CPUs added, each with its own caches, on the same bus")
+        print(report.format_table(result))
+    return 0
+
+
+
+def add_parser(sub) -> None:
+    r = sub.add_parser("render", help="render a volume to an image",
+                       description="Render one frame with presence-accelerated ray casting "
+                       "(or brute force with --reference).")
+    add_volume_args(r)
+    add_render_args(r)
+    r.add_argument("--out", help="output image, .png or .npy (float RGB, shape (N, N, 3))")
+    r.add_argument("--reference", action="store_true", help="brute-force ray casting")
+    r.add_argument("--trace", help="save the work trace to FILE.npz")
+    r.add_argument("--repeat", type=int, default=1, help="render K frames (after one untimed "
+                   "warm-up frame), report the median")
+    r.add_argument("--threads", type=int, help="cores to use (default: all); the image is the "
+                   "same at any count")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(func=cmd_render)
+
+
+    sm = sub.add_parser("simulate", help="a frame on the simulated multiprocessor",
+                        description="Replay a frame's trace on a machine model with P CPUs: "
+                        "per-phase times, load balance (Table 3), frame speedups (combine "
+                        "included, sim/speedup.py), bus and caches, shared-pixel alarms.")
+    add_volume_args(sm)
+    add_render_args(sm)
+    sm.add_argument("--load-trace", help="simulate a saved trace (.npz) instead of rendering")
+    sm.add_argument("--machine", default="power_challenge", help=machine_help())
+    sm.add_argument("--cpus", default="1,4,8,12,16", help="CPU counts, comma-separated")
+    sm.add_argument("--policy", default="paper", help="comma-separated: paper, interleaved, "
+                    "shared-buffers, stealing, or module:function, your own traversal "
+                    "partition (a plug-in, see sim/plugin.py; the module is imported from the "
+                    "current directory or sys.path)")
+    sm.add_argument("--fidelity", default="unit",
+                    choices=["analytic", "unit", "transaction", "auto"],
+                    help="analytic: no events; unit: one event per work unit; transaction: "
+                    "one per bus transaction; auto: analytic where the bus is idle enough, "
+                    "transaction elsewhere (the output says which and why)")
+    sm.add_argument("--balance", default="fitted", choices=["fitted", "feedback", "length"],
+                    help="the work estimate the image partition balances: fitted (the "
+                    "paper's eq. 7, g(d) a line through the frame's (ray length, work) "
+                    "points), feedback (each pixel's own work: an oracle), length (1 + d)")
+    sm.add_argument("--json", action="store_true", help="print one JSON object")
+    sm.add_argument("--timeline", help="write the schedule as Chrome trace JSON (Perfetto)")
+    sm.add_argument("--gantt", help="draw the schedule to a PNG")
+    sm.set_defaults(func=cmd_simulate)
+

@@ -1,0 +1,279 @@
+"""The paper's experiments as scenes, declared once (section 4).
+
+Every command that times or draws one of the paper's experiments reads its scene from here:
+``reproduce``, ``whatif``, ``study``, ``bench --sim``, the figures and ``simulate NAME``.
+A scene is the data set, the threshold and transfer function, the view, the camera scale and
+the settings of one table row or figure.
+
+How each is chosen, declared:
+
+* **Camera:** the volume's projected bounding box fills the 256^2 image (``fit="box"``): the
+  paper's 256^2 images of volumes about 256 wide, about one voxel per pixel.  Views are
+  upright (the head and brain seen from the front, crown up).
+* **Thresholds:** the paper's own where it gives them (HiPIP 10/120, lobster 30/90); for the
+  brain and head, which it gives only as boundary-cell fractions (3.1%, 3.2%), the first
+  integer threshold, scanning up from the data's minimum, at which the fraction crosses the
+  paper's (of the two integers around the crossing, the closer): the outer surface.  The
+  aircraft is classified binary at half coverage (128), as the paper's Table 6 is binary.
+* **Transfer function:** an opacity ramp from the threshold to ``alpha_max`` (the default
+  0.6: opaque surfaces); the aircraft binary (opacity 1).
+* **Stand-in parameter:** the brain, lobster and aircraft are stand-ins for data we do not
+  have.  Each may have one declared scene parameter fitted so that the work the scene takes
+  matches the work the paper's times imply, fitted on that data set's one-CPU non-adaptive
+  traversal cell on the calibrated machine (``experiments.paper.calibration``): the brain's and
+  the lobster's opacity ``alpha_max`` (a translucent skin and shell, showing the interior
+  as the paper says its method can).  The aircraft has none: the paper's binary
+  classification fixes its opacity, and no camera scale gives the voxelized mesh the paper's
+  work (its 0.8% boundary cells are about a tenth of what the paper's projection times
+  imply; zooming until the rays match crops the aircraft).  The fitted values live in the
+  committed calibration file beside the machine model.
+* **Adaptive refinement reading** (``REFINE_RULE``): the paper's "color difference of corner
+  pixels" read as the largest distance between two of the four corners (``pairwise``), the
+  stricter of the two readings of ``renderer.adaptive.RULES``: the colour difference the
+  paper names is a difference between pixels, not from their mean.  Both are reported.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from renderer import datasets
+from renderer.classify import TransferFunction
+from renderer.render import RenderSettings, render
+from renderer.trace import Trace
+
+TARGETS_FILE = Path(__file__).with_name("targets.json")  # copied from shared/paper/targets.json
+FRONT = (-90.0, 180.0, 0.0)  # the CT head upright, seen from the front (Figure 4)
+REFINE_RULE = "pairwise"
+OPAQUE = 0.6  # the ramp's default plateau opacity
+
+
+def targets() -> dict:
+    """The paper's numbers (transcribed from its tables into targets.json)."""
+    return json.loads(TARGETS_FILE.read_text())
+
+
+def boundary_fraction_curve(data: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """Fraction of cells that are boundary cells (some, not all voxels >= t) for each t."""
+    cmin = np.minimum.reduce([data[:-1], data[1:]])
+    cmin = np.minimum(cmin[:, :-1], cmin[:, 1:])
+    cmin = np.minimum(cmin[:, :, :-1], cmin[:, :, 1:])
+    cmax = np.maximum.reduce([data[:-1], data[1:]])
+    cmax = np.maximum(cmax[:, :-1], cmax[:, 1:])
+    cmax = np.maximum(cmax[:, :, :-1], cmax[:, :, 1:])
+    face = np.zeros(cmin.shape, bool)
+    face[[0, -1]] = face[:, [0, -1]] = face[:, :, [0, -1]] = True
+    lo = np.sort(cmin.ravel())
+    hi = np.sort(cmax.ravel())
+    lo_face = np.sort(cmin[face])
+    n = lo.size
+    # boundary iff cmin < t <= cmax, or all voxels >= t on the volume's faces
+    above_max = n - np.searchsorted(hi, thresholds, side="left")
+    above_min = n - np.searchsorted(lo, thresholds, side="left")
+    face_full = lo_face.size - np.searchsorted(lo_face, thresholds, side="left")
+    return (above_max - above_min + face_full) / n
+
+
+@lru_cache(maxsize=8)
+def threshold_for_fraction(name: str, fraction: float) -> float:
+    """The first integer threshold, scanning up from the data's minimum, at which the
+    boundary-cell fraction crosses ``fraction`` (the closer of the two integers around the
+    crossing); the closest one if it never crosses."""
+    vol = datasets.load_dataset(name)
+    cand = np.arange(np.floor(vol.data.min()) + 1, np.ceil(vol.data.max()), 1.0)
+    err = boundary_fraction_curve(vol.data, cand) - fraction
+    cross = np.flatnonzero(err[:-1] * err[1:] <= 0)
+    if not cross.size:
+        return float(cand[int(np.argmin(np.abs(err)))])
+    k = int(cross[0])
+    return float(cand[k] if abs(err[k]) <= abs(err[k + 1]) else cand[k + 1])
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One experiment's frame: what to render, from where, how classified.
+
+    ``alpha_max`` is the ramp's plateau opacity (``classification="ramp"``); a binary
+    classification is opaque at and above the threshold.
+    """
+
+    dataset: str
+    threshold: float
+    view: str = "parallel"
+    rotate: tuple[float, float, float] = FRONT
+    adaptive: bool = False
+    encode_threshold: float | None = None
+    macrocell: int = 2
+    lod: str | None = None
+    image: int = 256
+    fit: str = "box"
+    pixel_voxels: float | None = None
+    classification: str = "ramp"
+    alpha_max: float = OPAQUE
+    refine_rule: str = REFINE_RULE
+    label: str = ""
+
+    def settings(self) -> RenderSettings:
+        return RenderSettings(image=self.image, view=self.view, rotate=self.rotate,
+                              threshold=self.threshold, encode_threshold=self.encode_threshold,
+                              macrocell=self.macrocell, adaptive=self.adaptive,
+                              fit=self.fit, pixel_voxels=self.pixel_voxels,
+                              refine_rule=self.refine_rule)
+
+    def transfer_function(self, volume) -> TransferFunction:
+        vmax = float(volume.data.max())
+        if self.classification == "binary":
+            return TransferFunction.binary(self.threshold, vmax)
+        return TransferFunction.ramp(self.threshold, vmax, alpha_max=self.alpha_max)
+
+    def describe(self) -> dict:
+        """The scene as plain data (for reports and command headers)."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+    def title(self) -> str:
+        parts = [self.label or self.dataset, self.view, f"threshold {self.threshold:g}"]
+        if self.encode_threshold is not None:
+            parts.append(f"encoding at {self.encode_threshold:g}")
+        if self.classification == "binary":
+            parts.append("binary")
+        elif self.alpha_max != OPAQUE:
+            parts.append(f"opacity {self.alpha_max:.3g}")
+        if self.adaptive:
+            parts.append(f"adaptive ({self.refine_rule})")
+        if self.lod:
+            parts.append(f"boundary from {self.lod}")
+        if self.pixel_voxels is not None:
+            parts.append(f"{self.pixel_voxels:.3g} voxels/pixel")
+        return ", ".join(parts)
+
+
+#: The stand-in parameter of each stand-in data set (fitted; see the module docstring) and
+#: the table cell it is fitted on.
+STAND_INS = {
+    "brain": ("alpha_max", ("table1_mri_brain", "nonadaptive_traversal")),
+    "lobster": ("alpha_max", ("table5_lobster", "interactive_ray_low")),
+}
+
+
+def scene_parameters() -> dict:
+    """The fitted stand-in parameters, from the committed calibration file."""
+    from machine_models.calibrated import load_calibration
+
+    cal = load_calibration()
+    return dict(cal.get("scene_parameters", {})) if cal else {}
+
+
+def _stand_in(key: str, overrides: dict | None) -> dict:
+    """The fitted parameter of stand-in ``key`` (``overrides`` wins, for the fit itself)."""
+    if key not in STAND_INS:
+        return {}
+    name = STAND_INS[key][0]
+    src = overrides if overrides is not None and key in overrides else scene_parameters()
+    value = src.get(key)
+    return {} if value is None else {name: float(value)}
+
+
+def paper_scene(key: str, view: str = "parallel", adaptive: bool = False, image: int = 256,
+                params: dict | None = None, **changes) -> Scene:
+    """The declared scene of one of the paper's experiments.
+
+    ``key``: ``brain`` (Table 1, Figures 3 and 5), ``head`` (Table 2, Figure 4),
+    ``hipip-low``/``hipip-interactive``/``hipip-high`` (Table 4, Figure 6),
+    ``lobster-low``/``lobster-interactive``/``lobster-high`` (Table 5, Figure 7),
+    ``f15``/``f15-lowlod`` (Table 6, Figure 8).  ``params`` overrides the fitted stand-in
+    parameters (used while fitting them).
+
+    >>> paper_scene("hipip-interactive").encode_threshold
+    10.0
+    """
+    tg = targets()
+    if key in ("brain", "head"):
+        table = "table1_mri_brain" if key == "brain" else "table2_ct_head"
+        thr = threshold_for_fraction(key, tg[table]["boundary_cell_fraction"])
+        rotate = (90.0, 180.0, 0.0) if key == "brain" else FRONT
+        base = Scene(key, thr, rotate=rotate, label=f"{key} ({table.split('_')[0]})",
+                     **_stand_in(key, params))
+    elif key.startswith(("hipip", "lobster")):
+        name, kind = key.split("-", 1)
+        table = "table4_hipip" if name == "hipip" else "table5_lobster"
+        lo, hi = float(tg[table]["threshold_low"]), float(tg[table]["threshold_high"])
+        rotate = (30.0, 30.0, 0.0) if name == "hipip" else (0.0, 0.0, 0.0)
+        if kind not in ("low", "interactive", "high"):
+            raise ValueError(f"unknown scene {key!r}")
+        base = Scene(name, lo if kind == "low" else hi, rotate=rotate,
+                     encode_threshold=lo if kind == "interactive" else None,
+                     label=f"{name} ({table.split('_')[0]}, {kind})",
+                     **_stand_in(name, params))
+    elif key in ("f15", "f15-lowlod"):
+        low = key == "f15-lowlod"
+        base = Scene("f15", 128.0, rotate=(-60.0, 0.0, 30.0), classification="binary",
+                     macrocell=1 if low else 2, lod="f15-lod" if low else None,
+                     label=f"f15 (table6, {'low LOD' if low else 'shrunken volume'})")
+    else:
+        raise ValueError(f"unknown scene {key!r}; choose one of {', '.join(SCENE_KEYS)}")
+    return replace(base, view=view, adaptive=adaptive, image=image, **changes)
+
+
+SCENE_KEYS = ("brain", "head", "hipip-low", "hipip-interactive", "hipip-high", "lobster-low",
+              "lobster-interactive", "lobster-high", "f15", "f15-lowlod")
+#: The scene ``simulate NAME`` and ``bench --sim`` take for a bare data set name.
+DEFAULT_SCENE = {"brain": "brain", "head": "head", "hipip": "hipip-low",
+                 "lobster": "lobster-low", "f15": "f15"}
+
+
+def rule_threshold(dataset: str) -> float:
+    """The threshold of a data set's main scene (see the module docstring); a data set with
+    no paper scene takes its registry default."""
+    key = DEFAULT_SCENE.get(dataset)
+    if key is None:
+        return float(datasets.default_threshold(dataset))
+    return paper_scene(key).threshold
+
+
+def scene_for(dataset: str, **changes) -> Scene:
+    """The main paper scene of a data set name (``DEFAULT_SCENE``) with changes, or, for any
+    other named data set, its default threshold with the paper's settings."""
+    key = DEFAULT_SCENE.get(dataset)
+    if key is not None:
+        return paper_scene(key, **changes)
+    return replace(Scene(dataset, float(datasets.default_threshold(dataset))), **changes)
+
+
+_TRACES: dict = {}
+
+
+def render_scene(scene: Scene, trace: bool = True):
+    """Render a scene (the frame, with its trace)."""
+    vol = datasets.load_dataset(scene.dataset)
+    datasets.checked_threshold(vol, scene.threshold)  # the CLI's check: no opaque box
+    lod = datasets.load_dataset(scene.lod) if scene.lod else None
+    return render(vol, scene.settings(), tf=scene.transfer_function(vol), trace=trace,
+                  low_lod=lod)
+
+
+def trace_of(scene: Scene) -> tuple[Trace, dict]:
+    """Render a scene once (cached) and return its trace and stats."""
+    hit = _TRACES.get(scene)
+    if hit is None:
+        f = render_scene(scene)
+        hit = (f.trace, f.stats)
+        if len(_TRACES) > 64:
+            _TRACES.clear()
+        _TRACES[scene] = hit
+    return hit
+
+
+def work_of(scene: Scene) -> dict:
+    """What the scene asks of the renderer: boundary cells, rays, samples, shaded share."""
+    _, st = trace_of(scene)
+    rays = max(st["rays"], 1)
+    return {"boundary_fraction": st.get("boundary_fraction"),
+            "boundary_cells": st.get("boundary_cells"), "runs": st.get("runs"),
+            "rays": st["rays"], "samples": st["samples"], "samples_per_ray": st["samples"] / rays,
+            "shaded": st["shaded"], "shaded_share": st["shaded"] / max(st["samples"], 1),
+            "early_share": st["early"] / rays}

@@ -1,0 +1,362 @@
+"""``presence-sim machine-check``: the modelled machine measured by its own microbenchmarks
+(``sim.microbench``: pointer chase, STREAM, ping-pong) beside the figures of docs/machine.md.
+
+The figures checked are inputs of the model (cache sizes, hit and miss latencies, bus slots)
+that a reader of the frames' results never sees directly: here they come back out of the
+same caches, epochs and bus engine the frames go through, so a machine file that changes
+one of them shows what it changed.  Nothing is fitted: where the model misses a published
+figure the output says by how much and why.
+
+Each check is one row: quantity, model value, published or derived figure, its section of
+docs/machine.md, the confidence of that figure (H, M, L as there), and a within-15% verdict
+where a published figure exists ("derived only" otherwise).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from machine_models.machine_file import resolve_machine
+from renderer.atomic import atomic_write_bytes
+from sim import microbench as mb
+from sim.phases import FIDELITIES
+
+#: Sizes of the default run (well under 20 s on a 2-core laptop-class machine) and of
+#: ``--quick`` (the tests): loads timed per working set, STREAM units timed per CPU,
+#: ping-pong handoffs; ``chase_top``: the largest working set (at least 4x the L2 anyway).
+SIZES = {"default": {"chase_loads": 8192, "stream_units": 1024, "handoffs": 256,
+                     "chase_top": 64 << 20},
+         "quick": {"chase_loads": 512, "stream_units": 128, "handoffs": 16, "chase_top": 0}}
+STREAM_CPUS = (1, 2, 4, 8, 12, 16)
+TOLERANCE = 0.15
+
+#: docs/machine.md §4, McCalpin (1995), the R8000-era Power Challenge.
+STREAM_8CPU_BUS_MB_S = 1120.0
+STREAM_8CPU_PEAK_SHARE = 0.94
+BUS_PEAK_PUBLISHED_GB_S = 1.2
+R8000_ONE_CPU_SHARE = 0.16
+
+
+def machine_check(machine="power_challenge", fidelity: str = "transaction",
+                  quick: bool = False, order: str = "random", seed: int = 1999) -> dict:
+    """Run the three microbenchmarks on ``machine`` (a name, a machine file or a Machine)
+    at ``fidelity`` and return their curves, tables and check rows (JSON-ready)."""
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"--fidelity must be one of {', '.join(FIDELITIES)}, got {fidelity!r}")
+    m = resolve_machine(machine)
+    size = SIZES["quick" if quick else "default"]
+    t0 = time.perf_counter()
+    chase = mb.pointer_chase(m, mb.chase_sizes(m, hi=size["chase_top"]), fidelity,
+                             size["chase_loads"], order, seed)
+    t_chase = time.perf_counter()
+    stream = [mb.stream(m, k, p, fidelity, size["stream_units"])
+              for k in mb.STREAM_KERNELS for p in STREAM_CPUS]
+    t_stream = time.perf_counter()
+    one = {k: mb.stream_one_cpu_estimate(m, k) for k in mb.STREAM_KERNELS}
+    pp = mb.ping_pong(m, size["handoffs"], fidelity)
+    t_end = time.perf_counter()
+    res = {"machine": m.name, "fidelity": fidelity, "quick": quick,
+           "widened": m.widening(STREAM_CPUS),
+           "pointer_chase": {"order": order, "seed": seed, "rows": chase,
+                             "plateaus": mb.steps(chase),
+                             "loads_timed": sum(r["loads_timed"] for r in chase)},
+           "stream": {"rows": stream, "one_cpu_estimate": one,
+                      "elements_timed": sum(r["elements_timed"] for r in stream)},
+           "ping_pong": pp,
+           "wall_s": {"pointer_chase": t_chase - t0, "stream": t_stream - t_chase,
+                      "ping_pong": t_end - t_stream, "total": t_end - t0}}
+    res["checks"], res["notes"] = _checks(m, res)
+    return res
+
+
+# --------------------------------------------------------------------------- checks
+def _verdict(model: float, lo: float, hi: float | None = None) -> str:
+    """Within 15% of a published figure (or of a published range ``lo``..``hi``)."""
+    hi = lo if hi is None else hi
+    if model < lo:
+        rel = model / lo - 1
+    elif model > hi:
+        rel = model / hi - 1
+    else:
+        return "yes (in range)" if hi != lo else "yes (equal)"
+    return f"{'yes' if abs(rel) <= TOLERANCE else 'no'} ({100 * rel:+.1f}%)"
+
+
+def _bytes(n: int) -> str:
+    return f"{n >> 20} MB" if n >= 1 << 20 else f"{n >> 10} KB"
+
+
+def _row(quantity, model, model_text, reference, source, confidence, verdict) -> dict:
+    return {"quantity": quantity, "model": model, "model_text": model_text,
+            "reference": reference, "source": source, "confidence": confidence,
+            "verdict": verdict}
+
+
+def _plateau_rows(m, chase: dict) -> tuple[list[dict], dict]:
+    cyc = m.cycle_s * 1e9
+    l1_ns, l2_ns = m.l1d.hit_cycles * cyc, m.l2.hit_cycles * cyc
+    mem_ns = m.unloaded_miss_s * 1e9 + l1_ns
+    pl = chase["plateaus"]
+
+    def near(target):  # the plateau closest to an expected latency
+        return min(pl, key=lambda p: abs(p["ns_per_load"] - target))
+
+    p1, p2, p3 = near(l1_ns), near(l2_ns), near(mem_ns)
+    rows = [
+        _row("Pointer chase: L1 plateau", p1["ns_per_load"],
+             f"{p1['ns_per_load']:.1f} ns ({p1['ns_per_load'] / cyc:.2f} cycles)",
+             f"load-use 2-3 cycles ({2 * cyc:.1f}-{3 * cyc:.1f} ns); model input "
+             f"l1d.hit_cycles {m.l1d.hit_cycles:g}", "docs/machine.md §2", "H (2-3 cycles)",
+             _verdict(p1["ns_per_load"], 2 * cyc, 3 * cyc)),
+        _row("Pointer chase: L1 step (largest set on the L1 plateau)", p1["up_to_bytes"],
+             _bytes(p1["up_to_bytes"]), f"l1d.size_bytes {_bytes(m.l1d.size_bytes)}",
+             "docs/machine.md §2", "H", _verdict(p1["up_to_bytes"], m.l1d.size_bytes)),
+        _row("Pointer chase: L2 plateau", p2["ns_per_load"],
+             f"{p2['ns_per_load']:.1f} ns ({p2['ns_per_load'] / cyc:.2f} cycles)",
+             f"8-10 cycles ({8 * cyc:.0f}-{10 * cyc:.0f} ns), estimate; model input "
+             f"l2.hit_cycles {m.l2.hit_cycles:g}", "docs/machine.md §2", "L", "derived only"),
+        _row("Pointer chase: L2 step (largest set on the L2 plateau)", p2["up_to_bytes"],
+             _bytes(p2["up_to_bytes"]), f"l2.size_bytes {_bytes(m.l2.size_bytes)}",
+             "docs/machine.md §2", "M", _verdict(p2["up_to_bytes"], m.l2.size_bytes)),
+        _row("Pointer chase: memory plateau", p3["ns_per_load"], f"{p3['ns_per_load']:.1f} ns",
+             f"unloaded miss {m.unloaded_miss_s * 1e9:.0f} ns + L1 hit {l1_ns:.1f} ns = "
+             f"{mem_ns:.0f} ns (about 0.5 us)",
+             "docs/machine.md §3, §4", "L (derived)", "derived only"),
+    ]
+    return rows, {"l1_ns": l1_ns, "l2_ns": l2_ns, "mem_ns": mem_ns}
+
+
+def _stream_rows(m, st: dict) -> tuple[list[dict], list[str]]:
+    by = {(r["kernel"], r["cpus"]): r for r in st["rows"]}
+    peak = m.peak_bus_bytes_per_s / 1e6
+    rows, notes = [], []
+    for k in mb.STREAM_KERNELS:
+        r = by[(k, 8)]
+        rows.append(_row(
+            f"STREAM {k}, 8 CPUs: bus traffic (write-allocate counted)", r["bus_mb_s"],
+            f"{r['bus_mb_s']:.0f} MB/s ({100 * r['bus_share']:.0f}% of peak)",
+            f"more than {STREAM_8CPU_BUS_MB_S:.0f} MB/s, about "
+            f"{100 * STREAM_8CPU_PEAK_SHARE:.0f}% of peak (R8000-era Power Challenge)",
+            "docs/machine.md §4", "H", _verdict(r["bus_mb_s"], STREAM_8CPU_BUS_MB_S)))
+    sat = max(st["rows"], key=lambda r: r["bus_mb_s"])
+    rows.append(_row(
+        "STREAM: most bus traffic of any kernel and CPU count", sat["bus_mb_s"],
+        f"{sat['bus_mb_s']:.0f} MB/s ({sat['kernel']}, {sat['cpus']} CPUs)",
+        f"bus {BUS_PEAK_PUBLISHED_GB_S} GB/s (model peak 128 B per data slot: {peak:.0f} MB/s)",
+        "docs/machine.md §3, §4", "H (figure), M (peak reading)",
+        _verdict(sat["bus_mb_s"], BUS_PEAK_PUBLISHED_GB_S * 1e3)))
+    one, est = by[("copy", 1)], st["one_cpu_estimate"]["copy"]
+    rows.append(_row(
+        "STREAM copy, 1 CPU: share of the bus", one["bus_share"],
+        f"{100 * one['bus_share']:.1f}%",
+        f"derived {100 * est['bus_share']:.1f}% (one epoch a unit; "
+        f"{100 * est['serial_bus_share']:.1f}% one miss at a time); R8000: "
+        f"{100 * R8000_ONE_CPU_SHARE:.0f}%, another core", "docs/machine.md §4", "L (derived)",
+        "derived only"))
+    r8 = by[("copy", 8)]
+    util = r8["data_utilization"]
+    verdict = rows[0]["verdict"]
+    notes.append(
+        f"STREAM: each CPU streams its own contiguous chunk of three arrays of doubles "
+        f"(a third of an L2 way apart, so a[i], b[i], c[i] fall in different sets); a unit "
+        f"is one {m.l2.line_bytes}-B line of each array the kernel touches, its accesses per "
+        f"L1 line the source reads then the destination write. Each CPU first runs "
+        f"{by[('copy', 1)]['warm_units_per_cpu']} (copy, scale) or "
+        f"{by[('add', 1)]['warm_units_per_cpu']} (add, triad) units untimed (two turnovers of "
+        f"its L2, through the same caches), then {one['timed_units_per_cpu']} units "
+        f"({one['timed_units_per_cpu'] * m.l2.line_bytes >> 10} KB of each array) are timed: "
+        f"steady state, {one['reads_per_unit']:.2f} line reads and "
+        f"{one['writebacks_per_unit']:.2f} write-backs a copy unit. STREAM MB/s counts 16 B an "
+        f"element for copy and scale, 24 B for add and triad; bus MB/s counts every line the "
+        f"bus moved (reads, write-allocate reads and write-backs, {m.bus.line_bytes} B each).")
+    why = (
+        f"The model's bus saturates at {100 * util:.0f}% data-bus utilisation, not at 100%: "
+        f"a write-back holds the address and the data bus together for one slot "
+        f"(docs/machine.md §5), so it waits for an instant when both are free, while a "
+        f"read's address and data slots are {m.mem_latency_ns:.0f} ns apart; with one "
+        f"write-back per {one['reads_per_unit']:.0f} reads the buses idle "
+        f"{100 * (1 - util):.0f}% of the time (with reads alone the transaction level fills "
+        f"the data bus to over 99%, tests/test_machine_check.py). The R8000-era machine "
+        f"reached 94% on the same bus, so it overlapped write-backs with reads better than "
+        f"this rule does." if util < 0.97 else
+        f"The bus saturates at {100 * util:.0f}% data-bus utilisation: this level bounds a "
+        f"phase by the bus's total busy time and leaves out the gaps the transaction "
+        f"level's joint write-back slots leave.")
+    notes.append(
+        f"STREAM at 8 CPUs: {r8['bus_mb_s']:.0f} MB/s of bus traffic against more than "
+        f"{STREAM_8CPU_BUS_MB_S:.0f} MB/s measured, within 15%: {verdict}. {why}")
+    lat = "" if one["mean_read_latency_ns"] is None else (
+        f" (mean read latency {one['mean_read_latency_ns']:.0f} ns, not "
+        f"{m.unloaded_miss_s * 1e9:.0f}: the unit's second read and its write-back queue "
+        f"behind its first)")
+    notes.append(
+        f"STREAM on one CPU: McCalpin's 16% is of an R8000, another core, and is shown for "
+        f"scale, not as a check. In this model's terms a core that waits for each miss in "
+        f"turn would move {100 * est['serial_bus_share']:.1f}% of the bus on copy. The "
+        f"R10000 runs ahead of a miss within its {m.active_list_entries}-entry active list "
+        f"and keeps {m.mshr_per_cpu} misses in flight (docs/machine.md §1, §2): a copy "
+        f"unit's {est['lines_per_unit']} line misses (the source line and the destination's "
+        f"write-allocate) are its first accesses, inside the window of "
+        f"{est['window_accesses']} accesses, so they share one epoch: "
+        f"{est['compute_ns']:.0f} ns of compute + {m.unloaded_miss_s * 1e9:.0f} ns miss - "
+        f"{est['slack_ns']:.0f} ns of independent work in the window + "
+        f"{(est['lines_per_unit'] - 1) * max(m.bus.address_slot_s, m.bus.data_slot_s) * 1e9:.0f}"
+        f" ns for the second line = {est['unit_ns']:.0f} ns for "
+        f"{est['lines_per_unit'] + 1} lines of bus traffic (one write-back): "
+        f"{100 * est['bus_share']:.1f}% of the bus, "
+        f"{est['bus_share'] / est['serial_bus_share']:.1f} times the one-miss-at-a-time "
+        f"share. The model gives {100 * one['bus_share']:.1f}%{lat}. Confidence L: no "
+        f"one-CPU STREAM of the R10000 machine was found (docs/machine.md §4).")
+    return rows, notes
+
+
+def _ping_pong_rows(m, pp: dict, l1_ns: float) -> tuple[list[dict], list[str]]:
+    s, o = pp["serialised"], pp["one_phase"]
+    ref = m.unloaded_miss_s * 1e9
+    rows = [
+        _row("Ping-pong: one handoff (dependence honoured)", s["ns_per_handoff"],
+             f"{s['ns_per_handoff']:.1f} ns, {s['c2c'] / pp['handoffs']:.2f} C2C each",
+             f"unloaded miss {ref:.0f} ns + the store's L1 hit {l1_ns:.1f} ns = "
+             f"{ref + l1_ns:.0f} ns (a transfer priced as a memory read)",
+             "docs/machine.md §2, §5", "L", "derived only"),
+        _row("Ping-pong: one phase, phase time / handoffs", o["ns_per_handoff"],
+             f"{o['ns_per_handoff']:.1f} ns", "no figure: the model's two chains "
+             "overlap (about half a handoff)", "docs/machine.md §5", "L",
+             "derived only"),
+    ]
+    notes = [
+        f"Ping-pong: CPU 1 writes the line first, then CPU 0 and CPU 1 write it in turn, "
+        f"{pp['handoffs']} times; every store finds the line dirty in the other cache: a "
+        f"cache-to-cache transfer, which the model prices as a memory read (one address "
+        f"slot, the memory latency, one data slot; docs/machine.md §2, §5). The caches see "
+        f"the stores alternate (equal compute per unit orders run_phase's interleaving), but "
+        f"the timing engine knows no dependence between CPUs: in one phase each CPU waits "
+        f"only for its own transfers, the two chains overlap and phase time / handoffs is "
+        f"{o['ns_per_handoff']:.0f} ns, about half the real cost. The dependence is honoured "
+        f"by timing each store as a phase of its own that starts when the previous ends: "
+        f"{s['ns_per_handoff']:.0f} ns a handoff, the figure to read."]
+    return rows, notes
+
+
+def _checks(m, res: dict) -> tuple[list[dict], list[str]]:
+    rows, exp = _plateau_rows(m, res["pointer_chase"])
+    pc = res["pointer_chase"]
+    how = (f"seeded random order (seed {pc['seed']})" if pc["order"] == "random"
+           else "stride of one line")
+    notes = [
+        f"Pointer chase: one CPU, a dependent chain of loads (each load's own cost the L1 hit, "
+        f"{m.l1d.hit_cycles:g} cycles; kernel DEPENDENT: a window of 1, no slack) over the "
+        f"first word of each {m.l2.line_bytes}-B line of the working set, in a "
+        f"{how}; one untimed pass warms the caches, then the first "
+        f"{max(r['loads_timed'] for r in pc['rows'])} loads (fewer on small sets: one pass) "
+        f"of a second pass are timed, {pc['loads_timed']} loads in all. A {m.l2.line_bytes}-B "
+        f"stride uses one L1 set in {m.l2.line_bytes // m.l1d.line_bytes}, so the L1 holds "
+        f"{_bytes(m.l1d.size_bytes)} of such a working set, as the real cache would."]
+    srows, snotes = _stream_rows(m, res["stream"])
+    rows += srows
+    notes += snotes
+    if res["ping_pong"] is not None:
+        prows, pnotes = _ping_pong_rows(m, res["ping_pong"], exp["l1_ns"])
+        rows += prows
+        notes += pnotes
+    if res["widened"]:
+        notes.append(f"{res['widened']}: STREAM's counts above the machine's run with "
+                     "identical CPUs added, each with its own caches, on the same bus.")
+    return rows, notes
+
+
+# --------------------------------------------------------------------------- report
+def _table(head: list[str], rows: list[list[str]], md: bool) -> list[str]:
+    if md:
+        return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + [
+            "| " + " | ".join(r) + " |" for r in rows]
+    w = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
+    fmt = lambda r: "  ".join(x.ljust(n) for x, n in zip(r, w, strict=True)).rstrip()  # noqa: E731
+    return [fmt(head), fmt(["-" * n for n in w])] + [fmt(r) for r in rows]
+
+
+def _format(res: dict, md: bool) -> str:
+    h = "### " if md else ""
+    out = [f"{'## ' if md else ''}Machine check: {res['machine']} at fidelity "
+           f"{res['fidelity']}{' (quick sizes)' if res['quick'] else ''}", ""]
+    out += _table(["quantity", "model", "published / derived", "source", "conf.",
+                   "within 15%"],
+                  [[c["quantity"], c["model_text"], c["reference"], c["source"],
+                    c["confidence"], c["verdict"]] for c in res["checks"]], md)
+    pc = res["pointer_chase"]
+    out += ["", f"{h}Pointer chase: time per dependent load", ""]
+    out += _table(["working set", "ns/load", "cycles/load", "loads timed", "L1 hits",
+                   "L2 hits", "memory reads"],
+                  [[_bytes(r["size_bytes"]), f"{r['ns_per_load']:.1f}",
+                    f"{r['cycles_per_load']:.2f}", str(r["loads_timed"]), str(r["l1_hits"]),
+                    str(r["l2_hits"]), str(r["mem_reads"])] for r in pc["rows"]], md)
+    st = res["stream"]
+    out += ["", f"{h}STREAM: per kernel and CPU count", ""]
+    out += _table(["kernel", "CPUs", "STREAM MB/s", "bus MB/s", "share of peak",
+                   "data bus util.", "read latency ns"],
+                  [[r["kernel"], str(r["cpus"]), f"{r['stream_mb_s']:.0f}",
+                    f"{r['bus_mb_s']:.0f}", f"{100 * r['bus_share']:.1f}%",
+                    f"{100 * r['data_utilization']:.1f}%",
+                    "-" if r["mean_read_latency_ns"] is None
+                    else f"{r['mean_read_latency_ns']:.0f}"] for r in st["rows"]], md)
+    w = res["wall_s"]
+    out += ["", f"{h}Notes", ""] + [("- " if md else "* ") + n for n in res["notes"]]
+    out += ["", f"Timed: {pc['loads_timed']} chase loads, {st['elements_timed']} STREAM "
+            f"elements, {res['ping_pong']['handoffs'] if res['ping_pong'] else 0} handoffs; "
+            f"wall {w['total']:.1f} s (chase {w['pointer_chase']:.1f}, STREAM "
+            f"{w['stream']:.1f}, ping-pong {w['ping_pong']:.1f})."]
+    return "\n".join(out) + "\n"
+
+
+def format_markdown(res: dict) -> str:
+    """The result as a Markdown section (``make reproduce``'s report, ``--out FILE.md``)."""
+    return _format(res, md=True)
+
+
+def format_text(res: dict) -> str:
+    """The result as aligned text for the terminal."""
+    return _format(res, md=False)
+
+
+# --------------------------------------------------------------------------- command
+def cmd_machine_check(a) -> int:
+    from experiments.support.output import save_json
+    from experiments.support.validate import check_output
+
+    check_output(a.out, "--out", (".md", ".json"))
+    res = machine_check(a.machine, a.fidelity, quick=a.quick, order=a.order)
+    if a.out:
+        if Path(a.out).suffix.lower() == ".json":
+            save_json(a.out, res)
+        else:
+            atomic_write_bytes(a.out, format_markdown(res).encode())
+    if a.json:
+        print(json.dumps(res))
+    else:
+        print(format_text(res), end="")
+        if a.out:
+            print(f"wrote {a.out}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    """Register ``presence-sim machine-check``."""
+    p = sub.add_parser("machine-check", help="the machine model measured by microbenchmarks",
+                       description="Pointer chase (latency per working set: L1, L2, memory), "
+                       "STREAM on 1-16 CPUs (STREAM's MB/s and the bus bytes moved) and a "
+                       "coherence ping-pong, through the same caches, epochs and bus engine "
+                       "as the frames, beside the figures of docs/machine.md.")
+    p.add_argument("--machine", default="power_challenge", help="machine name or machine "
+                   "file (.toml or .json, see `presence-sim machine show`)")
+    p.add_argument("--fidelity", default="transaction", choices=list(FIDELITIES),
+                   help="timing level (default transaction: one event per bus transaction)")
+    p.add_argument("--order", default="random", choices=["random", "stride"],
+                   help="pointer-chase order of the lines: a seeded random permutation "
+                   "(default) or ascending")
+    p.add_argument("--quick", action="store_true", help="reduced sizes (fewer loads and "
+                   "units timed, working sets up to 4x the L2): seconds, for tests")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", help="also write the result to FILE.md (Markdown) or FILE.json")
+    p.set_defaults(func=cmd_machine_check)

@@ -1,0 +1,95 @@
+"""`presence-sim study`: run time against error, for the renderer and for the simulator.
+
+Three parts, one report (``out/study/report.md``):
+
+* the renderer's settings against a fine float64 reference (experiments.studies.study_renderer);
+* the simulator's fidelity levels against the finest, on the bundled data sets, with the
+  ``auto`` level that skips event simulation where the bus is idle (experiments.studies.fidelity);
+* numerical stability, stressed (experiments.studies.stability).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from pathlib import Path
+
+from experiments.studies.fidelity import fidelity_study, format_fidelity
+from experiments.studies.stability import run_stability, stability_md
+from experiments.studies.study_renderer import plot_pareto, run_study, study_md
+from renderer.atomic import atomic_write_bytes
+
+SIM_DATASETS = ("brain", "head", "hipip")
+
+
+def fidelity_md(rows: list[dict]) -> str:
+    out = ["## The simulator: fidelity against cost", "",
+           "Deviation of the frame time and of the worst phase from the `transaction` level "
+           "(one event per bus transaction), and each level's wall time.", "",
+           "| data set | CPUs | level | wall s | frame ms | total dev | worst phase dev | "
+           "sim cycles / wall s |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        worst = max((abs(v) for v in r["phase_dev"].values()), default=0.0)
+        out.append(f"| {r['dataset']} | {r['cpus']} | {r['fidelity']} | {r['wall_s']:.2f} | "
+                   f"{r['total_s'] * 1e3:.2f} | {100 * r['total_dev']:+.1f}% | "
+                   f"{100 * worst:.1f}% | {r['sim_cycles_per_wall_s']:.3g} |")
+    return "\n".join(out)
+
+
+def plot_fidelity(rows: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for lv, mk in (("analytic", "o"), ("unit", "s"), ("auto", "^")):
+        sel = [r for r in rows if r["fidelity"] == lv]
+        ax.scatter([r["wall_s"] for r in sel], [100 * abs(r["total_dev"]) for r in sel],
+                   marker=mk, label=lv)
+    ax.set_xlabel("simulator wall time per frame (s)")
+    ax.set_ylabel("|deviation from transaction level| (%)")
+    ax.set_title("Simulator fidelity against cost")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def run_all(out: Path, quick: bool = False) -> dict:
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    ren = run_study(quick=quick)
+    pngs = plot_pareto(ren, out)
+    cpus = (1, 4, 16) if quick else (1, 4, 16, 64)
+    sim_rows = []
+    for name in (SIM_DATASETS[:1] if quick else SIM_DATASETS):
+        sim_rows += fidelity_study(name, cpus=cpus, image=128 if quick else 256)
+    plot_fidelity(sim_rows, out / "fidelity.png")
+    stab = run_stability(quick=quick)
+    md = "\n\n".join([
+        "# Run time against error", study_md(ren),
+        "\n".join(f"![{p.stem}]({p.name})" for p in pngs),
+        fidelity_md(sim_rows), "![fidelity](fidelity.png)",
+        "## Numerical stability, stressed\n\n" + stability_md(stab)])
+    atomic_write_bytes(out / "report.md", md.encode())
+    res = {"renderer": ren, "simulator": sim_rows, "stability": stab,
+           "elapsed_s": time.perf_counter() - t0}
+    atomic_write_bytes(out / "study.json", json.dumps(res, default=str).encode())
+    print(ren["recommendation"]["text"].replace("**", ""))
+    print(format_fidelity(sim_rows))
+    print(f"stability: {len(stab['rows'])} checks, {len(stab['bugs'])} bugs found")
+    print(f"wrote {out}/report.md ({res['elapsed_s']:.0f} s)")
+    return res
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("study", help="run time against error (renderer, simulator, "
+                              "numerical stability)",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="out/study")
+    p.add_argument("--quick", action="store_true", help="smaller images, fewer cases")
+    p.set_defaults(func=lambda a: (run_all(Path(a.out), a.quick), 0)[1])

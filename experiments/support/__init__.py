@@ -1,0 +1,2 @@
+"""What every command shares: input checks, run costs, plug-ins, progress, signals,
+atomic output and image error."""

@@ -1,0 +1,86 @@
+"""What a run will cost, checked before it starts: the samples of a frame (against
+``MAX_SAMPLES``, about a minute of ray casting) and the memory of a frame and of the cache
+model (against the budget, ``$PRESENCE_SIM_MAX_BYTES``), for the command line, the API and
+the sweep spec alike.
+"""
+
+from __future__ import annotations
+
+import math
+
+from experiments.support.validate import UsageError
+
+#: samples of one frame above which `render`/`simulate` ask for --allow-slow: about a minute
+#: of ray casting on one core of the 2-core machine this was written on (~20-50 ns a sample)
+MAX_SAMPLES = 2 * 10**9
+
+
+def frame_samples(dims, spacing, image: int, step: float) -> float:
+    """An upper estimate of one frame's samples: every pixel's ray crossing the diagonal."""
+    diag = math.sqrt(sum(((d - 1) * s) ** 2 for d, s in zip(dims, spacing, strict=True)))
+    return image**2 * (diag / (step * min(spacing)) + 1)
+
+
+def check_sample_count(dims, spacing, image: int, step: float, allow_slow: bool,
+                       api: bool = False) -> None:
+    """Refuse a frame whose sample estimate is above MAX_SAMPLES, unless ``allow_slow``."""
+    if allow_slow:
+        return
+    n = frame_samples(dims, spacing, image, step)
+    if n > MAX_SAMPLES:
+        what = (f"image={image}" if api else f"--step {step:g} at --image {image}")
+        fix = ("lower image, or pass allow_slow=True" if api else
+               "raise --step or lower --image, or pass --allow-slow")
+        raise UsageError(
+            f"{what} on a {'x'.join(map(str, dims))} volume means up to {n:.2g} samples, more "
+            f"than the limit of {MAX_SAMPLES:.0e} (about a minute of ray casting); {fix}")
+
+
+def check_samples(a, dims, spacing) -> None:
+    """The sample limit of the command line's frame (``--step``, ``--image``)."""
+    check_sample_count(dims, spacing, a.image, a.step, getattr(a, "allow_slow", False))
+
+
+def check_frame_cost(info, image: int, shading: bool, step: float, allow_slow: bool,
+                     spacing=None, api: bool = False) -> None:
+    """A named data set's frame against the memory budget ($PRESENCE_SIM_MAX_BYTES) and the
+    sample limit, from the registry's sizes alone (``info``: its ``DatasetInfo``)."""
+    from renderer import budget
+
+    budget.frame_budget(image, shading).check(f"data set {info.name!r}", info.size, 1 + 4)
+    check_sample_count(info.size, spacing or info.spacing, image, step, allow_slow, api)
+
+
+def check_scene_cost(scene, allow_slow: bool = False) -> None:
+    """An API scene's frame within the memory budget and the sample limit, as on the command
+    line (:func:`check_frame_cost`)."""
+    from renderer import datasets
+
+    check_frame_cost(datasets.get_info(scene.dataset), scene.image, True,
+                     scene.settings().step, allow_slow, api=True)
+
+
+def cache_model_bytes(machine, cpus: int) -> int:
+    """What ``sim.cache.CacheSystem`` allocates for ``cpus`` CPUs of ``machine``: a tag and
+    an LRU word (2 x int64) per line of each CPU's L1 D and L2."""
+    lines = machine.l1d.size_bytes // machine.l1d.line_bytes
+    lines += machine.l2.size_bytes // machine.l2.line_bytes
+    return 16 * int(cpus) * lines
+
+
+def check_sim_memory(machine, cpus: int, image: int | None, where: str) -> None:
+    """Refuse a simulated frame whose cache model (and ``image``'s frame buffers) would not
+    fit the memory budget ($PRESENCE_SIM_MAX_BYTES, else half the RAM), before any work."""
+    from renderer.budget import ENV_VAR, FRAME_BYTES_PER_PIXEL, default_max_bytes, fmt_bytes
+
+    need = cache_model_bytes(machine, cpus)
+    pixels = FRAME_BYTES_PER_PIXEL * int(image) ** 2 if image else 0
+    limit = default_max_bytes()
+    if need + pixels > limit:
+        what = (f"the caches of {cpus} CPU{'s' if cpus != 1 else ''} (L2 "
+                f"{machine.l2.size_bytes} bytes each)")
+        if pixels:
+            what += f" and a {image}x{image} frame"
+        raise UsageError(f"{where}: {what} need about {fmt_bytes(need + pixels)}, more than "
+                         f"the memory budget of {fmt_bytes(limit)}; lower the L2 size, the "
+                         f"CPUs or the image, or raise {ENV_VAR} if the memory is free")

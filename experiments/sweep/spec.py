@@ -1,0 +1,436 @@
+"""A sweep's spec: a TOML grid of simulation points, checked up front, and each point's id.
+
+A spec is a flat TOML file; every key but ``machine`` is an axis, a list of values (a single
+value stands for a list of one), and the grid is every combination of them::
+
+    datasets = ["hipip", "brain"]         # data set names or paper scene keys
+    cpus = [1, 4, 8, 12, 16]
+    policies = ["paper", "interleaved"]
+    adaptive = [false]                    # true / false
+    bus_factor = [1.0]                    # or bus_clock_hz = [...]: the bus clock
+    l2_factor = [1.0]                     # or l2_size_bytes = [...]: the L2 size
+    fidelity = ["unit"]
+    image = [128]
+    view = ["parallel"]
+    machine = "power_challenge"           # one machine: a registry name or a machine file
+    "machine.mem_latency_ns" = [325, 500] # any numeric machine field, by its dotted path
+
+Factors multiply the machine's own value; the point stores both the factor and the value it
+resolves to, and its id is a hash of the resolved, canonical parameters (so factor 1.0 and
+the machine's own value are the same point).  A machine file is read relative to the spec's
+folder.  ``machine.<path>`` axes take the fields of ``Machine.numeric_fields()``
+(``machine.l2.hit_cycles``, ``machine.op_cycles.sample``, ...), each value checked as a
+machine file's field before anything runs.  In TOML a bare ``machine.x = [...]`` makes
+``machine`` a table, so beside ``machine = "..."`` quote the key as above; without a
+``machine = `` line the bare form works, and ``machine.base = "..."`` names the machine.
+A policy is a built-in name or a ``module:function`` plug-in (``sim.plugin``; imported from
+the current directory or ``sys.path`` here and on every worker).  Every error in a spec is
+one line that names the key (a ``ValueError``, which the CLI prints with exit status 2);
+the values are checked against the model's own bounds (CPU counts the cache model holds,
+machines ``machine_file`` accepts, the memory budget of each point's caches and image) so
+that nothing is refused later inside a Dask worker.  Neither reading nor checking a spec
+starts Dask.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+import stat
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from experiments.support.run_cost import check_sim_memory
+from experiments.support.validate import MAX_IMAGE
+from sim.cache import MAX_CPUS
+
+#: axis -> its spec key(s); the plot's ``--x`` takes these names
+AXES = ("scene", "cpus", "policy", "adaptive", "bus", "l2", "fidelity", "image", "view")
+#: the prefix of a generic machine axis, ``machine.<dotted path>`` (also the plot's ``--x``)
+MACHINE_AXIS = "machine."
+SPEC_KEYS = ("datasets", "cpus", "policies", "adaptive", "bus_factor", "bus_clock_hz",
+             "l2_factor", "l2_size_bytes", "fidelity", "image", "view", "machine")
+DEFAULTS = {"cpus": [1, 4, 8, 12, 16], "policies": ["paper"], "adaptive": [False],
+            "fidelity": ["unit"], "image": [256], "view": ["parallel"]}
+MAX_POINTS = 100_000
+#: a spec is a few lines; a larger file is not a spec (and is not read whole)
+MAX_SPEC_BYTES = 1 << 20
+#: values per axis (more than any real grid; each machine value is checked one by one)
+MAX_AXIS = 1024
+#: tables and lists inside each other (``machine.l2.hit_cycles = [..]`` is 3 deep)
+MAX_DEPTH = 4
+
+
+class SpecError(ValueError):
+    """A sweep spec that cannot run; the message names the key and what it takes."""
+
+
+def _short(v, limit: int = 60) -> str:
+    """``repr(v)`` cut to ``limit`` characters, so that a message stays one short line."""
+    text = repr(v)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+@dataclass(frozen=True)
+class Point:
+    """One simulation of the grid: a scene on a machine variant with P CPUs and a policy."""
+
+    scene: str
+    view: str
+    adaptive: bool
+    image: int
+    cpus: int
+    policy: str
+    fidelity: str
+    machine: str
+    bus_factor: float
+    bus_clock_hz: float
+    l2_factor: float
+    l2_size_bytes: int
+    machine_digest: str
+    #: the generic machine axes' values, dotted path -> value (``machine.<path>`` in a spec)
+    machine_axes: dict = field(default_factory=dict)
+
+    def params(self) -> dict:
+        """The point's parameters as plain data (what each results line carries)."""
+        return dataclasses.asdict(self)
+
+    def canonical(self) -> dict:
+        """What the result depends on: the factors are left out, their values kept (and no
+        empty machine axes, so a spec without them keeps the ids it always had)."""
+        p = self.params()
+        del p["bus_factor"], p["l2_factor"]
+        if not p["machine_axes"]:
+            del p["machine_axes"]
+        return p
+
+    @property
+    def id(self) -> str:
+        return point_id(self.canonical())
+
+    def variant(self) -> str:
+        """The id of everything but the CPU count: the points one speedup curve joins."""
+        c = self.canonical()
+        del c["cpus"]
+        return point_id(c)
+
+    def label(self) -> str:
+        return (f"{self.scene} {self.policy} P={self.cpus}"
+                + (" adaptive" if self.adaptive else "")
+                + (f" bus x{self.bus_factor:g}" if self.bus_factor != 1 else "")
+                + (f" L2 x{self.l2_factor:g}" if self.l2_factor != 1 else "")
+                + "".join(f" {k}={v:g}" for k, v in sorted(self.machine_axes.items())))
+
+
+def point_id(canonical: dict) -> str:
+    """A stable id: the first 16 hex digits of the SHA-256 of the sorted-key JSON."""
+    text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def machine_digest(machine) -> str:
+    """A digest of a machine's numbers (not its provenance notes), so that a rerun after the
+    calibration changed does not reuse points simulated on the old machine."""
+    d = dataclasses.asdict(machine)
+    d.pop("sources", None)
+    return point_id(d)
+
+
+def _axis(spec: dict, key: str) -> list:
+    v = spec.get(key, DEFAULTS.get(key))
+    vals = v if isinstance(v, list) else [v]
+    if not vals:
+        raise SpecError(f"sweep spec: {key} is an empty list; give at least one value")
+    if len(vals) > MAX_AXIS:
+        raise SpecError(f"sweep spec: {key} has {len(vals)} values, more than {MAX_AXIS}; "
+                        "split the sweep")
+    seen = set()
+    for x in vals:
+        if repr(x) in seen:
+            raise SpecError(f"sweep spec: {key} lists a value twice: {_short(x)}")
+        seen.add(repr(x))
+    return vals
+
+
+def _check(key: str, vals: list, ok, what: str) -> None:
+    bad = [v for v in vals if not ok(v)]
+    if bad:
+        raise SpecError(f"sweep spec: {key} = {_short(bad[0])}: {what}")
+
+
+def _real(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _machine_keys(spec: dict) -> tuple[dict, object, dict[str, list]]:
+    """The spec without its machine keys, the machine (name or file), and the generic
+    machine axes by dotted path (from quoted ``"machine.x"`` keys or a ``machine`` table)."""
+    rest = {k: v for k, v in spec.items() if k != "machine" and not k.startswith(MACHINE_AXIS)}
+    axes = {k[len(MACHINE_AXIS):]: v for k, v in spec.items() if k.startswith(MACHINE_AXIS)}
+    name = spec.get("machine", "power_challenge")
+    if isinstance(name, dict):
+        table = dict(name)
+        name = table.pop("base", "power_challenge")
+
+        def leaves(d, prefix=""):
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    yield from leaves(v, f"{prefix}{k}.")
+                else:
+                    yield f"{prefix}{k}", v
+
+        for path, v in leaves(table):
+            if path in axes:
+                raise SpecError(f"sweep spec: machine.{path[:60]} is given twice; keep one")
+            axes[path] = v
+    return rest, name, axes
+
+
+def _machine_axis_values(base, axes: dict[str, list]) -> list[tuple[str, list]]:
+    """Each generic machine axis's values, each checked alone on ``base``."""
+    from machine_models.machine_file import MachineFileError, with_changes
+
+    numeric = base.numeric_fields()
+    out = []
+    for path in sorted(axes):
+        key = MACHINE_AXIS + path[:60]
+        if path not in numeric:
+            close = difflib.get_close_matches(path[:60], numeric, 3)
+            hint = f"did you mean {' or '.join(close)}? " if close else ""
+            raise SpecError(f"sweep spec: {key} is not a numeric machine field; {hint}the "
+                            f"numeric fields are {_listed(numeric)}")
+        vals = _axis({key: axes[path]}, key)
+        _check(key, vals, lambda v: isinstance(v, str | int | float | bool),  # the field's
+               f"a numeric field's values are numbers, e.g. {key} = [1, 2]")  # check says more
+        for v in vals:
+            try:
+                with_changes(base, {path: v}, "sweep spec")
+            except MachineFileError as exc:
+                raise SpecError(f"sweep spec: {key} = {_short(v)}: "
+                                f"{_inner(exc, path, v)[:200]}") from None
+        out.append((path, vals))
+    return out
+
+
+def _listed(names, limit: int = 200) -> str:
+    """Names joined by commas, cut at ``limit`` characters with how many were left out."""
+    text = ", ".join(names)
+    if len(text) <= limit:
+        return text
+    cut = text[:limit].rsplit(", ", 1)[0]
+    return f"{cut}, ... ({len(names) - cut.count(', ') - 1} more)"
+
+
+def _inner(exc: Exception, path: str, value) -> str:
+    """A machine check's message without its place and the field it repeats."""
+    from machine_models.machine_file import literal
+
+    msg = str(exc).removeprefix("sweep spec: ")
+    return re.sub(rf"^{re.escape(f'{path} = {literal(value)}')}:? ", "", msg)
+
+
+def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
+    """The points of a parsed spec, in grid order; raises SpecError on any bad key or value.
+    ``base_dir``: the folder a machine file in the spec is read relative to."""
+    from experiments.paper.scenes import DEFAULT_SCENE, SCENE_KEYS
+    from experiments.support.plugins import is_plugin_spec, load_policy
+    from machine_models import MACHINES
+    from machine_models.machine_file import MachineFileError, resolve_machine, with_changes
+    from sim.frame_model import POLICIES
+    from sim.phases import FIDELITIES
+
+    if not isinstance(spec, dict):
+        raise SpecError(f"sweep spec: a spec is a table of axes, not {type(spec).__name__}")
+    if _depth(spec) > MAX_DEPTH:
+        raise SpecError(f"sweep spec: lists or tables nested more than {MAX_DEPTH} deep; a "
+                        "spec's axes are flat lists of numbers or strings")
+    spec, name, machine_axes = _machine_keys(spec)
+    unknown = sorted(set(spec) - set(SPEC_KEYS))
+    if unknown:
+        raise SpecError(f"sweep spec: unknown key {_short(unknown[0])}; the keys are "
+                        f"{', '.join(SPEC_KEYS)} and machine.<field>")
+    if "datasets" not in spec:
+        raise SpecError("sweep spec: datasets is missing; list data sets or scene keys, "
+                        "e.g. datasets = [\"hipip\", \"brain\"]")
+    for a, b in (("bus_factor", "bus_clock_hz"), ("l2_factor", "l2_size_bytes")):
+        if a in spec and b in spec:
+            raise SpecError(f"sweep spec: give {a} or {b}, not both")
+    for a, b in (("bus.clock_hz", "bus_factor or bus_clock_hz"),
+                 ("l2.size_bytes", "l2_factor or l2_size_bytes")):
+        if a in machine_axes and any(k in spec for k in b.split(" or ")):
+            raise SpecError(f"sweep spec: give {b} or machine.{a}, not both")
+    if not isinstance(name, str):
+        raise SpecError(f"sweep spec: machine = {_short(name)}: choose one of "
+                        f"{', '.join(MACHINES)} "
+                        "or name a machine file (.toml or .json)")
+    try:
+        base = resolve_machine(name, relative_to=base_dir)
+    except MachineFileError as exc:
+        raise SpecError(f"sweep spec: machine = {_short(name)}: {str(exc)[:200]}") from None
+    if name not in MACHINES:  # a file: the workers read it by its full path
+        name = str((Path(base_dir or ".") / name).resolve())
+    scenes = _axis(spec, "datasets")
+    known = {**DEFAULT_SCENE, **{k: k for k in SCENE_KEYS}}
+    _check("datasets", scenes, lambda v: isinstance(v, str) and v in known,
+           f"not a data set or scene; choose from {', '.join(sorted(known))}")
+    scenes = [known[s] for s in scenes]
+    if len(set(scenes)) != len(scenes):
+        raise SpecError("sweep spec: datasets names one scene twice (a data set name stands "
+                        f"for its main scene: {DEFAULT_SCENE})")
+    cpus = _axis(spec, "cpus")
+    _check("cpus", cpus, lambda v: isinstance(v, int) and not isinstance(v, bool)
+           and 1 <= v <= MAX_CPUS, f"CPU counts are integers from 1 to {MAX_CPUS} (what "
+           "the cache model holds)")
+    policies = _axis(spec, "policies")
+    _check("policies", policies, lambda v: v in POLICIES or (isinstance(v, str)
+                                                             and is_plugin_spec(v)),
+           f"choose from {', '.join(POLICIES)} or name a plug-in partition as module:function")
+    for pol in policies:
+        if pol not in POLICIES:
+            try:
+                load_policy(pol)  # a missing module or function is refused before any work
+            except ValueError as exc:
+                raise SpecError(f"sweep spec: policies = {pol!r}: "
+                                f"{str(exc).removeprefix(f'--policy {pol!r}: ')}") from None
+    adaptive = _axis(spec, "adaptive")
+    _check("adaptive", adaptive, lambda v: isinstance(v, bool), "true or false")
+    fidelity = _axis(spec, "fidelity")
+    _check("fidelity", fidelity, lambda v: v in FIDELITIES, f"choose from {', '.join(FIDELITIES)}")
+    image = _axis(spec, "image")
+    _check("image", image, lambda v: isinstance(v, int) and not isinstance(v, bool)
+           and 8 <= v <= MAX_IMAGE, f"image sizes are integers from 8 to {MAX_IMAGE}")
+    view = _axis(spec, "view")
+    _check("view", view, lambda v: v in ("parallel", "perspective"), "parallel or perspective")
+
+    buses = _factors(spec, "bus_factor", "bus_clock_hz", base.bus.clock_hz, float)
+    l2s = _factors(spec, "l2_factor", "l2_size_bytes", base.l2.size_bytes, int)
+    generic = _machine_axis_values(base, machine_axes)
+    paths = [p for p, _ in generic]
+    n = (len(scenes) * len(view) * len(adaptive) * len(image) * len(cpus) * len(policies)
+         * len(fidelity) * len(buses) * len(l2s) * math.prod(len(v) for _, v in generic))
+    if n > MAX_POINTS:
+        raise SpecError(f"sweep spec: {n} points, more than {MAX_POINTS}; split the sweep")
+    variants = []
+    for (bf, hz), (lf, size), *vals in itertools.product(buses, l2s,
+                                                         *(v for _, v in generic)):
+        changes = dict(zip(paths, vals, strict=True))
+        try:
+            m = with_changes(resolve_machine(base, bus_clock_hz=hz, l2_size_bytes=size),
+                             changes, "sweep spec")
+        except ValueError as exc:
+            what = ", ".join([f"bus clock {hz:g} Hz", f"L2 {size} bytes"]
+                             + [f"machine.{p} = {v!r}" for p, v in changes.items()])
+            raise SpecError(f"sweep spec: {_cut(what)}: "
+                            f"{str(exc).removeprefix('sweep spec: ')[:200]}") from None
+        try:
+            check_sim_memory(m, max(cpus), max(image), "sweep spec")
+        except ValueError as exc:
+            what = ", ".join([f"bus clock {hz:g} Hz", f"L2 {size} bytes"]
+                             + [f"machine.{p} = {v!r}" for p, v in changes.items()])
+            raise SpecError(f"sweep spec: {_cut(what)}: "
+                            f"{str(exc).removeprefix('sweep spec: ')}") from None
+        variants.append((bf, hz, lf, size, machine_digest(m), changes))
+    return [Point(sc, vw, ad, im, p, pol, fid, name, bf, hz, lf, size, dg, dict(ax))
+            for sc, vw, ad, im, (bf, hz, lf, size, dg, ax), fid, pol, p in itertools.product(
+                scenes, view, adaptive, image, variants, fidelity, policies, cpus)]
+
+
+def _cut(text: str, limit: int = 120) -> str:
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _factors(spec, fkey, vkey, base, cast) -> list[tuple[float, float | int]]:
+    """(factor, value) pairs of one machine axis, from factors or from values."""
+    if vkey in spec:
+        vals = _axis(spec, vkey)
+        _check(vkey, vals, lambda v: _real(v) and v > 0, "values must be positive numbers")
+        if cast is int:
+            _check(vkey, vals, lambda v: float(v).is_integer(), "sizes are whole bytes")
+        return [(float(v) / base, cast(v)) for v in vals]
+    vals = _axis(spec, fkey) if fkey in spec else [1.0]
+    _check(fkey, vals, lambda v: _real(v) and 0 < v <= 1e6, "factors must be positive numbers")
+    out = []
+    for f in vals:
+        v = base * f
+        if cast is int:
+            if not float(v).is_integer():
+                raise SpecError(f"sweep spec: {fkey} = {f!r}: {base} x {f!r} is not whole "
+                                "bytes")
+            v = int(v)
+        out.append((float(f), v))
+    return out
+
+
+def read_spec_text(path: Path) -> str:
+    """A spec file's text: a regular file of at most MAX_SPEC_BYTES of UTF-8, checked before
+    it is read (a FIFO would block, a device never end)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise SpecError(f"sweep spec {path}: cannot read it ({exc.strerror or exc})") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "not a regular file")
+        raise SpecError(f"sweep spec {path}: is {kind}; name a .toml file")
+    with os.fdopen(fd, "rb") as fh:
+        try:
+            data = fh.read(MAX_SPEC_BYTES + 1)
+        except OSError as exc:
+            raise SpecError(f"sweep spec {path}: cannot read it "
+                            f"({exc.strerror or exc})") from None
+    if len(data) > MAX_SPEC_BYTES:
+        raise SpecError(f"sweep spec {path}: larger than {MAX_SPEC_BYTES} bytes; a spec lists "
+                        "a few axes: split the sweep")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"sweep spec {path}: not UTF-8 text (byte {exc.start}); a spec is a "
+                        "TOML text file") from None
+
+
+def _depth(v) -> int:
+    """How deep lists and tables nest in ``v`` (a scalar is 0), without recursion."""
+    deepest, stack = 0, [(v, 0)]
+    while stack:
+        x, d = stack.pop()
+        deepest = max(deepest, d)
+        if isinstance(x, dict):
+            stack.extend((y, d + 1) for y in x.values())
+        elif isinstance(x, list):
+            stack.extend((y, d + 1) for y in x)
+    return deepest
+
+
+def parse_spec_text(text: str, where: str) -> dict:
+    """A spec's TOML as a dict, or a one-line SpecError (bad TOML, nested too deeply)."""
+    try:
+        spec = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{where}: not valid TOML ({str(exc)[:150]})") from None
+    except RecursionError:
+        raise SpecError(f"{where}: lists or tables nested too deeply; a spec's axes are flat "
+                        "lists of numbers or strings") from None
+    if any(isinstance(v, dict) for k, v in spec.items() if k != "machine"):
+        raise SpecError(f"{where}: tables are not taken; write the axes as "
+                        "top-level keys (datasets = [...], cpus = [...], ...)")
+    return spec
+
+
+def load_spec(path: str | Path) -> list[Point]:
+    """Read and check a spec file; every problem is one-line SpecError."""
+    path = Path(path)
+    spec = parse_spec_text(read_spec_text(path), f"sweep spec {path}")
+    try:
+        return parse_spec(spec, path.parent)
+    except SpecError as exc:
+        raise SpecError(str(exc).replace("sweep spec:", f"sweep spec {path}:", 1)) from None
