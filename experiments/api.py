@@ -318,7 +318,8 @@ class Result:
 
 def _checked_policies(policy) -> tuple:
     """``policy`` as a non-empty tuple of policies, each a built-in name or a function."""
-    from sim.plugin import BUILT_IN, as_policy
+    from experiments.support.plugins import resolve_policies
+    from sim.plugin import BUILT_IN
 
     if isinstance(policy, str) or callable(policy):
         policies = (policy,)
@@ -330,9 +331,7 @@ def _checked_policies(policy) -> tuple:
     if not policies:
         raise _v.UsageError(f"policy={_v.shown(policy)}: give at least one policy: "
                             f"{', '.join(BUILT_IN)}, or a partition function f(P, work)")
-    for p in policies:
-        as_policy(p)
-    return policies
+    return resolve_policies(policies)  # "paper, mine:f" split, plug-ins imported, all checked
 
 
 def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16,
@@ -354,9 +353,10 @@ def simulate(scene_or_trace: Scene | Trace | str, cpus: int | Iterable[int] = 16
         added); ``Result.widened`` says so.
     policy : str, function, or a list of them
         ``"paper"`` (the default), ``"interleaved"``, ``"shared-buffers"``, ``"stealing"``,
-        or your own traversal partition ``f(P, work) -> blocks`` (:mod:`sim.plugin`); a list
-        simulates each beside the others.  A plug-in is checked at every CPU count before
-        anything is simulated and a bad one raises ``sim.plugin.PartitionError``.
+        or your own traversal partition ``f(P, work) -> blocks`` (:mod:`sim.plugin`) or its
+        ``"module:function"``; a list (or ``"paper, mine:f"``) simulates each beside the
+        others.  A plug-in is checked at every CPU count before anything is simulated and a
+        bad one raises ``sim.plugin.PartitionError``.
     fidelity : str
         ``"unit"`` (one event per work unit), ``"analytic"``, ``"transaction"`` or ``"auto"``.
     balance : str

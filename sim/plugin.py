@@ -23,6 +23,12 @@ What a unit is depends on the frame:
   computes, guarded by the alarm) is defined only for such blocks, so any other shape is
   refused.
 
+A plug-in's label (the ``policy`` of its runs in tables and results) is its ``label``
+attribute if it has one (``f.label = "halves"``), else its ``__name__``; a lambda is
+labelled by where it is defined (``lambda at mine.py:12``) and a ``functools.partial`` by its
+function and arguments (``halves(k=3)``), and within one simulation a label that repeats
+for another function gets `` #2``, `` #3``, so that no two plug-ins can be confused.
+
 A partition is returned either as **P + 1 bounds** (non-decreasing integers: block k holds
 units ``bounds[k]:bounds[k + 1]``, like every ``*_partition`` of :mod:`renderer.partition`) or
 as **a list of P index arrays**.  It is checked before any phase is simulated; a bad one
@@ -49,10 +55,11 @@ sim.plugin.PartitionError: plug-in partition 'overlap' on 2 CPUs: pixel 1 is in 
 
 from __future__ import annotations
 
+import functools
 import sysconfig
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -72,20 +79,67 @@ PLUGIN_FAULTS = (Exception, SystemExit, GeneratorExit)
 _LIBRARY = tuple(str(Path(sysconfig.get_paths()[k])) for k in ("stdlib", "purelib", "platlib"))
 
 
-def raised(exc: BaseException, cap: int = 240) -> str:
-    """One line for an exception a plug-in raised: its type, message and the file and line of
-    the raise (the innermost frame outside Python's and the installed libraries' code)."""
+def plugin_file(fn) -> str | None:
+    """The source file of a plug-in function (a partial's function; a callable object's
+    ``__call__``), or None for one without Python code."""
+    while isinstance(fn, functools.partial):
+        fn = fn.func
+    code = getattr(fn, "__code__", None) or getattr(vars(type(fn)).get("__call__"),
+                                                    "__code__", None)
+    return code.co_filename if code is not None else None
+
+
+def raised(exc: BaseException, cap: int = 240, home: str | None = None) -> str:
+    """One line for an exception a plug-in raised: its type, message and where.  ``home``:
+    the plug-in's own file; the place is the last frame in that file (the plug-in's line a
+    student can fix), with the innermost frame beside it when the raise happened in other
+    code.  Without ``home`` (or no frame in it) the place is the innermost frame outside
+    Python's and the installed libraries' code."""
     frames = traceback.extract_tb(exc.__traceback__)
     own = [f for f in frames if not f.filename.startswith(_LIBRARY)] or frames
+    mine = [f for f in frames if home is not None and f.filename == home]
     text = " ".join(str(exc).split())
     if len(text) > cap:
         text = text[:cap - 3] + "..."
     where = ""
     if isinstance(exc, SyntaxError) and exc.filename:
         where = f" at {exc.filename}:{exc.lineno}"
+    elif mine:
+        where = f" at {mine[-1].filename}:{mine[-1].lineno} in {mine[-1].name}"
+        last = frames[-1]
+        if last is not mine[-1]:
+            where += f" (raised in {last.filename}:{last.lineno})"
     elif own:
         where = f" at {own[-1].filename}:{own[-1].lineno}"
     return f"{type(exc).__name__}{': ' + text if text else ''}{where}"
+
+
+class PluginRaised(PartitionError):
+    """A plug-in's own code raised (or exited); ``__cause__`` is what it raised, with its
+    traceback (the CLI's ``--debug`` prints it)."""
+
+
+def label_of(fn) -> str:
+    """A plug-in function's label (module docstring): its ``label``, its name, or for a
+    lambda or partial one that tells two apart."""
+    own = getattr(fn, "label", None)
+    if own is not None:
+        if not isinstance(own, str) or not own.strip():
+            raise PartitionError(f"a plug-in's label must be a non-empty string, got {own!r}")
+        return own.strip()
+    if isinstance(fn, functools.partial):
+        args = [_brief(a) for a in fn.args] + [f"{k}={_brief(v)}" for k, v in fn.keywords.items()]
+        return f"{label_of(fn.func)}({', '.join(args)})"
+    name = getattr(fn, "__name__", None)
+    code = getattr(fn, "__code__", None)
+    if name == "<lambda>" and code is not None:
+        return f"lambda at {Path(code.co_filename).name}:{code.co_firstlineno}"
+    return name if isinstance(name, str) and name else type(fn).__name__
+
+
+def _brief(v, limit: int = 24) -> str:
+    text = repr(v)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 @dataclass(frozen=True)
@@ -95,6 +149,8 @@ class PartitionPolicy:
 
     fn: Callable
     name: str
+    #: the name was made up (no ``label`` or name given): a repeat may be renamed `` #2``
+    auto: bool = field(default=False, compare=False)
 
     def __post_init__(self):
         if not callable(self.fn):
@@ -114,11 +170,13 @@ class PartitionPolicy:
         work = np.array(work, dtype=np.float64)  # a copy: the plug-in cannot change the model's
         work.setflags(write=False)
         where = f"plug-in partition {self.name!r} on {P} CPU{'s' if P != 1 else ''}"
+        unit = "tile row" if tile_rows else "pixel"
         try:
             out = self.fn(P, work)
         except PLUGIN_FAULTS as exc:  # a student's bug, reported as one line
-            raise PartitionError(f"{where}: the function raised {raised(exc)}") from exc
-        unit = "tile row" if tile_rows else "pixel"
+            note = f" ({_tile_row_note(work.size)[2:]})" if tile_rows else ""
+            raise PluginRaised(f"{where}: the function raised "
+                               f"{raised(exc, home=plugin_file(self.fn))}{note}") from exc
         blocks = _normalise(out, P, work.size, unit, where)
         _check_cover(blocks, work.size, unit, where)
         if tile_rows:
@@ -143,10 +201,34 @@ def as_policy(policy, name: str | None = None) -> str | PartitionPolicy:
                              f"{policy!r}")
         return policy
     if callable(policy):
-        label = name or getattr(policy, "__name__", None) or "plug-in"
-        return PartitionPolicy(policy, "plug-in" if label == "<lambda>" else label)
+        if name is not None:
+            return PartitionPolicy(policy, name)
+        auto = getattr(policy, "label", None) is None
+        return PartitionPolicy(policy, label_of(policy), auto=auto)
     raise ValueError(f"policy must be one of {BUILT_IN} or a partition function, got "
                      f"{policy!r}")
+
+
+def distinct(policies) -> tuple:
+    """``policies`` (already :func:`as_policy`-ed) with labels that tell them apart: a made-up
+    label that another function already has gets `` #2``, `` #3``, ...; two functions given
+    the same name are refused (a policy listed twice stays as it is)."""
+    out, seen = [], {}
+    for pol in policies:
+        name = policy_name(pol)
+        other = seen.get(name)
+        if other is not None and isinstance(pol, PartitionPolicy) and other != pol:
+            if not pol.auto:
+                raise PartitionError(f"two plug-in partitions are both named {name!r}; give "
+                                     "each its own name")
+            k = 2
+            while f"{name} #{k}" in seen:
+                k += 1
+            pol = PartitionPolicy(pol.fn, f"{name} #{k}", auto=True)
+            name = pol.name
+        seen.setdefault(name, pol)
+        out.append(pol)
+    return tuple(out)
 
 
 def policy_name(policy) -> str:
@@ -154,7 +236,8 @@ def policy_name(policy) -> str:
     return policy.name if isinstance(policy, PartitionPolicy) else str(policy)
 
 
-def _as_ints(a, what: str, where: str, lo: int, hi: int, unit: str) -> np.ndarray:
+def _as_ints(a, what: str, where: str, lo: int, hi: int, unit: str,
+             note: str = "") -> np.ndarray:
     """``a`` as int64, after checking it as numbers: one-dimensional, integral, finite and
     in ``lo..hi``, so that no array is built from a value that is not a valid one."""
     try:
@@ -179,8 +262,14 @@ def _as_ints(a, what: str, where: str, lo: int, hi: int, unit: str) -> np.ndarra
         k = int(np.flatnonzero(out)[0])
         verb = "hold" if what == "the bounds" else "holds"
         raise PartitionError(f"{where}: {what} {verb} {unit} {_num(arr[k])}, outside "
-                             f"{lo}..{hi} ({int(out.sum())} such)")
+                             f"{lo}..{hi} ({int(out.sum())} such){note}")
     return arr.astype(np.int64)
+
+
+def _tile_row_note(n: int) -> str:
+    """What a plug-in that indexes pixels in an adaptive frame needs to hear."""
+    return (f"; in an adaptive frame work holds one entry per tile row, not per pixel: this "
+            f"frame has {n} tile row{'s' if n != 1 else ''} (0..{n - 1})")
 
 
 def _ndim(x) -> int:
@@ -198,13 +287,14 @@ def _normalise(out, P: int, n: int, unit: str, where: str) -> list[np.ndarray]:
     """P + 1 bounds or P index arrays -> P int64 arrays (not yet checked for cover).  The
     bounds are checked as numbers (count, integral, in 0..n, not decreasing) before the
     blocks are built from them."""
+    note = _tile_row_note(n) if unit == "tile row" else ""
     if isinstance(out, np.ndarray) and out.ndim == 1 and out.dtype != object or (
             isinstance(out, list | tuple) and all(_ndim(b) == 0 for b in out)):
         if len(out) != P + 1:
             cpus = "is 1 CPU" if P == 1 else f"are {P} CPUs"
             raise PartitionError(f"{where}: {len(out)} bounds make {max(len(out) - 1, 0)} "
                                  f"blocks, but there {cpus} (return P + 1 bounds or P blocks)")
-        b = _as_ints(out, "the bounds", where, 0, n, f"{unit} bound")
+        b = _as_ints(out, "the bounds", where, 0, n, f"{unit} bound", note)
         if np.any(np.diff(b) < 0):
             k = int(np.flatnonzero(np.diff(b) < 0)[0])
             raise PartitionError(f"{where}: the bounds fall from {b[k]} to {b[k + 1]} at "
@@ -219,15 +309,17 @@ def _normalise(out, P: int, n: int, unit: str, where: str) -> list[np.ndarray]:
         raise PartitionError(f"{where}: returned {len(out)} blocks for {P} "
                              f"CPU{'s' if P != 1 else ''} (one block per CPU, empty ones "
                              "allowed)")
-    return [np.sort(_as_ints(b, f"block {k}", where, 0, n - 1, unit)) for k, b in enumerate(out)]
+    return [np.sort(_as_ints(b, f"block {k}", where, 0, n - 1, unit, note))
+            for k, b in enumerate(out)]
 
 
 def _check_cover(blocks: list[np.ndarray], n: int, unit: str, where: str) -> None:
     for k, b in enumerate(blocks):
         bad = b[(b < 0) | (b >= n)]
         if bad.size:
+            note = _tile_row_note(n) if unit == "tile row" else ""
             raise PartitionError(f"{where}: block {k} holds {unit} {int(bad[0])}, outside "
-                                 f"0..{n - 1} ({bad.size} such)")
+                                 f"0..{n - 1} ({bad.size} such){note}")
         dup = b[1:][b[1:] == b[:-1]]
         if dup.size:
             raise PartitionError(f"{where}: {unit} {int(dup[0])} appears twice in block {k} "

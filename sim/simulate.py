@@ -20,7 +20,7 @@ from sim import combine as cb
 from sim.cache import C2C, L1_HIT, MEM_READ, N_COUNTS, UPGRADE, WRITEBACK, CacheLevel, CacheSystem
 from sim.frame_model import FrameModel
 from sim.phases import PhaseRun, memory_key, run_phase
-from sim.plugin import PartitionPolicy, as_policy
+from sim.plugin import PartitionPolicy, as_policy, distinct
 from sim.speedup import FRAME_DEFINITION, frame_speedup
 
 
@@ -198,7 +198,7 @@ def simulate(trace: Trace, machine, cpus=(1, 4, 8, 12, 16), policies=("paper",),
     (``sim.combine.COMBINES``).  Plug-in partitions among ``policies`` are checked at every
     CPU count before anything is simulated."""
     cb.check_combine(combine)
-    policies = tuple(as_policy(p) for p in policies)
+    policies = distinct(as_policy(p) for p in policies)  # no two runs share a label
     for policy in policies:
         for p in cpus if isinstance(policy, PartitionPolicy) else ():
             m = machine.widened(p)

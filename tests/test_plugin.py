@@ -4,6 +4,7 @@ and refused with one line before anything is simulated when they are bad."""
 from __future__ import annotations
 
 import doctest
+import sys
 import textwrap
 
 import numpy as np
@@ -146,8 +147,14 @@ def test_adaptive_plugins_partition_tile_rows_in_order(traces):
     with pytest.raises(PartitionError, match="block 0 holds tile rows \\[0, 2, 4"):
         simulate_frame(t, PC, 2, gappy)
     pixels = as_policy(lambda P, w: [np.arange(1600), []], "pixels")
-    with pytest.raises(PartitionError, match=f"tile row {nty}, outside 0..{nty - 1}"):
+    with pytest.raises(PartitionError) as exc:
         simulate_frame(t, PC, 2, pixels)
+    assert (f"tile row {nty}, outside 0..{nty - 1}" in str(exc.value)
+            and "work holds one entry per tile row, not per pixel: this frame has "
+            f"{nty} tile rows (0..{nty - 1})" in str(exc.value))
+    as_image = as_policy(lambda P, w: w.reshape(40, 40), "as_image")  # a pixel plug-in's habit
+    with pytest.raises(PartitionError, match=f"one entry per tile row.*{nty} tile rows"):
+        simulate_frame(t, PC, 2, as_image)
 
 
 def test_a_bad_adaptive_plugin_sounds_the_alarm_like_tile_rows(traces):
@@ -163,7 +170,6 @@ def test_policy_names_and_values():
         PartitionPolicy(paper_like, "paper")
     with pytest.raises(ValueError, match="policy must be one of"):
         as_policy(3)
-    assert as_policy(lambda P, w: w).name == "plug-in"
     assert as_policy(paper_like).name == "paper_like"
     assert sim.frame_model.POLICIES == sim.plugin.BUILT_IN
 
@@ -179,6 +185,18 @@ PLUGIN_MODULE = textwrap.dedent("""
     def leaky(P, work):
         return [np.arange(work.size - 1)] + [[] for _ in range(P - 1)]
 
+    def _rows(work):
+        return work.reshape(3, -1)
+
+    def broken(P, work):
+        rows = _rows(work)
+        return rows
+
+    def labelled(P, work):
+        return halves(P, work)
+
+    labelled.label = "even halves"
+
     NOT_A_FUNCTION = 3
 """)
 
@@ -188,6 +206,7 @@ def plugin_dir(tmp_path, monkeypatch, traces):
     (tmp_path / "student_part.py").write_text(PLUGIN_MODULE)
     traces[False].save(tmp_path / "t.npz")
     monkeypatch.chdir(tmp_path)
+    monkeypatch.delitem(sys.modules, "student_part", raising=False)  # this test's copy
     return tmp_path
 
 
@@ -234,3 +253,95 @@ def test_any_exact_cover_is_accepted_and_any_fault_refused(P, n, data):
         bad = bad + [np.zeros(0, int)]
     with pytest.raises(PartitionError):
         as_policy(lambda P_, w: bad, "faulty").blocks(P, np.ones(n))
+
+
+# -- the four messages a student meets -------------------------------------------------------
+
+def test_a_raising_plugin_names_its_file_and_line(plugin_dir, capsys, monkeypatch):
+    argv = ["simulate", "--load-trace", "t.npz", "--cpus", "1,2", "--policy",
+            "student_part:broken"]
+    line = PLUGIN_MODULE.splitlines().index("    return work.reshape(3, -1)") + 1
+    where = f"{plugin_dir / 'student_part.py'}:{line} in _rows"  # the module's last frame
+    monkeypatch.delenv("PRESENCE_SIM_DEBUG", raising=False)
+    assert main(argv) == 2
+    cap = capsys.readouterr()
+    assert cap.err.count("\n") == 1 and "Traceback" not in cap.err
+    assert "the function raised ValueError: cannot reshape array" in cap.err
+    assert f"at {where}; --debug" in cap.err  # the raise is in the plug-in's own line
+    for debug_argv, env in ((["--debug", *argv], None), ([*argv, "--debug"], None),
+                            (argv, "1")):
+        if env:
+            monkeypatch.setenv("PRESENCE_SIM_DEBUG", env)
+        assert main(debug_argv) == 2
+        err = capsys.readouterr().err
+        assert "Traceback (most recent call last)" in err and "in _rows" in err
+        assert err.splitlines()[-1].startswith("presence-sim: error: plug-in partition")
+
+
+def test_raise_in_other_code_names_the_plugins_line_and_the_raise():
+    def calls_library(P, work):
+        return pt.contiguous_split(work, "two")  # the bug is here, the raise in renderer/
+    with pytest.raises(sim.plugin.PluginRaised) as exc:
+        as_policy(calls_library).blocks(2, np.ones(8))
+    line = calls_library.__code__.co_firstlineno + 1
+    assert f"test_plugin.py:{line} in calls_library (raised in " in str(exc.value)
+    assert "partition.py:" in str(exc.value)
+
+
+def test_policy_lists_strip_spaces(plugin_dir, traces, capsys):
+    from experiments import api
+    from experiments.sweep.spec import parse_spec
+
+    assert main(["simulate", "--load-trace", "t.npz", "--cpus", "1,2",
+                 "--policy", " paper , student_part:halves"]) == 0
+    assert "student_part:halves" in capsys.readouterr().out
+    r = api.simulate(traces[False], cpus=[2], policy="paper, student_part:halves")
+    assert [row["policy"] for row in r.table()] == ["paper", "student_part:halves"]
+    r = api.simulate(traces[False], cpus=[2], policy=[" interleaved", paper_like])
+    assert [row["policy"] for row in r.table()] == ["interleaved", "paper_like"]
+    pts = parse_spec({"datasets": ["hipip"], "cpus": [2], "image": 48,
+                      "policies": [" paper", "student_part:halves ", "interleaved, stealing"]})
+    assert [p.policy for p in pts] == ["paper", "student_part:halves", "interleaved",
+                                       "stealing"]
+
+
+def test_plugins_carry_names_and_unnamed_ones_differ(plugin_dir, traces):
+    import functools
+
+    from experiments.support.plugins import load_policy
+    from experiments.sweep.run import simulate_point
+    from experiments.sweep.spec import SpecError, parse_spec
+
+    def split(P, work, k=1):
+        return pt.contiguous_split(work, P)
+
+    a, b = (lambda P, w: split(P, w)), (lambda P, w: split(P, w, 2))
+    runs = simulate(traces[False], PC, cpus=(2,), policies=(
+        a, b, functools.partial(split, k=3), functools.partial(split, k=4)))["runs"]
+    names = [r["policy"] for r in runs]
+    assert len(set(names)) == 4 and names[2:] == ["split(k=3)", "split(k=4)"]
+    assert names[0].startswith("lambda at test_plugin.py:") and names[1] == names[0] + " #2"
+    split.label = "my split"
+    assert as_policy(split).name == "my split"
+    assert load_policy("student_part:labelled").name == "even halves"
+    with pytest.raises(PartitionError, match="both named 'twin'"):
+        simulate(traces[False], PC, cpus=(2,), policies=(as_policy(a, "twin"),
+                                                         as_policy(b, "twin")))
+    spec = {"datasets": ["hipip"], "cpus": [2], "image": 48, "policies": [
+        "paper", {"name": "halves", "policy": "student_part:halves"}, "student_part:labelled"]}
+    pts = parse_spec(spec)
+    assert [(p.policy, p.plugin) for p in pts] == [
+        ("paper", ""), ("halves", "student_part:halves"),
+        ("even halves", "student_part:labelled")]
+    assert "plugin" not in pts[0].canonical() and pts[1].canonical()["plugin"]
+    assert "halves P=2" in pts[1].label()
+    assert simulate_point(pts[1])[0]["policy"] == "halves"
+    for bad, words in (([{"name": "x", "policy": "paper"}], "names a plug-in"),
+                       ([{"name": "paper", "policy": "student_part:halves"}], "built-in"),
+                       ([{"name": "h", "policy": "student_part:halves", "colour": 1}],
+                        "not 'colour'"),
+                       (["student_part:labelled", {"name": "even halves",
+                                                   "policy": "student_part:halves"}],
+                        "two policies have one label")):
+        with pytest.raises(SpecError, match=words):
+            parse_spec({**spec, "policies": bad})

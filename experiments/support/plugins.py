@@ -2,7 +2,9 @@
 
 The module is imported from the current directory first, then from ``sys.path``; the
 function is looked up in it (a dotted name reaches into a class or submodule object).  See
-:mod:`sim.plugin` for what the function takes and returns.
+:mod:`sim.plugin` for what the function takes and returns.  A list of policies is
+comma-separated, spaces around the commas ignored (``"paper, mymod:f"``).  A plug-in's runs
+are labelled by its ``label`` attribute when it has one, else by ``module:function``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,14 @@ import importlib
 import os
 import sys
 
-from sim.plugin import PLUGIN_FAULTS, PartitionPolicy, raised
+from sim.plugin import (
+    PLUGIN_FAULTS,
+    PartitionPolicy,
+    PluginRaised,
+    as_policy,
+    label_of,
+    raised,
+)
 
 
 def is_plugin_spec(text: str) -> bool:
@@ -19,8 +28,18 @@ def is_plugin_spec(text: str) -> bool:
     return ":" in text
 
 
-def load_policy(spec: str) -> PartitionPolicy:
-    """Import ``module:function`` and wrap it as a plug-in policy named ``spec``.
+def split_policies(text: str) -> list[str]:
+    """A comma-separated list of policies, each stripped of the spaces around it.
+
+    >>> split_policies("paper, mymod:f ,interleaved")
+    ['paper', 'mymod:f', 'interleaved']
+    """
+    return [p.strip() for p in text.split(",")]
+
+
+def load_policy(spec: str, name: str | None = None) -> PartitionPolicy:
+    """Import ``module:function`` and wrap it as a plug-in policy labelled ``name``, else the
+    function's own ``label``, else ``spec``.
 
     Raises ValueError (one line) if the module cannot be imported or has no such function.
 
@@ -29,7 +48,8 @@ def load_policy(spec: str) -> PartitionPolicy:
     >>> load_policy("renderer.partition:image_partition").name
     'renderer.partition:image_partition'
     """
-    mod_name, _, attr = spec.partition(":")
+    spec = spec.strip()
+    mod_name, _, attr = (x.strip() for x in spec.partition(":"))
     if not mod_name or not attr:
         raise ValueError(f"--policy {spec!r}: a plug-in is named module:function, e.g. "
                          "mypartition:halves")
@@ -42,26 +62,72 @@ def load_policy(spec: str) -> PartitionPolicy:
         if exc.name and mod_name.startswith(exc.name):
             raise ValueError(f"--policy {spec!r}: no module named {mod_name!r} in the current "
                              f"directory ({cwd}) or on sys.path") from None
-        raise ValueError(f"--policy {spec!r}: importing {mod_name!r} failed: "
-                         f"{raised(exc)}") from None
+        raise PluginRaised(f"--policy {spec!r}: importing {mod_name!r} failed: "
+                           f"{raised(exc)}") from exc
     except PLUGIN_FAULTS as exc:  # a module that raises, or exits, on import
-        raise ValueError(f"--policy {spec!r}: importing {mod_name!r} failed: "
-                         f"{raised(exc)}") from None
+        raise PluginRaised(f"--policy {spec!r}: importing {mod_name!r} failed: "
+                           f"{raised(exc)}") from exc
     for part in attr.split("."):
         try:
             obj = getattr(obj, part)
         except AttributeError:
             raise ValueError(f"--policy {spec!r}: module {mod_name!r} has no {attr!r}") from None
         except PLUGIN_FAULTS as exc:
-            raise ValueError(f"--policy {spec!r}: looking up {attr!r} in {mod_name!r} failed: "
-                             f"{raised(exc)}") from None
+            raise PluginRaised(f"--policy {spec!r}: looking up {attr!r} in {mod_name!r} "
+                               f"failed: {raised(exc)}") from exc
     if not callable(obj):
         raise ValueError(f"--policy {spec!r}: {attr!r} is not a function (it is "
                          f"{type(obj).__name__} {obj!r})")
-    return PartitionPolicy(obj, spec)
+    label = name if name is not None else (
+        label_of(obj) if getattr(obj, "label", None) is not None else f"{mod_name}:{attr}")
+    return PartitionPolicy(obj, label)
 
 
-def resolve_policies(text: str) -> tuple:
-    """``--policy`` (comma-separated) as the simulator's policies: built-in names as they
-    are, ``module:function`` entries loaded."""
-    return tuple(load_policy(p) if is_plugin_spec(p) else p for p in text.split(","))
+def resolve_policies(policies) -> tuple:
+    """``--policy`` (comma-separated), or the API's list, as the simulator's policies: each
+    string split at its commas, built-in names checked, ``module:function`` entries loaded,
+    functions wrapped (:func:`sim.plugin.as_policy`)."""
+    out = []
+    for p in (policies,) if isinstance(policies, str) else policies:
+        if isinstance(p, str):
+            out.extend(load_policy(q) if is_plugin_spec(q) else q for q in split_policies(p))
+        else:
+            out.append(p)
+    return tuple(as_policy(p) for p in out)
+
+
+def spec_policies(entry) -> list[tuple[str, str]]:
+    """One entry of a sweep spec's ``policies`` as (label, plug-in) pairs.  An entry is a
+    string (built-in names and ``module:function`` plug-ins, comma-separated) or a table
+    ``{name = "halves", policy = "mymod:halves"}``; the plug-in is ``""`` where the label
+    itself names the policy (a built-in, or a plug-in without a name or ``label``).
+    Raises ValueError (one line) for anything else, and loads each plug-in to check it."""
+    from sim.plugin import BUILT_IN
+
+    choose = (f"choose from {', '.join(BUILT_IN)}, name a plug-in as module:function, or give "
+              'a table {name = "halves", policy = "module:function"}')
+    if isinstance(entry, dict):
+        extra = sorted(set(entry) - {"name", "policy"})
+        spec, name = entry.get("policy"), entry.get("name")
+        if extra:
+            raise ValueError(f"a policy table takes name and policy, not {extra[0]!r}")
+        if not isinstance(spec, str) or not is_plugin_spec(spec):
+            raise ValueError('a policy table names a plug-in: {name = "halves", policy = '
+                             '"module:function"}')
+        if name is not None and (not isinstance(name, str) or not name.strip()):
+            raise ValueError(f"name = {name!r}: a plug-in's name is a non-empty string")
+        items = [(spec.strip(), name.strip() if name else None)]
+    elif isinstance(entry, str):
+        items = [(p, None) for p in split_policies(entry)]
+    else:
+        raise ValueError(choose)
+    out = []
+    for spec, name in items:
+        if spec in BUILT_IN:
+            out.append((spec, ""))
+            continue
+        if not is_plugin_spec(spec):
+            raise ValueError(f"{spec!r} is not a policy; {choose}")
+        label = load_policy(spec, name).name
+        out.append((label, "" if label == spec else spec))
+    return out

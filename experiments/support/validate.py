@@ -362,15 +362,16 @@ def check_args(a, defaults) -> None:
         parse_cpus(a.cpus)
         check_output(a.timeline, "--timeline", (".json",))
         check_output(a.gantt, "--gantt", (".png",))
-        from experiments.support.plugins import is_plugin_spec, load_policy
+        from experiments.support.plugins import is_plugin_spec, load_policy, split_policies
         from sim.frame_model import POLICIES
 
-        bad = [p for p in a.policy.split(",") if p not in POLICIES and not is_plugin_spec(p)]
+        names = split_policies(a.policy)
+        bad = [p for p in names if p not in POLICIES and not is_plugin_spec(p)]
         if bad:
-            raise UsageError(f"--policy {a.policy}: {', '.join(bad)} not known; choose from "
-                             f"{', '.join(POLICIES)} or name a plug-in partition as "
-                             "module:function")
-        for p in a.policy.split(","):
+            raise UsageError(f"--policy {a.policy}: {', '.join(map(repr, bad))} not known; "
+                             f"choose from {', '.join(POLICIES)} or name a plug-in partition "
+                             "as module:function")
+        for p in names:
             if is_plugin_spec(p):
                 load_policy(p)  # a missing module or function is refused before any work
     elif a.cmd == "bench":

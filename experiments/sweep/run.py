@@ -89,7 +89,7 @@ def split_result(r: dict) -> tuple[dict, dict]:
 def simulate_point(point: Point) -> tuple[dict, dict]:
     """Simulate one point in this process (the scene's trace rendered once and cached)."""
     from experiments.paper.scenes import trace_of
-    from experiments.support.plugins import resolve_policies
+    from experiments.support.plugins import load_policy, resolve_policies
     from sim.simulate import simulate_frame
 
     machine = machine_of(point)
@@ -99,7 +99,8 @@ def simulate_point(point: Point) -> tuple[dict, dict]:
                          f"{point.machine_digest}): a worker with other code or another "
                          "calibration file; install the same version everywhere")
     trace = trace_of(scene_of(point))[0]
-    policy = resolve_policies(point.policy)[0]  # a built-in name, or a plug-in loaded here
+    policy = (load_policy(point.plugin, point.policy) if point.plugin  # a named plug-in
+              else resolve_policies(point.policy)[0])  # a built-in, or a plug-in loaded here
     return split_result(simulate_frame(trace, machine, point.cpus, policy, point.fidelity))
 
 
@@ -311,7 +312,8 @@ def run_sweep(points: list[Point], out, scheduler: str | None = None,
                 p, exc = failures[0]
                 raise SweepError(f"{len(failures)} of {len(todo)} points failed (first: "
                                  f"{p.label()}: {type(exc).__name__}: {exc}); the "
-                                 f"{summary['run']} finished are in {out}; rerun to retry")
+                                 f"{summary['run']} finished are in {out}; rerun to "
+                                 "retry") from exc
         finally:
             if counter is not None:
                 counter.close()

@@ -24,7 +24,8 @@ machine file's field before anything runs.  In TOML a bare ``machine.x = [...]``
 ``machine`` a table, so beside ``machine = "..."`` quote the key as above; without a
 ``machine = `` line the bare form works, and ``machine.base = "..."`` names the machine.
 A policy is a built-in name or a ``module:function`` plug-in (``sim.plugin``; imported from
-the current directory or ``sys.path`` here and on every worker).  Every error in a spec is
+the current directory or ``sys.path`` here and on every worker), or a table that names one:
+``policies = ["paper", {name = "halves", policy = "mine:halves"}]``.  Every error in a spec is
 one line that names the key (a ``ValueError``, which the CLI prints with exit status 2);
 the values are checked against the model's own bounds (CPU counts the cache model holds,
 machines ``machine_file`` accepts, the memory budget of each point's caches and image) so
@@ -97,6 +98,8 @@ class Point:
     machine_digest: str
     #: the generic machine axes' values, dotted path -> value (``machine.<path>`` in a spec)
     machine_axes: dict = field(default_factory=dict)
+    #: a named plug-in's ``module:function`` (``policy`` is then its name), else ""
+    plugin: str = ""
 
     def params(self) -> dict:
         """The point's parameters as plain data (what each results line carries)."""
@@ -107,8 +110,9 @@ class Point:
         empty machine axes, so a spec without them keeps the ids it always had)."""
         p = self.params()
         del p["bus_factor"], p["l2_factor"]
-        if not p["machine_axes"]:
-            del p["machine_axes"]
+        for k in ("machine_axes", "plugin"):
+            if not p[k]:
+                del p[k]
         return p
 
     @property
@@ -240,10 +244,9 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
     """The points of a parsed spec, in grid order; raises SpecError on any bad key or value.
     ``base_dir``: the folder a machine file in the spec is read relative to."""
     from experiments.paper.scenes import DEFAULT_SCENE, SCENE_KEYS
-    from experiments.support.plugins import is_plugin_spec, load_policy
+    from experiments.support.plugins import spec_policies
     from machine_models import MACHINES
     from machine_models.machine_file import MachineFileError, resolve_machine, with_changes
-    from sim.frame_model import POLICIES
     from sim.phases import FIDELITIES
 
     if not isinstance(spec, dict):
@@ -288,17 +291,17 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
     _check("cpus", cpus, lambda v: isinstance(v, int) and not isinstance(v, bool)
            and 1 <= v <= MAX_CPUS, f"CPU counts are integers from 1 to {MAX_CPUS} (what "
            "the cache model holds)")
-    policies = _axis(spec, "policies")
-    _check("policies", policies, lambda v: v in POLICIES or (isinstance(v, str)
-                                                             and is_plugin_spec(v)),
-           f"choose from {', '.join(POLICIES)} or name a plug-in partition as module:function")
-    for pol in policies:
-        if pol not in POLICIES:
-            try:
-                load_policy(pol)  # a missing module or function is refused before any work
-            except ValueError as exc:
-                raise SpecError(f"sweep spec: policies = {pol!r}: "
-                                f"{str(exc).removeprefix(f'--policy {pol!r}: ')}") from None
+    policies = []  # (label, plug-in); a missing module or function is refused here
+    for v in _axis(spec, "policies"):
+        try:
+            policies += spec_policies(v)
+        except ValueError as exc:
+            raise SpecError(f"sweep spec: policies = {_short(v)}: "
+                            f"{re.sub(r'^--policy .*?: ', '', str(exc))}") from None
+    labels = [label for label, _ in policies]
+    if len(set(labels)) < len(labels):
+        raise SpecError(f"sweep spec: policies = {_short(labels)}: two policies have one label; "
+                        "give each plug-in its own name")
     adaptive = _axis(spec, "adaptive")
     _check("adaptive", adaptive, lambda v: isinstance(v, bool), "true or false")
     fidelity = _axis(spec, "fidelity")
@@ -337,9 +340,10 @@ def parse_spec(spec: dict, base_dir: str | Path | None = None) -> list[Point]:
             raise SpecError(f"sweep spec: {_cut(what)}: "
                             f"{str(exc).removeprefix('sweep spec: ')}") from None
         variants.append((bf, hz, lf, size, machine_digest(m), changes))
-    return [Point(sc, vw, ad, im, p, pol, fid, name, bf, hz, lf, size, dg, dict(ax))
-            for sc, vw, ad, im, (bf, hz, lf, size, dg, ax), fid, pol, p in itertools.product(
-                scenes, view, adaptive, image, variants, fidelity, policies, cpus)]
+    return [Point(sc, vw, ad, im, p, pol, fid, name, bf, hz, lf, size, dg, dict(ax), plug)
+            for sc, vw, ad, im, (bf, hz, lf, size, dg, ax), fid, (pol, plug), p
+            in itertools.product(scenes, view, adaptive, image, variants, fidelity, policies,
+                                 cpus)]
 
 
 def _cut(text: str, limit: int = 120) -> str:
