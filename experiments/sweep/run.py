@@ -381,8 +381,9 @@ def add_parser(sub) -> None:
                         "as machine.<path> x fidelity x image size; see "
                         "experiments/sweep/examples/example.toml) on a Dask cluster, appending "
                         "each finished point to --out as one JSON line; a rerun skips the "
-                        "points already there.  --plot draws frame speedup, bus utilisation "
-                        "and load balance against a swept axis from --out alone.")
+                        "points already there.  --plot draws frame speedup (with the ideal line), "
+                        "frame time, bus utilisation (%), load balance and the time by phase "
+                        "against a swept axis from --out alone.")
     sw.add_argument("spec", nargs="?", help="the sweep's TOML spec (omit to only --plot)")
     sw.add_argument("--out", required=True, help="results file, one JSON object a line "
                     "(appended to; points already in it are skipped)")
