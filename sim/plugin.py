@@ -201,7 +201,7 @@ def as_policy(policy, name: str | None = None) -> str | PartitionPolicy:
                              f"{policy!r}")
         return policy
     if callable(policy):
-        if name is not None:
+        if name:
             return PartitionPolicy(policy, name)
         auto = getattr(policy, "label", None) is None
         return PartitionPolicy(policy, label_of(policy), auto=auto)
