@@ -16,8 +16,8 @@ import numpy as np
 from .partition import _check_p
 
 #: The extra cost of a shaded sample, in unshaded samples, for the work a traced pixel
-#: took (:func:`pixel_work`): issue 9's profile of the kernel, 28-39 ns a sample for position,
-#: fetch and lookup and 66-120 ns more for a shaded one.
+#: took (:func:`pixel_work`): the kernel's profile, 28-39 ns a sample for position, fetch and
+#: lookup and 66-120 ns more for a shaded one.
 SHADED_SAMPLE_COST = 2.0
 LENGTH = (1.0, 1.0)  # (c0, alpha) of the unfitted g(d) = 1 + d / dz
 

@@ -5,7 +5,8 @@ because the guards live on that path: the header is read and checked first (from
 MiB), the memory budget is applied to the sizes it declares, decompression stops at the size
 it declares, ASCII samples must fit the declared type, and a detached NRRD header may only
 name a data file in its own folder.  (pynrrd's own data path decompresses without a bound,
-follows ``data file:`` anywhere and loops on ``line skip``.)  Import them from renderer.io.
+follows ``data file:`` anywhere and loops on ``line skip``.)  ``renderer.io.load_volume``
+chooses them by suffix.
 
 Spacing is taken as the formats define it, never guessed silently.  NIfTI-1 (nifti1.h,
 ``pixdim``): ``pixdim[i]`` is the voxel width along dimension i and is positive, with no

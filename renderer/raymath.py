@@ -42,7 +42,7 @@ def sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz):
 
     The same numbers as the reference kernel's float clamps: inside the volume
     (``0 <= x < nx - 1`` on every axis, the usual case) the cell is the integer part
-    and the clamps are skipped; anywhere else the float clamps run as before.
+    and the clamps are skipped; anywhere else the float clamps run.
     """
     x = ox + z * dx
     y = oy + z * dy

@@ -2,13 +2,12 @@
 
 Why: on this machine (a KVM guest) a thread that sleeps takes tens of microseconds to
 wake, and a frame has three phases, each handed to the workers and joined.  Measured
-through a ``ThreadPoolExecutor`` (``parallel.run_shares`` before this module), a phase of
-two empty shares took 76 us, and two 500 us shares took 166 us more than one.  Here a
-worker, after its share, waits for the next one in compiled code without the GIL, with
-the CPU's ``pause`` between looks at a shared counter, and the caller waits for the
-workers' ends the same way; a worker that sees no work for ``SPIN_S`` sleeps on a
-condition as before, so an idle process burns no CPU.  What a share computes does not
-depend on which thread runs it: only the hand-over changed.
+through a ``ThreadPoolExecutor``, a phase of two empty shares took 76 us, and two 500 us
+shares took 166 us more than one.  Here a worker, after its share, waits for the next
+one in compiled code without the GIL, with the CPU's ``pause`` between looks at a shared
+counter, and the caller waits for the workers' ends the same way; a worker that sees no
+work for ``SPIN_S`` sleeps on a condition, so an idle process burns no CPU.  What a share
+computes does not depend on which thread runs it, nor on how it was handed over.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """VTK legacy STRUCTURED_POINTS reader (BINARY big-endian or ASCII point scalars).
 
-Split from :mod:`renderer.io`, whose helpers it shares; import it from there.
+It reads through the helpers every reader shares (:mod:`renderer.reading`);
+``renderer.io.load_volume`` chooses it by suffix.
 """
 
 from __future__ import annotations

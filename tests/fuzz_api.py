@@ -124,7 +124,7 @@ def hostile_return(rng: random.Random, P: int, n: int):
         b = good.tolist()
         rng.shuffle(b)
         return b
-    if kind == 5:  # the case: huge last bound
+    if kind == 5:  # a huge last bound, past the pixels and up to past int64
         return [0] + [n // 4] * (P - 1) + [rng.choice([3e8, 1e18, 2**62, 1e300, 2**64 - 1])]
     if kind == 6:  # numpy arrays of odd dtypes
         dt = rng.choice([np.bool_, np.int8, np.uint8, np.int16, np.uint64, np.float16,

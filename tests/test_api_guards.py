@@ -1,4 +1,4 @@
-"""Fail fast at the CLI, API, bench and plug-in boundaries (issue 18): every bad value is one
+"""Fail fast at the CLI, API, bench and plug-in boundaries: every bad value is one
 line naming it and what it may be, found before any work, and the API refuses what the CLI
 refuses through the same checks (experiments/support/validate.py)."""
 

@@ -1,4 +1,4 @@
-"""The CLI under bad input (issue 10): one line on stderr and exit 2, checked before any work,
+"""The CLI under bad input: one line on stderr and exit 2, checked before any work,
 no traceback, no output written; and the cases that must work, work."""
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Seeded fuzzing of every reader and of `simulate --load-trace` (tests/fuzz_inputs.py).
 
-The short run is part of the default suite; the long one (12,000 mutants, over the 10,000
-the issue asks for) runs with `make stress`.  Each runs in a child process so that its peak
+The short run is part of the default suite; the long one (12,000 mutants) runs with
+`make stress`.  Each runs in a child process so that its peak
 RSS is measured alone; the limit is 2 GB.
 """
 

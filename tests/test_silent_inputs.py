@@ -1,4 +1,4 @@
-"""Inputs that were silently taken for something else (issue 18): header spacings that are no
+"""Inputs that could be silently taken for something else: header spacings that are no
 voxel size, a non-finite NIfTI slope, and trace depth bounds that no renderer writes are
 refused with one line naming the file and the field; a spacing the format calls unknown is
 taken as 1 with one warning."""

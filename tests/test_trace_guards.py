@@ -1,4 +1,4 @@
-"""Damaged and hostile traces (issue 10): one TraceError each, and `simulate --load-trace`
+"""Damaged and hostile traces: one TraceError each, and `simulate --load-trace`
 ends in under 5 s with one line and exit 2, never a traceback or a hang."""
 
 from __future__ import annotations

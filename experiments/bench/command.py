@@ -59,7 +59,7 @@ def add_parser(sub) -> None:
                        "and on every core, and VolPack and VTK when installed, in interleaved "
                        "rounds in one run: medians, spread, ns per sample, PSNR against the fine "
                        "reference, and the speed targets as measured.  --dataset NAME gives "
-                       "the older one-data-set, one-core summary (preprocessing, encoding).")
+                       "the one-data-set, one-core summary (preprocessing, encoding).")
     b.add_argument("--datasets", default="head,hipip,brain",
                    help="comma-separated data sets of the side-by-side run")
     b.add_argument("--dataset", help="the one-data-set, one-core summary of this data set")

@@ -35,7 +35,7 @@ from sim.simulate import simulate_frame
 
 SCENES = ("head", "brain", "hipip")
 PHASES = ("projection", "combine", "traversal")
-TARGET = 0.15  # the issue's: predicted speedup within 15% of measured
+TARGET = 0.15  # the verdict: predicted speedup within 15% of measured
 BUDGET_S = 60.0  # per scene: repetitions stop once this has passed and `repeat` were tried
 GATE_S = 3.0  # longest wait for a quiet box before one repetition
 TRIES = 10  # at most TRIES * repeat repetitions: short frames get more tries within the budget

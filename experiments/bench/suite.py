@@ -4,9 +4,9 @@
 presence-accelerated and brute-force frames on one thread and on every core, and
 VolPack's and VTK's frames when they are installed (``experiments/peers``), in rounds
 that take turns so machine noise hits every method alike; it reports medians with
-their spread, the per-sample cost, PSNR against the fine reference, and the issue's
-targets as measured.  ``run_bench`` is the older one-data-set, one-core summary
-(``presence-sim reproduce`` uses it).  Nothing here is asserted: the numbers are printed.
+their spread, the per-sample cost, PSNR against the fine reference, and the speed
+targets (:func:`targets`) as measured.  ``run_bench`` is the one-data-set, one-core
+summary (``presence-sim reproduce`` uses it).  Nothing here is asserted: the numbers are printed.
 """
 
 from __future__ import annotations
@@ -101,7 +101,7 @@ def format_bench(b: dict) -> str:
 
 # ------------------------------------------------------------------------------ the suite
 SUITE_DATASETS = ("head", "hipip", "brain")
-PSNR_TARGET_DB = 37.9  # the head's PSNR before the kernel was rebuilt (issue 9)
+PSNR_TARGET_DB = 37.9  # the head's PSNR to keep: a faster kernel may not lose quality
 
 
 def _spread(times: list[float]) -> dict:
@@ -328,7 +328,7 @@ def _small_frame(repeat: int, threads: int) -> dict:
 
 
 def targets(r: dict) -> dict:
-    """The issue's done-when targets, as measured in this run (None: not measured)."""
+    """The speed and quality targets, as measured in this run (None: not measured)."""
     d = r["datasets"]
     out = {}
     P = r["threads"]
