@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.budget import Budget, as_budget, default_max_bytes  # noqa: F401 (re-exported)
+from renderer.budget import Budget, as_budget
 from renderer.gunzip import has_gzip_suffix, looks_gzip
 from renderer.medical_formats import read_nifti, read_nrrd
 from renderer.reading import (

@@ -429,8 +429,4 @@ def parallel_frame(caster, camera: Camera, enc: Encoding, template: str,
     for ph, recs in per.items():
         r[f"per_thread_{ph}"] = [{"start_s": s, "end_s": e, "cpu_s": c, "waited_s": d}
                                  for s, e, c, d in recs]
-    # the older keys, for callers that read them
-    r["per_thread_projection_s"] = [x["end_s"] - x["start_s"] for x in r["per_thread_projection"]]
-    r["per_thread_traversal_s"] = [x["end_s"] - x["start_s"] for x in r["per_thread_traversal"]]
-    r["per_thread_cpu_s"] = {ph: [x["cpu_s"] for x in r[f"per_thread_{ph}"]] for ph in per}
     return r

@@ -30,9 +30,6 @@ import numpy as np
 from .atomic import atomic_write_bytes
 from .trace_check import TraceError, read_checked
 
-REQUIRED = ("run_x", "run_len", "run_j", "run_k", "run_pixels", "table_t", "pix_n0",
-            "pix_samples", "pix_shaded", "pix_early", "pix_cast", "zn", "zf")
-
 
 @dataclass
 class Trace:

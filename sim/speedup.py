@@ -25,11 +25,10 @@ from __future__ import annotations
 FRAME = "frame speedup"
 FIGURE5 = "Figure 5 speedup"
 
-#: one-line definitions, printed beside the numbers and stored in JSON (``speedup_definition``)
+#: the frame speedup in one line, printed beside the numbers and stored in JSON
+#: (``speedup_definition``)
 FRAME_DEFINITION = ("frame speedup = total(1 CPU) / total(P): projection + combine of the "
                     "partial buffers + traversal")
-FIGURE5_DEFINITION = ("Figure 5 speedup = (projection + traversal)(1) / (projection + "
-                      "traversal)(P), from Table 1's cells: the combine excluded, as in the paper")
 
 
 def frame_speedup(one_cpu_total_s: float, total_s: float) -> float:

@@ -8,9 +8,11 @@ import struct
 import numpy as np
 import pytest
 
-from renderer import io
-from renderer.io import load_volume, read_nifti, read_nrrd, read_raw, read_vtk
+from renderer.budget import default_max_bytes
+from renderer.io import load_volume, read_raw
+from renderer.medical_formats import read_nifti, read_nrrd
 from renderer.volume import VolumeError
+from renderer.vtk_legacy import read_vtk
 
 DIMS = (5, 4, 3)  # X, Y, Z: all different, so a transposed read cannot pass
 
@@ -241,7 +243,7 @@ def test_memory_budget(tmp_path, monkeypatch):
     with pytest.raises(VolumeError, match=r"memory budget.*PRESENCE_SIM_MAX_BYTES=360"):
         load_volume(raw_file(tmp_path, 120), DIMS, "uint16", max_bytes=100)
     monkeypatch.setenv("PRESENCE_SIM_MAX_BYTES", "100")
-    assert io.default_max_bytes() == 100
+    assert default_max_bytes() == 100
     with pytest.raises(VolumeError, match="memory budget"):
         write_nifti(tmp_path / "b.nii", sample("uint8"), 2)
         read_nifti(tmp_path / "b.nii")
@@ -249,7 +251,7 @@ def test_memory_budget(tmp_path, monkeypatch):
 
 def test_default_budget_is_half_the_memory(monkeypatch):
     monkeypatch.delenv("PRESENCE_SIM_MAX_BYTES", raising=False)
-    budget = io.default_max_bytes()
+    budget = default_max_bytes()
     assert 2**20 < budget < 2**50
 
 

@@ -1,4 +1,4 @@
-"""Hostile volume files (issue 10): no hang, no unbounded memory, no silently wrong data.
+"""Hostile volume files: no hang, no unbounded memory, no silently wrong data.
 
 Each case is either refused with one VolumeError that names the file and the field, or read
 correctly.  The bombs are small files that would expand to hundreds of MB; the readers must
@@ -19,8 +19,10 @@ import pytest
 from test_io import DIMS, sample, write_nifti, write_nrrd, write_vtk
 
 from renderer import budget
-from renderer.io import load_volume, read_nifti, read_nrrd, read_raw, read_vtk
+from renderer.io import load_volume, read_raw
+from renderer.medical_formats import read_nifti, read_nrrd
 from renderer.volume import VolumeError
+from renderer.vtk_legacy import read_vtk
 
 ZEROS_MB = 256  # bomb payload: 256 MiB of zeros in about 250 KB of gzip
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 
 from experiments.support.validate import FITS, REFINE_RULES, TEMPLATES, VIEWS
-from renderer.io import RAW_DTYPES
+from renderer.reading import RAW_DTYPES
 from renderer.volume import VolumeError
 
 

@@ -86,7 +86,6 @@ from .common import (
 )
 from .common import _Consts as _Consts  # re-exported: tests use it
 from .transaction import _groups as _groups  # re-exported: tests use it
-from .transaction import _interleave as _interleave  # re-exported: tests use it
 from .transaction import _transaction
 from .unit import _unit
 
