@@ -1,4 +1,4 @@
-"""``presence-sim bench``: the command over the speed suite (:mod:`experiments.bench.suite.suite`),
+"""``presence-sim bench``: the command over the speed suite (:mod:`experiments.bench.suite`),
 the simulator's fidelity study and the host check."""
 
 from __future__ import annotations
