@@ -157,7 +157,7 @@ def partition_picture(
     scene = scene_for(dataset, image, adaptive=True)
     vol = datasets.load_dataset(dataset)
     s = dataclasses.replace(scene.settings(), tile=tile)
-    frame = render(vol, s, tf=datasets.transfer_function(vol, scene.threshold), trace=True)
+    frame = render(vol, s, tf=scene.transfer_function(vol), trace=True)  # the simulated frame
     m = machine if machine is not None else get_machine("power_challenge")
     fm = FrameModel(frame.trace, m, int(cpus), policy)
     lx, ly, nty, ntx, rows = fm.tiles()
