@@ -1,0 +1,84 @@
+"""Which tables test the paper's own data and which test stand-ins, and the scores of each.
+
+The CT head (Table 2) and HiPIP (Table 4) are the data sets the paper rendered (HiPIP in
+VTK's copy of the same protein); the MRI brain (Tables 1, 3, Figure 5), the lobster
+(Table 5) and the aircraft (Table 6) are other scans or models standing in for data we do
+not have.  A cell of the paper's own data tests the machine model; a stand-in's cell also
+tests how far our data are from the paper's, so one median over both hides which is which.
+"""
+
+from __future__ import annotations
+
+from experiments.paper.report import LARGE_CELL_S, summary
+
+OWN, STAND_IN = "paper's own data", "stand-in"
+
+#: the data set behind each table
+DATASET_OF = {"table1": "brain", "table2": "head", "table3": "brain", "table4": "hipip",
+              "table5": "lobster", "table6": "f15", "figure5": "brain"}
+#: whether each data set is the paper's own or a stand-in
+SOURCE_OF = {"head": OWN, "hipip": OWN, "brain": STAND_IN, "lobster": STAND_IN,
+             "f15": STAND_IN}
+GROUPS = (("own", OWN), ("stand_in", STAND_IN))
+
+
+def source_of_table(table: str) -> str:
+    return SOURCE_OF[DATASET_OF[table]]
+
+
+def grouped_summary(records: list[dict]) -> dict:
+    """``summary`` of the scored records of each group (key ``own``/``stand_in``), each with
+    the data sets and tables it covers."""
+    out = {}
+    for key, source in GROUPS:
+        rs = [r for r in records if source_of_table(r["table"]) == source]
+        out[key] = {"source": source,
+                    "datasets": sorted({DATASET_OF[r["table"]] for r in rs}),
+                    "tables": sorted({r["table"] for r in rs}), **summary(rs)}
+    return out
+
+
+def _pct(v) -> str:
+    return "n/a" if v is None else f"{100 * abs(v):.0f}%"
+
+
+def _spct(v) -> str:
+    return "n/a" if v is None else f"{100 * v:+.0f}%"
+
+
+def _cols(s: dict) -> list[str]:
+    a, big, sc = s["absolute"], s["absolute_cells_ge_0.03s"], s["scaling"]
+    sm = s["small_cells_le_0.02s"]
+    return [f"{_pct(a['median_abs'])} ({_spct(a['median_signed'])}) / {a['cells']}",
+            f"{_pct(big['median_abs'])} ({_spct(big['median_signed'])}) / {big['cells']}",
+            f"{_pct(sc['median_abs'])} ({_spct(sc['median_signed'])}) / {sc['cells']}",
+            f"{sm['within_half_tick']} of {sm['cells']}"]
+
+
+def groups_md(overall: dict, groups: dict) -> str:
+    """The scores table: the paper's own data, the stand-ins and everything together."""
+    md = ["## Scores: the paper's own data against the stand-ins", "",
+          "Every median of predicted cells, for the data the paper rendered and for the "
+          "stand-ins separately (Figure 5 is scored apart, as above).", "",
+          f"| group | data (tables) | absolute: median (signed) / cells | >= "
+          f"{LARGE_CELL_S:.2f} s: median (signed) / cells | scaling: median (signed) / cells "
+          "| cells <= 0.02 s within half a tick |", "|---|---|---|---|---|---|"]
+    for key, _ in GROUPS:
+        g = groups[key]
+        md.append(f"| {g['source']} | {', '.join(g['datasets'])} ({', '.join(g['tables'])}) | "
+                  + " | ".join(_cols(g)) + " |")
+    md.append("| overall | all | " + " | ".join(_cols(overall)) + " |")
+    return "\n".join(md)
+
+
+def groups_lines(groups: dict) -> list[str]:
+    """The command's last lines: each group's median over the cells >= 0.03 s first."""
+    out = []
+    for key, _ in GROUPS:
+        g = groups[key]
+        big, a, sc = g["absolute_cells_ge_0.03s"], g["absolute"], g["scaling"]
+        out.append(f"{g['source']} ({', '.join(g['datasets'])}): cells >= 0.03 s median |e| "
+                   f"{_pct(big['median_abs'])} over {big['cells']}; all cells "
+                   f"{_pct(a['median_abs'])} over {a['cells']}; scaling "
+                   f"{_pct(sc['median_abs'])} over {sc['cells']}")
+    return out

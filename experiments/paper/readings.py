@@ -1,0 +1,104 @@
+"""The paper's readings of the modified (high) opacity threshold, side by side.
+
+HiPIP's high threshold has three readings in the paper: 120 in the text and in Table 4's
+own caption ("interior with higher opacity threshold 120"); 100 in Figure 6b's caption
+("Modified threshold is 100"); and the rule the text reports of it, that the modified
+threshold keeps about two thirds of the initial boundary cells, which on our copy of the
+protein falls at a data value near 37 (``two_thirds_threshold``).  **Table 4's reading is
+120**, declared before looking at any time: it is the number in the caption of the table
+whose cells we score, and the text repeats it; the figure's caption belongs to a picture,
+and the two-thirds ratio is an outcome the paper measured on its own copy, not a setting.
+The other two are reported beside it, never scored.
+
+The lobster's readings agree in the paper (90 in the text, Table 5's caption and Figure
+7b's caption); only the two-thirds rule differs on our copy (it falls near 85), so the
+table's reading is 90 and the rule is reported beside it.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from experiments.paper.scenes import (
+    boundary_fraction_curve,
+    paper_scene,
+    targets,
+    trace_of,
+)
+from experiments.paper.tables import proj_s, ray_s, sim
+from renderer import datasets
+
+TABLE_OF = {"hipip": "table4_hipip", "lobster": "table5_lobster"}
+#: each data set's readings of its high threshold: (name, where the paper says it, value);
+#: ``None`` is the two-thirds rule, found on our copy.  The first is the table's.
+READINGS = {
+    "hipip": (("text", "the text and Table 4's caption", 120.0),
+              ("caption", "Figure 6b's caption", 100.0),
+              ("two_thirds", "the two-thirds boundary-cell rule on our copy", None)),
+    "lobster": (("text", "the text, Table 5's and Figure 7b's captions", 90.0),
+                ("two_thirds", "the two-thirds boundary-cell rule on our copy", None)),
+}
+TWO_THIRDS = 2 / 3
+
+
+@lru_cache(maxsize=4)
+def two_thirds_threshold(name: str) -> float:
+    """The integer threshold above the low one whose boundary cells are closest to two
+    thirds of the low threshold's, at the first crossing scanning up."""
+    low = float(targets()[TABLE_OF[name]]["threshold_low"])
+    data = datasets.load_dataset(name).data
+    t = np.arange(low, float(np.ceil(data.max())), 1.0)
+    ratio = boundary_fraction_curve(data, t) / boundary_fraction_curve(data, t[:1])[0]
+    k = int(np.argmax(ratio <= TWO_THIRDS))
+    if ratio[k] > TWO_THIRDS:
+        raise ValueError(f"{name}: no threshold keeps two thirds of the boundary cells")
+    return float(t[k] if abs(ratio[k] - TWO_THIRDS) <= abs(ratio[k - 1] - TWO_THIRDS)
+                 else t[k - 1])
+
+
+def readings(machine, image: int = 256) -> list[dict]:
+    """Each reading of each high threshold: its boundary cells against the low threshold's
+    and the simulated 1-CPU cells it changes (interactive Ray(H), fixed Proj(H) and Ray(H)),
+    beside the paper's."""
+    rows = []
+    for name, reads in READINGS.items():
+        tg = targets()[TABLE_OF[name]]
+        low = trace_of(paper_scene(f"{name}-low", image=image))[1]["boundary_cells_found"]
+        for i, (key, where, value) in enumerate(reads):
+            thr = two_thirds_threshold(name) if value is None else value
+            inter = paper_scene(f"{name}-interactive", image=image, threshold=thr)
+            fixed = paper_scene(f"{name}-high", image=image, threshold=thr)
+            cells = trace_of(fixed)[1]["boundary_cells_found"]
+            si, sf = sim(machine, inter, 1), sim(machine, fixed, 1)
+            rows.append({
+                "dataset": name, "reading": key, "where": where, "threshold": thr,
+                "table_reading": i == 0, "boundary_cells": int(cells),
+                "boundary_cells_low": int(low), "high_over_low": cells / low,
+                "cpus": 1,
+                "simulated": {"interactive_ray_high": ray_s(si), "fixed_proj_high": proj_s(sf),
+                              "fixed_ray_high": ray_s(sf)},
+                "paper": {k: tg[k][0] for k in ("interactive_ray_high", "fixed_proj_high",
+                                                "fixed_ray_high")},
+                "paper_high_over_low": tg["boundary_cells_high_over_low"]})
+    return rows
+
+
+def readings_md(rows: list[dict]) -> str:
+    md = ["## The high threshold's readings", "",
+          "The paper gives HiPIP's modified threshold as 120 (text, Table 4), 100 (Figure "
+          "6b) and, by the boundary cells it keeps, about two thirds of the initial ones; "
+          "the lobster's as 90 everywhere.  The table's reading (marked) is the one scored: "
+          "the number in the table's own caption (experiments/paper/readings.py says why); "
+          "the others are shown beside it, at 1 CPU, paper / simulated (raw error).", "",
+          "| data | reading | threshold | boundary cells high / low (paper) | interactive "
+          "Ray(H) | fixed Proj(H) | fixed Ray(H) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cell = [f"{r['paper'][k]:g} / {v:.3f} ({100 * (v / r['paper'][k] - 1):+.0f}%)"
+                for k, v in r["simulated"].items()]
+        md.append(f"| {r['dataset']} | {r['where']}{' (table)' if r['table_reading'] else ''} "
+                  f"| {r['threshold']:g} | {r['boundary_cells']} / {r['boundary_cells_low']} = "
+                  f"{r['high_over_low']:.2f} ({r['paper_high_over_low']:.2f}) | "
+                  + " | ".join(cell) + " |")
+    return "\n".join(md)
