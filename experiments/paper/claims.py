@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from experiments.paper.data_groups import OWN, SOURCE_OF, STAND_IN
+from experiments.paper.scenes import targets
 
 ABOUT, CLOSE, NEAR_LINEAR, NEARLY = 0.10, 0.20, 0.8, 0.9
 TWICE, THIRDS_BAND, TICK_READS_001 = (1.5, 2.5), 0.1, 0.015
@@ -127,6 +128,7 @@ def claims(records: list[dict], scenes: list[dict] | None = None, whatif: dict |
     """Every claim with its checks filled from the run's data (missing data: ``None``)."""
     cells, scenes, extras = _cells(records), {s["scene"]: s for s in scenes or []}, extras or {}
     counts = (1, 4, 8, 12, 16)
+    said = targets()["other_claims"]  # the paper's stated figures that no table holds
     out = []
 
     c = Claim("combine_under_0.01s", "4", "combination times with buffer size 256^2 are "
@@ -136,11 +138,13 @@ def claims(records: list[dict], scenes: list[dict] | None = None, whatif: dict |
     for ds, t in MEDICAL:
         vals = [_get(cells, "simulated", t, "combine", p) for p in counts[1:]]
         vals = [v for v in vals if v is not None]
-        c.checks.append(Check(ds, "largest combine (s)", "< 0.01 (stated)",
+        c.checks.append(Check(ds, "largest combine (s)",
+                              f"{said['combine_time_256x256_s']} (stated)",
                               max(vals) if vals else None))
     out.append(c)
 
-    lo, hi = 3 * (1 - ABOUT), 5 * (1 + ABOUT)
+    lo, hi = said["perspective_over_parallel_projection"]
+    lo, hi = lo * (1 - ABOUT), hi * (1 + ABOUT)
     c = Claim("perspective_projection_3_to_5x", "4", "the perspective boundary cell "
               "projection times are about three to five times longer than parallel",
               f"perspective / parallel projection at 1 CPU in [{lo:.2f}, {hi:.2f}] (Tables "
@@ -155,9 +159,10 @@ def claims(records: list[dict], scenes: list[dict] | None = None, whatif: dict |
     c = Claim("perspective_rendering_under_3x", "4", "the resultant perspective rendering "
               "times ... are less than three times longer than corresponding parallel "
               "rendering times", "(perspective projection + perspective traversal) / "
-              "(parallel projection + parallel traversal), non-adaptive, 1 CPU, under 3 (the "
+              "(parallel projection + parallel traversal), non-adaptive, 1 CPU, under "
+              f"{said['perspective_total_over_parallel_total_max']} (the "
               "paper's side uses its one traversal for both views, as it says they are close)",
-              lambda v: v < 3)
+              lambda v: v < said["perspective_total_over_parallel_total_max"])
     for ds, t in MEDICAL:
         def ratio(sd, t=t, ds=ds):
             pers, par, trav = (_get(cells, sd, t, r, 1) for r in (
@@ -220,11 +225,11 @@ def claims(records: list[dict], scenes: list[dict] | None = None, whatif: dict |
               "no shared-pixel alarm in any adaptive frame on 2-16 CPUs", lambda v: v == 0)
     for ds, _ in MEDICAL:
         c.checks.append(Check(ds, "alarms in the tables' adaptive frames, 4-16 CPUs",
-                              "none (stated)", alarms.get(ds)))
+                              f"none: {said['alarm']}", alarms.get(ds)))
     if scan is not None:
         low = [s["alarms"] for s in scan["simulated"] if s["cpus"] <= 16 and "skipped" not in s]
         c.checks.append(Check("brain", "alarms in the what-if scan's frames on 2-16 CPUs",
-                              "none (stated)", sum(low) if low else None))
+                              f"none: {said['alarm']}", sum(low) if low else None))
     out.append(c)
 
     c = Claim("interactive_about_twice_fixed", "4", "rendering times with interactive "
@@ -294,11 +299,11 @@ def claims(records: list[dict], scenes: list[dict] | None = None, whatif: dict |
         c.checks.append(Check(ds, "best frame rate (Hz)", *_both(best)))
     out.append(c)
 
-    out += _section5(cells, whatif)
+    out += _section5(cells, whatif, said)
     return out
 
 
-def _section5(cells, whatif) -> list[Claim]:
+def _section5(cells, whatif, said) -> list[Claim]:
     """Section 5's claims, and the section-3 what-if claim on the alarm."""
     def rate(sd, kind):
         a = [_get(cells, sd, "table2", r, 16) for r in ("parallel_projection",
@@ -321,10 +326,12 @@ def _section5(cells, whatif) -> list[Claim]:
                               rate("simulated", k), rule=lambda v, a=a, b=b: a <= v <= b))
     out = [c]
 
+    sw = said["shear_warp_lacroute_16cpu_ct_head_grey_hz"]
     c = Claim("faster_than_shear_warp", "5", "The fastest shear-warp rendering rate is 13 Hz "
               "for a 256x256 grey scale image ... The rendering time doubles for a color "
-              "image", "the head's 16-CPU colour rates above shear-warp's 13 Hz grey rate "
-              "(its colour rate is about 6.5 Hz)", lambda v: v > 13)
+              "image", f"the head's 16-CPU colour rates above shear-warp's {sw} Hz grey rate "
+              f"(its colour rate is about {sw / said['shear_warp_color_slowdown']:g} Hz)",
+              lambda v: v > sw)
     for k in ("nonadaptive", "adaptive"):
         c.checks.append(Check("head", f"{k} rate at 16 CPUs (Hz)", rate("paper", k),
                               rate("simulated", k)))
