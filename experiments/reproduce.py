@@ -27,8 +27,11 @@ import numpy as np
 from experiments.bench.suite import format_bench, run_bench
 from experiments.paper import report as pr
 from experiments.paper.calibration import calibrate, write_calibration
+from experiments.paper.claims import claims_md, evaluate, extra_evidence
+from experiments.paper.data_groups import grouped_summary, groups_lines, groups_md
 from experiments.paper.figures import FIGURES, render_figure
 from experiments.paper.partition_picture import partition_picture
+from experiments.paper.readings import readings, readings_md
 from experiments.paper.scenes import (
     STAND_INS,
     paper_scene,
@@ -249,6 +252,21 @@ def _notes(records: list[dict], calib: dict, scene_rows: list[dict],
     return notes
 
 
+def claims_part(machine, records, summ, scene_rows, whatif, image, names):
+    """The claims, the scores by data group and the high threshold's readings (when Table 4
+    or 5 ran): results.json entries, the report's sections after the scores and at the
+    end, and the command's last lines."""
+    claims = evaluate(records, scene_rows, whatif, extra_evidence(machine, records, image))
+    groups = grouped_summary(records)
+    reads = readings(machine, image) if {"table4", "table5"} & set(names) else []
+    n = {v: sum(c["verdict"] == v for c in claims) for v in ("holds", "fails", "not testable")}
+    lines = groups_lines(groups) + [f"the paper's claims: {len(claims)}, "
+                                    + ", ".join(f"{k} {v}" for k, v in n.items())]
+    return ({"claims": claims, "summary_by_source": groups, "threshold_readings": reads},
+            groups_md(summ, groups) + "\n\n" + claims_md(claims),
+            readings_md(reads) if reads else "", lines)
+
+
 def run_calibrate(out: Path | None = None) -> int:
     """Fit the calibration and write it to the committed calibration file."""
     t0 = time.perf_counter()
@@ -342,13 +360,17 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
         bench = run_bench(repeat=3 if quick else 7, image=256)
         run.write("bench.json", lambda p: save_json(p, bench))
     prog.close()
+    part_json, part_md, part_end, part_lines = claims_part(machine, records, summ, scene_rows,
+                                                           whatif, image, names)
     if "table1" in names:
         run.write("figure5.png", lambda p: pr.figure5_png(p, records))
     run.write("results.json", lambda p: save_json(p, {
         "machine": machine.to_dict(), "calibration": calib, "summary": summ, "image": image,
-        "scenes": scene_rows, "adaptive_readings": adaptive_rows, "records": records}))
+        "scenes": scene_rows, "adaptive_readings": adaptive_rows, **part_json,
+        "records": records}))
     md = pr.report_md(records, summ, calib, _notes(records, calib, scene_rows, image),
-                      scenes_md + "\n\n" + adaptive_md)
+                      scenes_md + "\n\n" + adaptive_md, after_scores=part_md)
+    md += f"\n{part_end}\n" if part_end else ""
     if whatif is not None:
         md += "\n" + whatif_md(whatif) + "\n\n## Figure 2: the image partition (brain, 4 CPUs)" \
             "\n\n![Figure 2](figure2_partition.png)\n"
@@ -371,7 +393,7 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
             {k: round(v, 3) for k, v in summ["figure5"].items()}))
     if bench:
         lines.append(format_bench(bench))
-    return lines
+    return lines + part_lines
 
 
 def cmd_reproduce(a) -> int:

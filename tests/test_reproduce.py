@@ -33,6 +33,18 @@ def test_reproduce_one_table(tmp_path, capsys):
     assert res["calibration"]["calibration_set"].startswith("table2")
     md = (tmp_path / "report.md").read_text()
     assert "Table 4" in md and "hipip (table4, low)" in md
+    # the claims, the scores by source and the threshold's readings ride along
+    claims = {c["id"]: c for c in res["claims"]}
+    assert len(claims) >= 14 and all(c["verdict"] for c in claims.values())
+    assert claims["perspective_projection_3_to_5x"]["verdict"] == "not testable"
+    assert claims["boundary_cells_two_thirds"]["checks"][0]["simulated"] is not None
+    assert res["summary_by_source"]["own"]["predicted_cells"] == 20
+    assert res["summary_by_source"]["stand_in"]["predicted_cells"] == 0
+    reads = [(r["dataset"], r["threshold"], r["table_reading"]) for r in
+             res["threshold_readings"]]
+    assert reads[:2] == [("hipip", 120.0, True), ("hipip", 100.0, False)]
+    assert "## The paper's claims, checked" in md and "## The high threshold's readings" in md
+    assert "paper's own data (head, hipip): cells >= 0.03 s" in capsys.readouterr().out
 
 
 def test_threshold_rule_matches_encoding():

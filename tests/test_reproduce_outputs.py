@@ -65,7 +65,7 @@ class _Report:
     score = staticmethod(lambda r, role: r)
     add_scaling = staticmethod(lambda records: records)
     summary = staticmethod(lambda records: SUMMARY)
-    report_md = staticmethod(lambda *a: "# fake report\n")
+    report_md = staticmethod(lambda *a, **k: "# fake report\n")
     figure5_png = staticmethod(lambda path, records: _write(path))
     _pct = _spct = staticmethod(lambda v: "0%")
 
@@ -80,6 +80,7 @@ def _install(set_) -> None:
     set_(rp, "TABLES", {k: (lambda machine, image: []) for k in rp.TABLES})
     set_(rp, "figure5", lambda records: [])
     set_(rp, "_notes", lambda *a: [])
+    set_(rp, "claims_part", lambda *a: ({}, "", "", []))
     set_(rp, "render_figure", lambda fig, folder, image: _write(folder / f"{fig.name}.png"))
     set_(rp, "partition_picture", lambda path, *a, **k: _write(path))
     set_(rp, "machine_check", _machine_check)

@@ -403,6 +403,12 @@ def _num(v) -> str:
     return f"{v:.3g}"
 
 
+def _by(r: dict) -> str:
+    """Each group's verdict, when a claim rests on both the paper's own data and stand-ins."""
+    by = {k: v for k, v in r["verdict_by_source"].items() if v}
+    return "" if len(by) < 2 else " (" + "; ".join(f"{k}: {v}" for k, v in by.items()) + ")"
+
+
 def claims_md(results: list[dict]) -> str:
     """The claims section of the report: one row per check, the verdict on the claim's
     first row."""
@@ -427,5 +433,5 @@ def claims_md(results: list[dict]) -> str:
                 + f" | {ch['dataset']} ({ch['source']}) | {ch['what']} | {_num(ch['paper'])} "
                 f"| {ok[ch['paper_passes']]} | {sim} "
                 f"({ok[ch['simulated_passes']]}) | "
-                + (f"**{r['verdict']}**: {r['why']}" if first else "") + " |")
+                + (f"**{r['verdict']}**: {r['why']}{_by(r)}" if first else "") + " |")
     return "\n".join(md)

@@ -28,12 +28,12 @@ def source_of_table(table: str) -> str:
 
 def grouped_summary(records: list[dict]) -> dict:
     """``summary`` of the scored records of each group (key ``own``/``stand_in``), each with
-    the data sets and tables it covers."""
+    its data sets and the tables of this run it covers."""
     out = {}
     for key, source in GROUPS:
         rs = [r for r in records if source_of_table(r["table"]) == source]
         out[key] = {"source": source,
-                    "datasets": sorted({DATASET_OF[r["table"]] for r in rs}),
+                    "datasets": sorted(d for d, s in SOURCE_OF.items() if s == source),
                     "tables": sorted({r["table"] for r in rs}), **summary(rs)}
     return out
 
@@ -77,6 +77,9 @@ def groups_lines(groups: dict) -> list[str]:
     for key, _ in GROUPS:
         g = groups[key]
         big, a, sc = g["absolute_cells_ge_0.03s"], g["absolute"], g["scaling"]
+        if not a["cells"]:
+            out.append(f"{g['source']} ({', '.join(g['datasets'])}): no cells in this run")
+            continue
         out.append(f"{g['source']} ({', '.join(g['datasets'])}): cells >= 0.03 s median |e| "
                    f"{_pct(big['median_abs'])} over {big['cells']}; all cells "
                    f"{_pct(a['median_abs'])} over {a['cells']}; scaling "

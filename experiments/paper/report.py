@@ -208,7 +208,9 @@ def _line(name: str, st: dict) -> str:
 
 
 def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str],
-              scenes_md: str = "") -> str:
+              scenes_md: str = "", after_scores: str = "") -> str:
+    """The report; ``after_scores``: sections right after the scores (the scores by data
+    group and the paper's claims)."""
     tables = [t for t in TITLES if any(r["table"] == t for r in records)]
     sm = summ["small_cells_le_0.02s"]
     parts = ["# presence-sim: the paper's tables on the simulated Power Challenge", "",
@@ -236,6 +238,8 @@ def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str],
                      f"{a['cells']} | {_pct(big['median_abs'])} / {big['cells']} | "
                      f"{_pct(sc['median_abs'])} ({_spct(sc['median_signed'])}) / {sc['cells']} "
                      f"| {v['within_half_tick']} |")
+    if after_scores:
+        parts += ["", after_scores]
     parts += ["", "## Calibration", "", f"Fitted on {calib['calibration_set']}.", "",
               "| group | scale of the first estimate | in [0.5, 5] |", "|---|---|---|"]
     for g, v in calib["scales"].items():
