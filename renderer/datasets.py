@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from renderer.io import read_raw
+from renderer.lod import RULE as LOD_RULE
+from renderer.lod import max_filter_lod
 from renderer.phantoms import phantom
 from renderer.volume import Volume, VolumeError
 
@@ -46,6 +48,7 @@ class DatasetInfo:
     stands_in_for: str
     phantom: str  # phantom kind used when no file can be found
     bundled: bool  # whether data/ may carry a copy (its terms allow redistribution)
+    derived_from: str = ""  # a name whose volume ``rule`` turns into this one (same file)
 
     @property
     def spacing(self) -> tuple[float, float, float]:
@@ -58,14 +61,17 @@ class DatasetInfo:
         )
 
 
-def _entry(name, size, file, native, dtype, spacing, rule, thr, note, kind, bundled=True):
-    return DatasetInfo(name, size, file, native, dtype, spacing, rule, thr, note, kind, bundled)
+def _entry(name, size, file, native, dtype, spacing, rule, thr, note, kind, bundled=True,
+           derived_from=""):
+    return DatasetInfo(name, size, file, native, dtype, spacing, rule, thr, note, kind, bundled,
+                       derived_from)
 
 
 _BRAIN = "mri_brain_colin27_181x217x181_uint8.raw.gz"
 _HEAD = "ct_head_unc_256x256x113_uint16le.raw.gz"
 _HIPIP = "hipip_ironprot_68x68x68_uint8.raw.gz"
 _LOBSTER = "lobster_volvis_301x324x56_uint8.raw.gz"
+_F15 = "aircraft_voxelized_186x256x76_uint8.raw.gz"
 _ONE = (1.0, 1.0, 1.0)
 _NATIVE = "none: the native grid"
 # fmt: off
@@ -95,12 +101,15 @@ _ENTRIES = [
            (120, 120, 34), "uint8", _ONE, _NATIVE, 30,
            "CT lobster, AVS copy with the paper's 34 slices (not redistributable)", "lobster",
            bundled=False),
-    _entry("f15", (186, 256, 76), "aircraft_voxelized_186x256x76_uint8.raw.gz",
+    _entry("f15", (186, 256, 76), _F15,
            (186, 256, 76), "uint8", _ONE, _NATIVE, 128,
            "voxelized F15 186x256x76 (Table 6, Fig. 8a); a swept-wing jet", "f15"),
-    _entry("f15-lod", (93, 128, 41), "aircraft_voxelized_93x128x41_uint8.raw.gz",
+    _entry("f15-lod", (93, 128, 41), _F15, (186, 256, 76), "uint8", _ONE, LOD_RULE, 128,
+           "F15 low LOD 93x128x41, never thinner than f15 (Table 6, Fig. 8b)", "f15",
+           derived_from="f15"),
+    _entry("f15-lod-mesh", (93, 128, 41), "aircraft_voxelized_93x128x41_uint8.raw.gz",
            (93, 128, 41), "uint8", _ONE, _NATIVE, 128,
-           "voxelized F15, low LOD 93x128x41 (Fig. 8b)", "f15"),
+           "the mesh voxelized at the low LOD size (thinner than f15 in places)", "f15"),
     _entry("headsq", (64, 64, 93), "head_vtk_headsq_64x64x93_uint16le.raw.gz",
            (64, 64, 93), "uint16", (3.2, 3.2, 1.5), _NATIVE, 500,
            "small CT head for quick tests (not a paper data set)", "head"),
@@ -164,6 +173,11 @@ def resample_linear(data: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _build(info: DatasetInfo, path: Path | None, origin: str) -> Volume:
+    if info.derived_from:
+        vol = max_filter_lod(_cached(info.derived_from, path, origin), info.size, info.name)
+        vol.meta.update(dataset=info.name, rule=info.rule, stands_in_for=info.stands_in_for)
+        vol.data.flags.writeable = False
+        return vol
     meta = {
         "dataset": info.name,
         "origin": origin,

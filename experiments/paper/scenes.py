@@ -27,6 +27,10 @@ How each is chosen, declared:
   work (its 0.8% boundary cells are about a tenth of what the paper's projection times
   imply; zooming until the rays match crops the aircraft).  The fitted values live in the
   committed calibration file beside the machine model.
+* **Low LOD** (Table 6, Figure 8b): the aircraft's boundary cells come from ``f15-lod``, made
+  from the full volume by the max filter of ``renderer.lod`` at the paper's 93x128x41, so the
+  coarse object is never thinner (the mesh voxelized at that size, ``f15-lod-mesh``, is
+  thinner in places and misses visible samples).
 * **Adaptive refinement reading** (``REFINE_RULE``): the paper's "color difference of corner
   pixels" read as the largest distance between two of the four corners (``pairwise``), the
   stricter of the two readings of ``renderer.adaptive.RULES``: the colour difference the
