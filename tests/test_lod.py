@@ -77,3 +77,13 @@ def test_bad_lod_size_is_refused():
     vol = Volume(np.zeros((4, 4, 4), np.float32))
     with pytest.raises(ValueError, match="coarse samples"):
         max_filter_lod(vol, (8, 4, 4))
+
+
+def test_lod_report_counts_both_estimates():
+    from experiments.paper.lod_report import lod_report
+
+    md, rows = lod_report(image=48)
+    shr, mx, mesh = rows[:3]
+    assert mx["lod"] == "f15-lod" and mx["thinner"]["cells_uncovered"] == 0
+    assert mesh["thinner"]["cells_uncovered"] > 0  # the mesh's own coarse voxelization
+    assert f"{shr['boundary_cells']}" in md and f"{mx['boundary_cells']}" in md
