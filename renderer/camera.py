@@ -123,7 +123,7 @@ def check_spacing(spacing) -> np.ndarray:
 
 
 #: How the camera scale is chosen when no ``pixel_voxels`` is given (see :func:`make_camera`).
-FITS = ("sphere", "box")
+FITS = ("sphere", "box", "frame")
 
 
 def make_camera(
@@ -144,9 +144,12 @@ def make_camera(
     Scale: ``fit="sphere"`` makes the image just hold the volume's bounding sphere (every
     rotation fits); ``fit="box"`` makes it just hold the volume's projected bounding box,
     so the face of the volume spans the image: the paper's 256^2 images of volumes about
-    256 wide, about one voxel per pixel.  A number ``pixel_voxels`` overrides both: one
-    pixel spans that many voxels (of the finest spacing).  The scale holds on the plane
-    through the volume centre.
+    256 wide, about one voxel per pixel (in perspective that scale holds at the centre, so
+    the near face, magnified, may overflow the image); ``fit="frame"`` is ``box`` in
+    parallel, and in perspective puts the eye as near as it can with every corner of the
+    volume inside the field of view (the whole volume in the picture).  A number
+    ``pixel_voxels`` overrides them: one pixel spans that many voxels (of the finest
+    spacing).  The scale holds on the plane through the volume centre.
     Parallel: the image plane sits in front of the volume.  Perspective: the eye sits
     ``eye_distance`` bounding-sphere radii from the centre, or, with ``pixel_voxels``, at
     the distance that gives that scale at the centre (or at ``eye``, given in voxel-index
@@ -178,10 +181,15 @@ def make_camera(
     width = None
     if pixel_voxels is not None:
         width = float(pixel_voxels) * float(sp.min())
-    elif fit == "box":
+    elif fit in ("box", "frame"):
         corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * ext
         e = (corners - centre) @ rot.T
         width = max(float(np.ptp(e[:, 0])), float(np.ptp(e[:, 1]))) / image
+        if fit == "frame" and view == "perspective" and eye is None and 1 <= fov_deg <= 170:
+            # nearest eye with every corner inside the field of view, as a centre scale
+            t = float(np.tan(np.radians(fov_deg) / 2.0))
+            dist = float(np.max(np.maximum(np.abs(e[:, 0]), np.abs(e[:, 1])) / t - e[:, 2]))
+            width = dist * 2.0 * t / image
     if view == "parallel":
         # the image plane one finest voxel in front of the sphere: the sample lattice
         # z = n * dz then meets the volume alike at every scale of the spacing

@@ -63,7 +63,8 @@ class RenderSettings:
     eye: tuple[float, float, float] | None = None
     lod_margin: float = 0.0
     proj_dtype: str = "float64"
-    fit: str = "sphere"  # camera scale: "sphere" (any rotation fits) or "box" (the face fills)
+    fit: str = "sphere"  # camera scale: "sphere" (any rotation fits), "box" (the face fills)
+    #                      or "frame" (box; in perspective the whole volume in view)
     pixel_voxels: float | None = None  # camera scale in voxels per pixel; overrides ``fit``
     refine_rule: str = "pairwise"  # adaptive: how corner colours are compared (adaptive.RULES)
 

@@ -70,7 +70,8 @@ def add_render_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fit", choices=FITS, default="box",
                    help="camera scale: box, the volume's projected box fills the image (the "
                    "paper's 256^2 images, about one voxel per pixel); sphere, its bounding "
-                   "sphere does (any rotation fits; --eye-distance applies)")
+                   "sphere does (any rotation fits; --eye-distance applies); frame, as box but "
+                   "in perspective the whole volume stays in view")
     p.add_argument("--pixel-voxels", type=float, help="camera scale in voxels per pixel "
                    "(overrides --fit)")
     p.add_argument("--refine-rule", choices=REFINE_RULES, default="pairwise",

@@ -1,17 +1,33 @@
-"""The images of the paper's Figures 3, 4, 6, 7 and 8: the timed scenes themselves.
+"""The images of the paper's Figures 3, 4, 6, 7 and 8, drawn from the timed scenes.
 
-Each figure is one of the declared scenes of ``experiments.paper.scenes`` (the frame a table row
-times), so a picture and its table cell can never disagree about threshold, transfer
-function, view or camera.
+Each figure is one of the declared scenes of ``experiments.paper.scenes`` (the frame a table
+row times), so a picture and its table cell agree about threshold, transfer function and
+view.  Three declared departures, each written on the picture:
+
+* **Camera:** a perspective figure uses the ``frame`` fit (the whole volume in view); the
+  timed scene keeps its ``box`` fit, one voxel per pixel at the centre, whose magnified near
+  face can overflow the image (``experiments.paper.framing`` counts by how much).
+* **Readable opacity:** when the object's pixels are dark (median brightness under
+  ``DARK``), as at a stand-in's fitted opacity, the picture shows the scene as timed and
+  beside it the same scene at the ramp's default opacity, labelled as such.
+* **Figure 8b** draws the low-LOD volume itself, as the paper's does; the timed low-LOD
+  scene samples the full volume, so its image is Figure 8a's.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import io
+import textwrap
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from experiments.paper.scenes import paper_scene, render_scene
-from experiments.support.output import save_image
+import numpy as np
+
+from experiments.paper.framing import framing
+from experiments.paper.scenes import OPAQUE, Scene, paper_scene, render_scene
+from renderer.atomic import atomic_write_bytes
+
+DARK = 0.25  # median brightness (0..1) of the object's pixels below which a figure is dark
 
 
 @dataclass(frozen=True)
@@ -20,6 +36,7 @@ class FigureImage:
     scene: str  # a key of experiments.paper.scenes.paper_scene
     caption: str
     view: str = "parallel"
+    volume: str | None = None  # draw this data set instead of the scene's (its own boundaries)
 
 
 FIGURES = (
@@ -32,13 +49,117 @@ FIGURES = (
     FigureImage("fig7a_lobster_t30", "lobster-low", "Figure 7a: lobster shell, threshold 30"),
     FigureImage("fig7b_lobster_t90", "lobster-interactive", "Figure 7b: lobster meat, "
                 "threshold 90 (interactive, encoding at 30)"),
-    FigureImage("fig8a_f15_full", "f15", "Figure 8a: F15 stand-in, boundary from the full "
-                "volume (m=2)", "perspective"),
-    FigureImage("fig8b_f15_lowlod", "f15-lowlod", "Figure 8b: F15 stand-in, boundary from "
-                "the low LOD volume", "perspective"),
+    FigureImage("fig8a_f15_full", "f15", "Figure 8a: F15 stand-in, the full volume "
+                "(186x256x76)", "perspective"),
+    FigureImage("fig8b_f15_lowlod", "f15-lowlod", "Figure 8b: F15 stand-in, the low LOD "
+                "volume itself (93x128x41)", "perspective", volume="f15-lod"),
 )
 
 
+def figure_scene(fig: FigureImage, image: int = 256) -> Scene:
+    """The scene the picture draws: the timed one, framed in perspective; for a figure of
+    another volume, that volume with its own boundary cells."""
+    sc = paper_scene(fig.scene, fig.view, image=image)
+    if fig.view == "perspective":
+        sc = replace(sc, fit="frame")
+    if fig.volume is not None:
+        sc = replace(sc, dataset=fig.volume, lod=None, macrocell=1,
+                     label=f"{fig.volume} (the low LOD volume)")
+    return sc
+
+
+def brightness(image: np.ndarray) -> float:
+    """Median brightness of the pixels that show the object (0 when none does)."""
+    lum = np.asarray(image).reshape(image.shape[0], image.shape[1], -1).max(axis=2)
+    obj = lum[lum > 0]
+    return float(np.median(obj)) if obj.size else 0.0
+
+
+def _notes(fig: FigureImage) -> list[str]:
+    notes = []
+    if fig.view == "perspective":
+        notes.append("camera: the whole volume in view (the timed scene's camera is one "
+                     "voxel per pixel at the centre)")
+    if fig.volume is not None:
+        notes.append("the timed low-LOD scene takes only its boundary cells from this volume "
+                     "and samples the full one (its image is Figure 8a's)")
+    return notes
+
+
+def _draw(path: Path, panels: list[tuple[np.ndarray, str]], lines: list[str]) -> Path:
+    """Panels side by side, each with its label, under the figure's title lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = panels[0][0].shape[0]
+    w_px = max(n * len(panels), 384)
+    lines = [w for line in lines for w in textwrap.wrap(line, max(w_px // 6, 20))]
+    dpi, head, foot = 100, 14 * len(lines) + 8, 16 if len(panels) > 1 else 4
+    h_px = n + head + foot
+    fig = plt.figure(figsize=(w_px / dpi, h_px / dpi), dpi=dpi, facecolor="white")
+    fig.text(0.5, 1 - 4 / h_px, "\n".join(lines), ha="center", va="top", fontsize=7.5,
+             linespacing=1.3)
+    x0 = (w_px - n * len(panels)) / 2
+    for k, (img, label) in enumerate(panels):
+        ax = fig.add_axes(((x0 + k * n) / w_px, foot / h_px, n / w_px, n / h_px))
+        ax.imshow(np.clip(img, 0, 1), interpolation="nearest")
+        ax.set_axis_off()
+        if len(panels) > 1:
+            fig.text((x0 + (k + 0.5) * n) / w_px, 2 / h_px, label, ha="center", va="bottom",
+                     fontsize=7)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def figure_panels(fig: FigureImage, image: int = 256):
+    """(panels, title lines) of a figure: each panel an image and its label."""
+    sc = figure_scene(fig, image)
+    frame = render_scene(sc, trace=False)
+    panels = [(frame.image, f"as timed (opacity {sc.alpha_max:.3g})")]
+    lines = [fig.caption, sc.title(), *_notes(fig)]
+    if sc.classification == "ramp" and brightness(frame.image) < DARK:
+        bright = render_scene(replace(sc, alpha_max=OPAQUE), trace=False)
+        panels.append((bright.image, f"readable: opacity {OPAQUE:g} (not timed)"))
+    return panels, lines
+
+
 def render_figure(fig: FigureImage, out: Path, image: int = 256) -> Path:
-    frame = render_scene(paper_scene(fig.scene, fig.view, image=image), trace=False)
-    return save_image(out / f"{fig.name}.png", frame.image)
+    """Write ``out/<name>.png``: the picture with its caption and its scene's title."""
+    panels, lines = figure_panels(fig, image)
+    return _draw(Path(out) / f"{fig.name}.png", panels, lines)
+
+
+def framing_md(image: int = 256) -> tuple[str, list[dict]]:
+    """How much the timed perspective scenes of the figures crop their objects."""
+    rows = []
+    for fig in FIGURES:
+        if fig.view == "perspective" and fig.volume is None:
+            sc = paper_scene(fig.scene, fig.view, image=image)
+            rows.append({"figure": fig.name, "scene": sc.title(), **framing(sc)})
+    md = ["## The perspective figures' camera", "",
+          "A perspective figure is drawn with the whole volume in view; the timed scene keeps "
+          "one voxel per pixel at the volume's centre, whose near face, magnified, can "
+          "overflow the image. Object voxels projected off the image (every second voxel on "
+          "each axis), and pixels whose ray shows the object, under each camera:", "",
+          "| figure | timed scene | off the image: timed, figure | object pixels: timed, "
+          "figure | rays cast: timed, figure (parallel view) |", "|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['figure']} | {r['scene']} | {100 * r['outside_share_timed']:.1f}%, "
+                  f"{100 * r['outside_share_framed']:.1f}% | {r['object_pixels_timed']}, "
+                  f"{r['object_pixels_framed']} | {r['rays_timed']}, {r['rays_framed']} "
+                  f"({r['rays_parallel']}) |")
+    for r in rows:
+        if r["outside_share_timed"] > 0:
+            md += ["", f"The timed scene of {r['figure']} itself crops its object "
+                   f"({100 * r['outside_share_timed']:.1f}% of the object off the image); the "
+                   "paper's figure shows the whole object. Proposed, not applied: time the "
+                   f"perspective scenes with the whole volume in view. That casts "
+                   f"{r['rays_framed']} rays instead of {r['rays_timed']} "
+                   f"({r['rays_framed'] / r['rays_timed'] - 1:+.0%}), against "
+                   f"{r['rays_parallel']} in the parallel view, where the paper reports ray "
+                   "traversal times similar in both views; the tables keep the timed camera."]
+    return "\n".join(md) + "\n", rows

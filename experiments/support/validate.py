@@ -35,7 +35,7 @@ FRAME_OPTIONS = ("volume", "native", "dims", "dtype", "byteorder", "spacing", "l
 FILE_OPTIONS = ("dims", "dtype", "byteorder", "spacing", "header_bytes")
 
 VIEWS = ("parallel", "perspective")
-FITS = ("box", "sphere")
+FITS = ("box", "sphere", "frame")
 TEMPLATES = ("low", "middle", "high")
 CLASSIFICATIONS = ("ramp", "binary")
 REFINE_RULES = ("pairwise", "mean")  # renderer.adaptive.RULES (a test keeps them equal)
@@ -308,7 +308,8 @@ def check_camera(view: str, given: set[str], fit: str | None = None, api: bool =
         if "pixel_voxels" in given:
             refuse(["eye_distance"], f"{o('pixel_voxels')} sets the eye distance")
         if fit != "sphere":
-            refuse(["eye_distance"], f"the {fit} fit sets the eye where the box fills the image",
+            where = "the box fills the image" if fit == "box" else "the whole volume fits"
+            refuse(["eye_distance"], f"the {fit} fit sets the eye where {where}",
                    f"add {o('fit', 'sphere')}")
 
 
