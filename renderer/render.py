@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from . import adaptive as ad
-from .camera import MAX_IMAGE, Camera, length_unit, make_camera, rotation
+from .camera import MAX_IMAGE, Camera, length_unit, make_camera
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .finite import real, reals, show
@@ -31,14 +31,12 @@ from .parallel import (
     workers,
 )
 from .projection import project
+from .shading import GRADIENTS, PHONG, light_world
 from .trace import Trace
 from .trace_check import FORMAT_VERSION, MAX_RAY_SAMPLES
 from .traversal import cast_rays
 from .volume import Volume
 from .voxels import sampled_voxels, shading_gradients, voxel_bytes
-
-PHONG = (0.15, 0.7, 0.35, 20.0)  # ambient, diffuse, specular, shininess
-LIGHT_EYE = (-0.35, -0.45, -1.0)  # towards the light, eye space (upper left, in front)
 
 
 @dataclass(frozen=True)
@@ -67,6 +65,8 @@ class RenderSettings:
     #                      or "frame" (box; in perspective the whole volume in view)
     pixel_voxels: float | None = None  # camera scale in voxels per pixel; overrides ``fit``
     refine_rule: str = "pairwise"  # adaptive: how corner colours are compared (adaptive.RULES)
+    gradient: str = "central"  # the shading normal's filter (shading.GRADIENTS)
+    light: tuple[float, float, float] | None = None  # towards the light, eye space (LIGHT_EYE)
 
     def validate(self) -> None:
         """One-line ValueErrors naming the field, before any work (no NaN or huge integer
@@ -97,6 +97,10 @@ class RenderSettings:
             raise ValueError(f"sample step must be positive, got {self.step}")
         if self.proj_dtype not in ("float32", "float64"):
             raise ValueError("proj_dtype must be 'float32' or 'float64'")
+        if self.gradient not in GRADIENTS:
+            raise ValueError(f"gradient must be one of {GRADIENTS}, got {self.gradient!r}")
+        if self.light is not None:
+            light_world(self.rotate, reals(self.light, "light", 3))
         if self.refine_rule not in ad.RULES:
             raise ValueError(f"refine rule must be one of {ad.RULES}, got {self.refine_rule!r}")
 
@@ -123,11 +127,6 @@ def camera_for(volume: Volume, s: RenderSettings) -> Camera:
     return make_camera(volume.dims, volume.spacing, s.view, s.rotate, s.image, s.fov_deg,
                        s.eye_distance, s.eye, z_near=z_near, pixel_voxels=s.pixel_voxels,
                        fit=s.fit)
-
-
-def _light_world(camera: Camera, rotate) -> np.ndarray:
-    lw = rotation(rotate).T @ np.asarray(LIGHT_EYE, np.float64)
-    return lw / np.linalg.norm(lw)
 
 
 def eye_in_object(volume: Volume, camera: Camera, threshold: float, reach: float) -> bool:
@@ -176,13 +175,13 @@ class RayCaster:
         self._compact, self._vscale = sampled_voxels(volume)
         self.vol = self._compact
         self.shading = bool(s.shading)
-        self.grad = shading_gradients(volume) if self.shading else _NO_GRADIENT
+        self.grad = shading_gradients(volume, s.gradient) if self.shading else _NO_GRADIENT
         self.lut, self.v0, self.lscale = tf.lut()
         self.thr = float(tf.threshold)
         self.dz = float(s.step) * min(volume.spacing)
         self.z_near = camera.z_near
         self.ert = float(s.ert)
-        self.light = _light_world(camera, s.rotate) if light is None else light
+        self.light = light_world(s.rotate, s.light) if light is None else light
         self.phong = np.asarray(PHONG, np.float64)
         self.spacing = np.asarray(volume.spacing, np.float64)
 
@@ -257,7 +256,7 @@ def _view(volume: Volume, s: RenderSettings):
             _VIEWS.clear()
         camera = camera_for(volume, s)
         frame = camera.ray_frame()
-        light = _light_world(camera, s.rotate)
+        light = light_world(s.rotate, s.light)
         hit = _VIEWS[key] = (camera, frame, light)
     return hit
 
@@ -310,7 +309,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     if camera is None:
         camera, frame, light = _view(volume, s)
     else:
-        frame, light = camera.ray_frame(), _light_world(camera, s.rotate)
+        frame, light = camera.ray_frame(), light_world(s.rotate, s.light)
     diag = float(np.linalg.norm((np.asarray(volume.dims) - 1.0) * volume.spacing))
     if diag / (s.step * min(volume.spacing)) > MAX_RAY_SAMPLES:
         raise ValueError(f"sample step {s.step} voxel gives up to {diag / s.step:.3g} samples a "

@@ -131,9 +131,34 @@ def gradients(volume: Volume) -> np.ndarray:
     return _prepared(volume, "float32", gradient_volume)
 
 
-def shading_gradients(volume: Volume) -> np.ndarray:
-    """The compact int16 gradient the caster shades with, computed once and cached."""
-    return _prepared(volume, "int16", gradient_int16)
+def gradient_int16_sobel(volume: Volume) -> np.ndarray:
+    """The 3-D Sobel gradient: each central difference (one-sided on the faces) smoothed by
+    [1, 2, 1] / 4 along the two other axes (faces repeated), scaled to int16 as
+    :func:`gradient_int16` is.  A wider, smoother normal than central differences."""
+    d = np.asarray(volume.data, np.float32)
+    comps = []
+    for comp, axis in ((0, 2), (1, 1), (2, 0)):
+        g = np.gradient(d, float(volume.spacing[comp]), axis=axis).astype(np.float32)
+        for other in {0, 1, 2} - {axis}:
+            p = np.concatenate([np.take(g, [0], other), g, np.take(g, [-1], other)], other)
+            n = g.shape[other]
+            g = (np.take(p, range(0, n), other) + 2 * g + np.take(p, range(2, n + 2), other)) / 4
+        comps.append(g)
+    peak = max(float(np.abs(c).max()) for c in comps)
+    scale = GRAD_INT16_MAX / peak if peak > 0 else 1.0
+    out = np.empty(d.shape + (3,), np.int16)
+    for k, c in enumerate(comps):
+        out[..., k] = np.rint(c * scale)
+    return out
+
+
+_FILTERS = {"central": gradient_int16, "sobel": gradient_int16_sobel}
+
+
+def shading_gradients(volume: Volume, kind: str = "central") -> np.ndarray:
+    """The compact int16 gradient the caster shades with (``shading.GRADIENTS``), computed
+    once per volume and filter and cached."""
+    return _prepared(volume, "int16" if kind == "central" else f"int16-{kind}", _FILTERS[kind])
 
 
 def sampled_voxels(volume: Volume) -> tuple[np.ndarray, float]:

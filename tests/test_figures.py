@@ -41,3 +41,18 @@ def test_a_dark_fitted_opacity_gets_a_readable_companion():
     assert len(panels) == 2 and "not timed" in panels[1][1]
     (timed, _), (bright, _) = panels
     assert bright.mean() > timed.mean()
+
+
+def test_frame_fit_keeps_every_corner_of_the_volume_in_the_picture():
+    from renderer.camera import make_camera
+
+    dims = (60, 40, 25)
+    corners = np.array([[i, j, k] for i in (0, 59) for j in (0, 39) for k in (0, 24)], float)
+    for rot in ((0, 0, 0), (30, 60, 10), (-90, 180, 0), (45, 45, 45)):
+        cam = make_camera(dims, (1.0, 1.0, 2.0), "perspective", rot, 64, fit="frame")
+        px = cam.pixel_coords(cam.to_eye(corners))
+        assert px.min() >= -0.5 - 1e-9 and px.max() <= 63.5 + 1e-9, rot
+        assert np.isclose(px.min(), -0.5) or np.isclose(px.max(), 63.5)  # as near as it can
+        par = make_camera(dims, (1.0, 1.0, 2.0), "parallel", rot, 64, fit="frame")
+        box = make_camera(dims, (1.0, 1.0, 2.0), "parallel", rot, 64, fit="box")
+        assert par.pixel_size == box.pixel_size

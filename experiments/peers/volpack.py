@@ -30,7 +30,7 @@ import numpy as np
 
 from renderer.camera import rotation
 from renderer.classify import TransferFunction
-from renderer.render import LIGHT_EYE, PHONG
+from renderer.shading import LIGHT_EYE, PHONG
 from renderer.volume import Volume
 
 from . import PeerError, PeerFrame, PeerUnavailable, rgb_from_bytes

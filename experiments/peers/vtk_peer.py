@@ -28,7 +28,7 @@ import numpy as np
 
 from renderer.camera import rotation
 from renderer.classify import ALPHA_FLOOR, TransferFunction
-from renderer.render import LIGHT_EYE, PHONG
+from renderer.shading import LIGHT_EYE, PHONG
 from renderer.volume import Volume
 
 from . import PeerError, PeerFrame, PeerUnavailable
