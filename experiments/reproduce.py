@@ -26,6 +26,7 @@ import numpy as np
 
 from experiments.bench.suite import format_bench, run_bench
 from experiments.paper import report as pr
+from experiments.paper.adaptive_gap import adaptive_gap
 from experiments.paper.calibration import calibrate, write_calibration
 from experiments.paper.figures import FIGURES, framing_md, render_figure
 from experiments.paper.lod_report import lod_report
@@ -316,6 +317,7 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
     adaptive_md, adaptive_rows = adaptive_report(machine, image)
     lod_md, lod_rows = lod_report(image)
     framing_text, framing_rows = framing_md(image)
+    gap_md, gap_rows = adaptive_gap(machine, image)
     records = []
     for name in names:
         prog.step(name)
@@ -350,9 +352,9 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
     run.write("results.json", lambda p: save_json(p, {
         "machine": machine.to_dict(), "calibration": calib, "summary": summ, "image": image,
         "scenes": scene_rows, "adaptive_readings": adaptive_rows, "low_lod": lod_rows,
-        "figure_framing": framing_rows, "records": records}))
+        "figure_framing": framing_rows, "adaptive_gap": gap_rows, "records": records}))
     md = pr.report_md(records, summ, calib, _notes(records, calib, scene_rows, image),
-                      scenes_md + "\n\n" + adaptive_md + "\n\n" + lod_md + "\n" + framing_text)
+                      "\n\n".join([scenes_md, adaptive_md, gap_md, lod_md, framing_text]))
     if whatif is not None:
         md += "\n" + whatif_md(whatif) + "\n\n## Figure 2: the image partition (brain, 4 CPUs)" \
             "\n\n![Figure 2](figure2_partition.png)\n"
