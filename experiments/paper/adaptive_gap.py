@@ -93,6 +93,5 @@ def adaptive_gap(machine, image: int = 256) -> tuple[str, list[dict]]:
     hi = max(rows, key=lambda r: r["saving"])
     md += ["", f"Range over these choices: {100 * lo['saving']:.0f}% ({lo['choice']}) to "
            f"{100 * hi['saving']:.0f}% ({hi['choice']}), against the paper's "
-           f"{100 * rows[0]['paper_saving']:.0f}%. Study time: "
-           f"{sum(r['seconds'] for r in rows):.1f} s.", ""]
+           f"{100 * rows[0]['paper_saving']:.0f}%.", ""]
     return "\n".join(md), rows
