@@ -26,10 +26,12 @@ import numpy as np
 
 from experiments.bench.suite import format_bench, run_bench
 from experiments.paper import report as pr
+from experiments.paper.adaptive_gap import adaptive_gap
 from experiments.paper.calibration import calibrate, write_calibration
 from experiments.paper.claims import claims_md, evaluate, extra_evidence
 from experiments.paper.data_groups import grouped_summary, groups_lines, groups_md
-from experiments.paper.figures import FIGURES, render_figure
+from experiments.paper.figures import FIGURES, framing_md, render_figure
+from experiments.paper.lod_report import lod_report
 from experiments.paper.partition_picture import partition_picture
 from experiments.paper.readings import readings, readings_md
 from experiments.paper.scenes import (
@@ -331,6 +333,9 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
     prog.step("scenes")
     scenes_md, scene_rows = scenes_report(image)
     adaptive_md, adaptive_rows = adaptive_report(machine, image)
+    lod_md, lod_rows = lod_report(image)
+    framing_text, framing_rows = framing_md(image)
+    gap_md, gap_rows = adaptive_gap(machine, image)
     records = []
     for name in names:
         prog.step(name)
@@ -366,10 +371,12 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
         run.write("figure5.png", lambda p: pr.figure5_png(p, records))
     run.write("results.json", lambda p: save_json(p, {
         "machine": machine.to_dict(), "calibration": calib, "summary": summ, "image": image,
-        "scenes": scene_rows, "adaptive_readings": adaptive_rows, **part_json,
+        "scenes": scene_rows, "adaptive_readings": adaptive_rows, "low_lod": lod_rows,
+        "figure_framing": framing_rows, "adaptive_gap": gap_rows, **part_json,
         "records": records}))
     md = pr.report_md(records, summ, calib, _notes(records, calib, scene_rows, image),
-                      scenes_md + "\n\n" + adaptive_md, after_scores=part_md)
+                      "\n\n".join([scenes_md, adaptive_md, gap_md, lod_md, framing_text]),
+                      after_scores=part_md)
     md += f"\n{part_end}\n" if part_end else ""
     if whatif is not None:
         md += "\n" + whatif_md(whatif) + "\n\n## Figure 2: the image partition (brain, 4 CPUs)" \
