@@ -1,5 +1,5 @@
 """The throughput traversal kernel (section 2.3); its oracle is
-``renderer.traversal.cast_rays_reference``, which it equals bit for bit.
+``renderer.traversal.cast_rays_oracle``, which it equals bit for bit.
 
 Measured on the bench's head and HiPIP frames, what made it faster than the oracle:
 one loop over the rays (no per-ray call), flat unsigned addressing, the integer fast

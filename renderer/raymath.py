@@ -1,5 +1,5 @@
 """The per-ray and per-sample arithmetic both kernels share (``renderer.traversal``'s
-reference and ``renderer.kernel``'s throughput kernel): one definition, so the two
+oracle and ``renderer.kernel``'s throughput kernel): one definition, so the two
 compute the same numbers."""
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def ray_setup(frame, px, py, nx, ny, nz):
 def sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz):
     """Cell (ix, iy, iz) and fractions (fx, fy, fz) of the sample at depth z, clamped inside.
 
-    The same numbers as the reference kernel's float clamps: inside the volume
+    The same numbers as the oracle kernel's float clamps: inside the volume
     (``0 <= x < nx - 1`` on every axis, the usual case) the cell is the integer part
     and the clamps are skipped; anywhere else the float clamps run as before.
     """

@@ -2,8 +2,8 @@
 
 ``render(volume, settings)`` encodes the boundary cells (cached), projects them
 into Zn/Zf, casts rays only where a boundary cell lies behind the pixel, and
-optionally records the trace.  ``reference=True`` gives the brute-force image
-with the same sampling.
+optionally records the trace.  ``brute_force=True`` casts every pixel's ray with
+the same sampling and no encoding.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ class RenderSettings:
     image: int = 256
     view: str = "parallel"
     rotate: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    threshold: float | None = None  # None: the transfer function's
+    threshold: float | None = None  # the default ramp's, without a transfer function
     encode_threshold: float | None = None  # t0 of the encoding (interactive classification)
     macrocell: int = 2
     template: str = "low"
@@ -219,11 +219,19 @@ _TFS: dict = {}
 _CASTERS: dict = {}
 
 
-def _moved_tf(volume: Volume, tf: TransferFunction, threshold: float) -> TransferFunction:
-    if not hashable(tf):  # a transfer function built with unhashable points
-        return tf.with_threshold(threshold)
-    return memo(_TFS, (id(volume.data), tf, threshold), lambda: tf.with_threshold(threshold),
-                volume.data)
+def frame_tf(volume: Volume, s: RenderSettings, tf: TransferFunction | None) -> TransferFunction:
+    """The frame's transfer function, which alone holds its threshold: ``tf``, or without one
+    the default ramp at ``s.threshold``.  A settings threshold beside a transfer function
+    must be the same number (ValueError otherwise: the frame has one threshold)."""
+    if tf is None:
+        if s.threshold is None:
+            raise ValueError("give a transfer function or a threshold")
+        return default_tf(volume, s.threshold)
+    if s.threshold is not None and s.threshold != tf.threshold:
+        raise ValueError(f"the settings' threshold {s.threshold:g} differs from the transfer "
+                         f"function's {tf.threshold:g}; give the threshold once (move the "
+                         "transfer function with tf.with_threshold)")
+    return tf
 
 
 def default_tf(volume: Volume, threshold: float) -> TransferFunction:
@@ -284,7 +292,7 @@ def _warm_up(caster: RayCaster, camera: Camera, enc: Encoding | None, s: RenderS
 
 
 def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None = None,
-           reference: bool = False, trace: bool = False, low_lod: Volume | None = None,
+           brute_force: bool = False, trace: bool = False, low_lod: Volume | None = None,
            camera: Camera | None = None, threads: int | None = None) -> Frame:
     """Render one frame; see the module docstring.
 
@@ -296,12 +304,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     threads = cores() if threads is None else int(threads)
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
-    if tf is None:
-        if s.threshold is None:
-            raise ValueError("give a transfer function or a threshold")
-        tf = default_tf(volume, s.threshold)
-    elif s.threshold is not None and s.threshold != tf.threshold:
-        tf = _moved_tf(volume, tf, float(s.threshold))
+    tf = frame_tf(volume, s, tf)
     t_enc = tf.threshold if s.encode_threshold is None else float(s.encode_threshold)
     if t_enc > tf.threshold:
         raise ValueError(f"the encoding threshold {t_enc} exceeds the rendering threshold "
@@ -316,7 +319,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
                          f"ray, more than {MAX_RAY_SAMPLES}; use a larger step")
     n = camera.image
     timings: dict = {}
-    enc = None if reference else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
+    enc = None if brute_force else ENCODINGS.get(volume, t_enc, s.macrocell, low_lod, s.lod_margin)
     t0 = time.perf_counter()
     # the gradient and compact voxels are built once per volume, then cached
     caster = _caster(volume, tf, camera, s, frame, light)
@@ -330,7 +333,7 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     projected: dict = {}
     rows = None
     line = balance_line(caster)  # eq. 7's g, fitted to this view's last partitioned frame
-    if reference:
+    if brute_force:
         zn = zf = None
         timings["preprocess_s"] = 0.0
         timings["projection_s"] = 0.0
@@ -393,12 +396,12 @@ def render(volume: Volume, settings: RenderSettings, tf: TransferFunction | None
     tr = None
     if trace:
         tr = _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles,
-                         run_pixels if enc is not None else None, reference)
+                         run_pixels if enc is not None else None, brute_force)
     return Frame(img, zn, zf, timings, stats, tr, enc)
 
 
 def _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles, run_pixels,
-                reference) -> Trace:
+                brute_force) -> Trace:
     n = camera.image
     meta = {
         "format_version": FORMAT_VERSION,
@@ -407,7 +410,7 @@ def _make_trace(volume, s, tf, t_enc, camera, enc, zn, zf, pstats, cast, tiles, 
         "spacing": list(volume.spacing),
         "image": n,
         "view": camera.kind,
-        "reference": bool(reference),
+        "brute_force": bool(brute_force),
         "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(s).items()},
         "threshold": tf.threshold,
         "encode_threshold": t_enc,

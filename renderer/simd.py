@@ -211,7 +211,7 @@ def lut4(lut, i0, f):
 @nb.njit(cache=True, nogil=True, inline="always")
 def _tri_flat(a, o, sx, sy, sz, fx, fy, fz):
     """The scalar trilinear fetch on a flat array: element o is the cell's first corner,
-    sx/sy/sz the element strides of x, y, z; the reference kernel's operations in order."""
+    sx/sy/sz the element strides of x, y, z; the oracle kernel's operations in order."""
     a00 = a[o] + fx * (a[o + sx] - a[o])
     a01 = a[o + sy] + fx * (a[o + sy + sx] - a[o + sy])
     a10 = a[o + sz] + fx * (a[o + sz + sx] - a[o + sz])

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 #: The trace format this program writes and reads (docs/trace-format.md).
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MAX_IMAGE = 16384
 #: A renderer's camera.lin is a rotation times spacings within camera.MAX_SPACING_RATIO.
 MAX_CAMERA_CONDITION = 1e12
@@ -67,7 +67,7 @@ def check_meta(meta, path: Path) -> dict:
     if meta.get("format_version") != FORMAT_VERSION:
         raise TraceError(f"{path} has trace format {meta.get('format_version')!r}, this "
                          f"program reads {FORMAT_VERSION}; re-record it")
-    need = ["image", "view", "dims", "dz", "camera"] + ([] if meta.get("reference")
+    need = ["image", "view", "dims", "dz", "camera"] + ([] if meta.get("brute_force")
                                                          else ["encoding"])
     missing = [k for k in need if k not in meta]
     if missing:
@@ -99,7 +99,7 @@ def check_meta(meta, path: Path) -> dict:
     if facts["max_samples"] > MAX_RAY_SAMPLES:
         raise _fail(path, f"_meta 'dz' = {dz} gives up to {facts['max_samples']} samples per "
                           "ray, more than 2**24")
-    if not meta.get("reference"):
+    if not meta.get("brute_force"):
         enc = meta["encoding"]
         if not isinstance(enc, dict) or not {"grid_shape", "cell_size", "margin"} <= set(enc):
             raise _fail(path, "_meta 'encoding' must hold grid_shape, cell_size and margin")
@@ -205,7 +205,7 @@ def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:
             raise _fail(path, f"the array {z!r} holds NaN")
     _check_depths(a["zn"], a["zf"], facts["grid"] is None, path)
     if facts["grid"] is None and runs != {0}:
-        raise _fail(path, "a brute-force trace (reference) must have no runs")
+        raise _fail(path, "a brute-force trace must have no runs")
     if facts["grid"] is not None:
         gz, gy, gx = facts["grid"]
         _range(a["run_k"], 0, gz - 1, path, "run_k")
@@ -224,12 +224,12 @@ def check_values(a: dict[str, np.ndarray], facts: dict, path: Path) -> None:
         _check_tiles(a, facts["n"], path)
 
 
-def _check_depths(zn: np.ndarray, zf: np.ndarray, reference: bool, path: Path) -> None:
+def _check_depths(zn: np.ndarray, zf: np.ndarray, brute_force: bool, path: Path) -> None:
     """Zn, Zf as a renderer writes them (``projection.empty_buffers`` and ``render``): a
     brute-force trace bounds no pixel (-inf, +inf); otherwise a pixel either has boundary
     cells behind it (finite Zn <= Zf) or none (+inf, -inf).  An infinite bound on a viable
     pixel would make the simulator price the frame as unbounded."""
-    if reference:
+    if brute_force:
         bad = ~((zn == -np.inf) & (zf == np.inf))
         rule = "a brute-force trace bounds no pixel: zn = -inf and zf = +inf everywhere"
     else:

@@ -1,9 +1,9 @@
 """Ray traversal (section 2.3): resample, shade and composite between Zn and Zf.
 
-One kernel serves both the presence-accelerated caster and the brute-force
-reference: samples lie on the global lattice ``z = n * dz`` (eye-space depth), the
-reference takes every lattice sample inside the volume, the accelerated caster
-only those inside [Zn, Zf].  Samples below the opacity threshold are transparent
+One kernel serves both the presence-accelerated caster and brute force: samples
+lie on the global lattice ``z = n * dz`` (eye-space depth), brute force takes
+every lattice sample inside the volume, the accelerated caster only those inside
+[Zn, Zf].  Samples below the opacity threshold are transparent
 and contribute exactly nothing, so when every visible sample lies in [Zn, Zf]
 the two images are equal.
 
@@ -12,7 +12,7 @@ function's table, and, for visible samples only, the trilinearly interpolated
 central-difference gradient and Phong shading with one light; front-to-back
 compositing with early ray termination.
 
-This module holds the oracle, :func:`cast_rays_reference` (one call per ray, plain
+This module holds the oracle, :func:`cast_rays_oracle` (one call per ray, plain
 indexing); the kernel every frame runs is ``renderer.kernel.cast_rays`` (re-exported here),
 which must equal it bit for bit.
 """
@@ -50,7 +50,7 @@ def _sample_cell(ox, oy, oz, dx, dy, dzr, z, nx, ny, nz):
     return ix, iy, iz, x - ix, y - iy, w - iz
 
 
-_ray_setup = ray_setup  # the reference kernel's name
+_ray_setup = ray_setup  # the oracle kernel's name
 
 
 @nb.njit(cache=True, nogil=True)
@@ -170,9 +170,9 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
 
 
 @nb.njit(cache=True, nogil=True)
-def cast_rays_reference(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0,
+def cast_rays_oracle(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0,
                         lscale, thr, dz, z_near, ert, light, phong, spacing, rgb, stats):
-    """The reference kernel (the test oracle of :func:`cast_rays`): one call per ray.
+    """The oracle kernel (the test oracle of :func:`cast_rays`): one call per ray.
 
     Casts the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
     ``stats[p]`` (N*N, 4) in place.  ``bounded``: sample [Zn, Zf], else the whole volume.

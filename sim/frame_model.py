@@ -56,7 +56,7 @@ class FrameModel:
 
     def __init__(self, trace: Trace, machine, n_cpus: int, policy,
                  balance: str = "fitted", combine: str = "all-buffers"):
-        if trace.meta.get("reference"):
+        if trace.meta.get("brute_force"):
             raise ValueError("a brute-force trace has no boundary cells to project; record "
                              "the trace of a presence-accelerated frame")
         policy = as_policy(policy)

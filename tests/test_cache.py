@@ -1,4 +1,4 @@
-"""Cache model: numba CacheSystem == plain-Python ReferenceCache == hand-computed cases."""
+"""Cache model: numba CacheSystem == plain-Python OracleCache == hand-computed cases."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from sim.cache import (
     CacheLevel,
     CacheSystem,
 )
-from sim.cache_reference import ReferenceCache
+from sim.cache_oracle import OracleCache
 
 TINY_L1 = CacheLevel(128, 2, 32)  # 4 lines, 2 sets
 TINY_L2 = CacheLevel(2048, 2, 128)  # 16 lines, 8 sets
@@ -36,7 +36,7 @@ GEOMETRIES = [  # (L1, L2): L1 line 1/4, 1/2 and equal to the L2 line
     (CacheLevel(128, 2, 32), CacheLevel(1024, 2, 64)),
     (CacheLevel(64, 1, 32), CacheLevel(512, 4, 32)),
 ]
-IMPLS = [CacheSystem, ReferenceCache]
+IMPLS = [CacheSystem, OracleCache]
 
 
 def run(cs, trace: list[tuple[int, int, bool]]) -> list[int]:
@@ -78,10 +78,10 @@ def scenario(draw):
     return l1, l2, n_cpus, streams, inval
 
 
-def compare_with_reference(case) -> None:
+def compare_with_oracle(case) -> None:
     """Two streams, with an optional invalidation between them, on both implementations."""
     l1, l2, n_cpus, streams, inval = case
-    fast, ref = CacheSystem(n_cpus, l1, l2), ReferenceCache(n_cpus, l1, l2)
+    fast, ref = CacheSystem(n_cpus, l1, l2), OracleCache(n_cpus, l1, l2)
     for k, stream in enumerate(streams):
         assert run(fast, stream) == run(ref, stream)
         np.testing.assert_array_equal(fast.counts, ref.counts)
@@ -98,8 +98,8 @@ def compare_with_reference(case) -> None:
 
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(scenario())
-def test_matches_reference_across_calls(case) -> None:
-    compare_with_reference(case)
+def test_matches_oracle_across_calls(case) -> None:
+    compare_with_oracle(case)
 
 
 @st.composite
@@ -120,18 +120,18 @@ def wide_scenario(draw):
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(wide_scenario())
-def test_matches_reference_beyond_64_cpus(case) -> None:
-    compare_with_reference(case)
+def test_matches_oracle_beyond_64_cpus(case) -> None:
+    compare_with_oracle(case)
 
 
-def test_matches_reference_on_power_challenge_geometry() -> None:
+def test_matches_oracle_on_power_challenge_geometry() -> None:
     rng = np.random.default_rng(7)
     n = 20_000
     cpu = rng.integers(0, 4, n)
     addr = rng.integers(0, 6 << 20, n) // 8 * 8  # 6 MB: more than 2 MB L2s hold
     wr = rng.random(n) < 0.3
     fast = CacheSystem(4, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
-    ref = ReferenceCache(4, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
+    ref = OracleCache(4, POWER_CHALLENGE_L1, POWER_CHALLENGE_L2)
     np.testing.assert_array_equal(fast.access(cpu, addr, wr), ref.access(cpu, addr, wr))
     np.testing.assert_array_equal(fast.counts, ref.counts)
 
@@ -319,7 +319,7 @@ def test_deterministic_and_split_calls_equal_one_call() -> None:
 
 def test_directory_grows_over_sparse_addresses() -> None:
     fast = CacheSystem(2, TINY_L1, TINY_L2)
-    ref = ReferenceCache(2, TINY_L1, TINY_L2)
+    ref = OracleCache(2, TINY_L1, TINY_L2)
     addr = np.arange(60) * (1 << 19) + (1 << 35)  # 60 directory chunks, far from zero
     cpu, wr = np.arange(60) % 2, np.arange(60) % 3 == 0
     for _ in range(2):

@@ -30,8 +30,8 @@ def test_render_png_npy_json_trace(tmp_path, capsys):
     assert run(capsys, "render", "hipip", "--image", "32", "--out", str(npy))[0] == 0
     img = np.load(npy)
     assert img.shape == (32, 32, 3) and img.dtype == np.float32 and img.max() > 0
-    code, out, _ = run(capsys, "render", "hipip", "--image", "32", "--reference", "--json")
-    assert code == 0 and json.loads(out)["reference"] is True
+    code, out, _ = run(capsys, "render", "hipip", "--image", "32", "--brute-force", "--json")
+    assert code == 0 and json.loads(out)["brute_force"] is True
 
 
 def test_render_list_names_every_paper_data_set(capsys):

@@ -3,6 +3,7 @@
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from volumes import blob_volume
@@ -59,17 +60,20 @@ def test_no_gradient_is_built_without_shading():
 
 
 def test_the_transfer_function_of_a_frame_is_made_once():
-    """Without a transfer function, or with a threshold that moves the given one, repeated
-    frames reuse one function (and its table) and render what a fresh one renders."""
+    """Without a transfer function repeated frames reuse one default ramp (and its table)
+    and render what a fresh one renders; the frame's threshold is the transfer function's,
+    so a different one in the settings is refused, not silently moved."""
     vol = blob_volume((9, 9, 9), 2)
     s = RenderSettings(image=12, threshold=110.0)
     assert rr.default_tf(vol, 110.0) is rr.default_tf(vol, 110.0)
     fresh = TransferFunction.ramp(110.0, float(vol.data.max()))
     assert np.array_equal(render(vol, s).image, render(vol, s, tf=fresh).image)
     base = TransferFunction.ramp(100.0, float(vol.data.max()))
-    a, b = render(vol, s, tf=base), render(vol, s, tf=base)
-    assert np.array_equal(a.image, b.image)
-    assert np.array_equal(a.image, render(vol, s, tf=base.with_threshold(110.0)).image)
+    with pytest.raises(ValueError, match="differs from the transfer function's 100"):
+        render(vol, s, tf=base)
+    moved = base.with_threshold(110.0)
+    assert np.array_equal(render(vol, RenderSettings(image=12), tf=moved).image,
+                          render(vol, s, tf=moved).image)
 
 
 def test_finish_is_numpys_clip_and_sums():

@@ -38,7 +38,7 @@ def kernel_scenes(draw):
 def both_kernels(caster, pixels, zn, zf):
     n = caster.n
     out = []
-    for kernel in (tv.cast_rays, tv.cast_rays_reference):
+    for kernel in (tv.cast_rays, tv.cast_rays_oracle):
         rgb = np.full((n * n, 3), 7.0)
         stats = np.full((n * n, 4), 9, np.int64)
         caster._kernel(kernel, pixels, zn, zf, rgb, stats)
@@ -48,7 +48,7 @@ def both_kernels(caster, pixels, zn, zf):
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(kernel_scenes())
-def test_fast_kernel_equals_reference_kernel(scene):
+def test_fast_kernel_equals_oracle_kernel(scene):
     vol, s, shin, grad, bounded = scene
     tf = TransferFunction.ramp(s.threshold, float(vol.data.max()))
     cam = camera_for(vol, s)
@@ -157,14 +157,14 @@ def test_image_and_counts_identical_at_every_thread_count(scene, threads, adapti
     from renderer import parallel
     from renderer.render import render
 
-    vol, s, _, _, reference = scene
-    s = replace(s, adaptive=adaptive and not reference)
-    one = render(vol, s, reference=reference, trace=True, threads=1)
+    vol, s, _, _, brute_force = scene
+    s = replace(s, adaptive=adaptive and not brute_force)
+    one = render(vol, s, brute_force=brute_force, trace=True, threads=1)
     sizes = parallel.MIN_PARALLEL_CELLS, parallel.MIN_PARALLEL_RAYS, parallel.MIN_PARALLEL_WORK
     # small scenes split too
     parallel.MIN_PARALLEL_CELLS = parallel.MIN_PARALLEL_RAYS = parallel.MIN_PARALLEL_WORK = 0
     try:
-        many = render(vol, s, reference=reference, trace=True, threads=threads)
+        many = render(vol, s, brute_force=brute_force, trace=True, threads=threads)
     finally:
         parallel.MIN_PARALLEL_CELLS, parallel.MIN_PARALLEL_RAYS, parallel.MIN_PARALLEL_WORK = sizes
     assert many.timings["threads"] == threads
@@ -274,7 +274,7 @@ def test_compact_voxels_give_the_float32_image(scene, denom, shift, stretch):
     plain = RayCaster(vol, tf, cam, s)
     plain.vol = vol.data  # the float32 voxels, unscaled threshold
     rgb_ref, st_ref = np.zeros((n * n, 3)), np.zeros((n * n, 4), np.int64)
-    plain._kernel(tv.cast_rays_reference, pix, zn, zf, rgb_ref, st_ref)
+    plain._kernel(tv.cast_rays_oracle, pix, zn, zf, rgb_ref, st_ref)
     assert np.array_equal(rgb, rgb_ref) and np.array_equal(st_, st_ref)
 
 

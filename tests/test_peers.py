@@ -119,7 +119,7 @@ def test_goal_check_and_table():
             "a": {
                 "threshold": 1.0,
                 "dims": [2, 2, 2],
-                "reference": {"seconds": 0.1},
+                "fine_reference": {"seconds": 0.1},
                 "methods": {
                     "presence": m(0.01, 40.0),
                     "brute": m(0.02, 40.0),
@@ -130,7 +130,7 @@ def test_goal_check_and_table():
             "b": {
                 "threshold": 1.0,
                 "dims": [2, 2, 2],
-                "reference": {"seconds": 0.1},
+                "fine_reference": {"seconds": 0.1},
                 "methods": {
                     "presence": m(0.03, 40.0),
                     "brute": m(0.04, 40.0),
@@ -167,7 +167,7 @@ def test_volpack_renders_and_registers_with_our_image():
     assert f.image.max() > 0.2 and 0.0 <= f.image.min()
     assert f.frame_s > 0 and f.info["classify_s"] >= 0
     ours = render(
-        vol, RenderSettings(image=N, rotate=ROT, threshold=20.0), tf=tf, reference=True
+        vol, RenderSettings(image=N, rotate=ROT, threshold=20.0), tf=tf, brute_force=True
     ).image
     dy, dx = compare.best_shift(f.image.astype(np.float64), ours.astype(np.float64))
     assert abs(dy) <= 0.15 and abs(dx) <= 0.15  # same pixels, not a best-fit alignment
@@ -203,7 +203,7 @@ def test_vtk_renders_off_screen_and_registers():
     assert f.image.shape == (N, N, 3) and f.image.max() > 0.2
     assert f.info["window"] == vtk_peer.backend()[0]
     ours = render(
-        vol, RenderSettings(image=N, rotate=ROT, threshold=20.0), tf=tf, reference=True
+        vol, RenderSettings(image=N, rotate=ROT, threshold=20.0), tf=tf, brute_force=True
     ).image
     dy, dx = compare.best_shift(f.image.astype(np.float64), ours.astype(np.float64))
     assert abs(dy) <= 0.25 and abs(dx) <= 0.25

@@ -16,7 +16,7 @@ from renderer.volume import Volume, VolumeError
 
 def check_equal(vol, s, low_lod=None):
     acc = render(vol, s)
-    ref = render(vol, s, reference=True)
+    ref = render(vol, s, brute_force=True)
     assert np.abs(acc.image - ref.image).max() <= 1e-6
     cam = camera_for(vol, s)
     v = presence_violations(vol.data, s.threshold, cam, acc.zn, acc.zf, s.step * min(vol.spacing))
@@ -140,7 +140,7 @@ def test_low_lod_boundaries_measured():
     fat = Volume((255 * np.clip(14 - dl, 0, 1)).astype(np.float32))  # not thinner
     thin = Volume((255 * np.clip(8 - dl, 0, 1)).astype(np.float32))  # thinner: misses samples
     s = RenderSettings(image=40, rotate=(20, 30, 0), threshold=128.0, macrocell=1)
-    ref = render(full, s, reference=True)
+    ref = render(full, s, brute_force=True)
     ok = render(full, s, low_lod=fat)
     assert ok.encoding.source == "low-lod"
     assert np.abs(ok.image - ref.image).max() <= 1e-6

@@ -21,7 +21,7 @@ COMBOS = [("int16", "int16", "float32"), ("int32", "float32", "float64"),
 
 def _cast_both(caster, n, bounded=False):
     out = []
-    for kernel in (tv.cast_rays, tv.cast_rays_reference):
+    for kernel in (tv.cast_rays, tv.cast_rays_oracle):
         rgb = np.zeros((n * n, 3))
         stats = np.zeros((n * n, 4), np.int64)
         caster._kernel(kernel, np.arange(n * n), None, None, rgb, stats)

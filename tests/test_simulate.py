@@ -132,7 +132,7 @@ def test_bad_arguments(frames):
         simulate_frame(f.trace, PC, 2, "round-robin")
     with pytest.raises(ValueError, match="fidelity"):
         simulate_frame(f.trace, PC, 2, "paper", "exact")
-    ref = render(vol, s, reference=True, trace=True)
+    ref = render(vol, s, brute_force=True, trace=True)
     with pytest.raises(ValueError, match="brute-force"):
         simulate_frame(ref.trace, PC, 2)
 

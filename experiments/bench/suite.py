@@ -42,13 +42,13 @@ def run_bench(dataset: str = "head", image: int = 256, repeat: int = 7,
     tf = datasets.transfer_function(vol, thr)
     s = RenderSettings(image=image, view="parallel", rotate=BENCH_VIEW, threshold=thr)
     render(vol, s, tf=tf, threads=1)  # compile the kernels and fill the caches once
-    render(vol, s, tf=tf, reference=True, threads=1)
+    render(vol, s, tf=tf, brute_force=True, threads=1)
     pre_s, enc = _median_time(lambda: encode(vol, thr, s.macrocell), max(3, repeat // 2))
     frames = [render(vol, s, tf=tf, threads=1) for _ in range(repeat)]
     acc = statistics.median(f.timings["total_s"] for f in frames)
     proj = statistics.median(f.timings["projection_s"] for f in frames)
     trav = statistics.median(f.timings["traversal_s"] for f in frames)
-    refs = [render(vol, s, tf=tf, reference=True, threads=1) for _ in range(max(3, repeat // 2))]
+    refs = [render(vol, s, tf=tf, brute_force=True, threads=1) for _ in range(max(3, repeat // 2))]
     brute = statistics.median(f.timings["total_s"] for f in refs)
     f, r = frames[-1], refs[-1]
     mem = enc.memory_bytes()
@@ -111,12 +111,12 @@ def _spread(times: list[float]) -> dict:
             "q1_s": float(q[0]), "q3_s": float(q[1]), "n": len(t), "times_s": times}
 
 
-def _ours_frames(vol, tf, s, reference: bool, threads: int, k: int):
+def _ours_frames(vol, tf, s, brute_force: bool, threads: int, k: int):
     out = []
     frame = None
     for _ in range(k):
         t0 = time.perf_counter()
-        frame = render(vol, s, tf=tf, reference=reference, threads=threads)
+        frame = render(vol, s, tf=tf, brute_force=brute_force, threads=threads)
         out.append((time.perf_counter() - t0, frame.timings["total_s"]))
     return out, frame
 
@@ -184,7 +184,7 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
         say(f"{name}: warm-up and fine reference")
         images, frames = {}, {}
         for m, th in methods:
-            f = render(vol, s, tf=tf, reference=m == "brute", threads=th)
+            f = render(vol, s, tf=tf, brute_force=m == "brute", threads=th)
             images[(m, th)] = f.image
             frames[(m, th)] = f
         ref, ref_by = compare.fine_reference(vol, tf, s)

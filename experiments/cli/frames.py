@@ -33,9 +33,9 @@ def cmd_render(a) -> int:
     tf = transfer_function_for(vol, s)
     # an untimed warm frame first: compile/load, gradient and caches, and the memory the
     # frame touches, so that even one timed frame is a steady-state frame
-    warm = render(vol, s, tf=tf, reference=a.reference, low_lod=lod, threads=a.threads)
-    frames = [render(vol, s, tf=tf, reference=a.reference, trace=bool(a.trace), low_lod=lod,
-                     threads=a.threads)
+    warm = render(vol, s, tf=tf, brute_force=a.brute_force, low_lod=lod, threads=a.threads)
+    frames = [render(vol, s, tf=tf, brute_force=a.brute_force, trace=bool(a.trace),
+                     low_lod=lod, threads=a.threads)
               for _ in range(max(1, a.repeat))]
     last = frames[-1]
     med = {k: statistics.median(f.timings[k] for f in frames)
@@ -47,7 +47,7 @@ def cmd_render(a) -> int:
         with writing(a.trace, "--trace"):
             last.trace.save(a.trace)
     report = {"volume": vol.name, "dims": list(vol.dims), "source": vol.source,
-              "reference": bool(a.reference), **med,
+              "brute_force": bool(a.brute_force), **med,
               "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
               "threads": last.timings["threads"],
               "compile_s": warm.timings["compile_s"],
@@ -58,14 +58,14 @@ def cmd_render(a) -> int:
     if a.json:
         print(json.dumps(report))
     else:
-        kind = "brute force" if a.reference else "presence-accelerated"
+        kind = "brute force" if a.brute_force else "presence-accelerated"
         print(f"{vol.name} {vol.dims[0]}x{vol.dims[1]}x{vol.dims[2]} ({kind}, {s.view}, "
               f"threshold {s.threshold:g}): frame {med['total_s'] * 1e3:.1f} ms "
               f"(projection {med['projection_s'] * 1e3:.1f}, traversal "
               f"{med['traversal_s'] * 1e3:.1f}; median of {len(frames)}), "
               f"{report['rays']} rays, {report['samples']} samples"
               + (f", {report['boundary_cells']} boundary cells in {report['runs']} runs"
-                 if not a.reference else "")
+                 if not a.brute_force else "")
               + f"; {report['threads']} thread{'s' if report['threads'] > 1 else ''}"
               + f"; not in the frame time: a warm-up frame "
                 f"({report['warm_frame_total_s'] * 1e3:.1f} ms)"
@@ -144,11 +144,12 @@ def cmd_simulate(a) -> int:
 def add_parser(sub) -> None:
     r = sub.add_parser("render", help="render a volume to an image",
                        description="Render one frame with presence-accelerated ray casting "
-                       "(or brute force with --reference).")
+                       "(or brute force with --brute-force).")
     add_volume_args(r)
     add_render_args(r)
     r.add_argument("--out", help="output image, .png or .npy (float RGB, shape (N, N, 3))")
-    r.add_argument("--reference", action="store_true", help="brute-force ray casting")
+    r.add_argument("--brute-force", action="store_true", help="brute-force ray casting (every "
+                   "pixel, every sample; the same sampling)")
     r.add_argument("--trace", help="save the work trace to FILE.npz")
     r.add_argument("--repeat", type=int, default=1, help="render K frames (after one untimed "
                    "warm-up frame), report the median")

@@ -3,7 +3,7 @@
 ``run_peers`` renders, for each data set, the same view, image size and classification with
 
 * ``presence``: our presence-accelerated ray caster (``renderer.render.render``),
-* ``brute``: our brute-force ray caster (``reference=True``, the same sampling),
+* ``brute``: our brute-force ray caster (``brute_force=True``, the same sampling),
 * ``volpack``: Lacroute's VolPack shear-warp on its classified (run-length encoded) volume,
 * ``vtk``: VTK's vtkFixedPointVolumeRayCastMapper, off-screen,
 
@@ -72,13 +72,14 @@ def fine_reference(vol, tf, s: RenderSettings) -> tuple[np.ndarray, str]:
     return fine(vol, tf, s), "experiments.support.image_error.fine_reference"
 
 
-def _ours(vol, tf, s: RenderSettings, reference: bool, repeat: int) -> dict:
-    render(vol, s, tf=tf, reference=reference, threads=1)  # warm-up: compile, encoding, gradients
+def _ours(vol, tf, s: RenderSettings, brute_force: bool, repeat: int) -> dict:
+    # warm-up: compile, encoding, gradients
+    render(vol, s, tf=tf, brute_force=brute_force, threads=1)
     times, inner = [], []
     frame = None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        frame = render(vol, s, tf=tf, reference=reference, threads=1)
+        frame = render(vol, s, tf=tf, brute_force=brute_force, threads=1)
         times.append(time.perf_counter() - t0)
         inner.append(frame.timings["total_s"])
     info = {
@@ -89,7 +90,7 @@ def _ours(vol, tf, s: RenderSettings, reference: bool, repeat: int) -> dict:
         "set-up; the encoding and gradients are cached, as VolPack's "
         "classification)",
     }
-    if not reference:
+    if not brute_force:
         info["preprocess_s"] = frame.timings["preprocess_s"]
         info["boundary_cells"] = frame.stats.get("boundary_cells")
     return {
@@ -179,7 +180,7 @@ def run_peers(
             "dims": list(vol.dims),
             "spacing": list(vol.spacing),
             "source": vol.source,
-            "reference": {"seconds": time.perf_counter() - t0, "by": ref_src},
+            "fine_reference": {"seconds": time.perf_counter() - t0, "by": ref_src},
             "methods": {},
         }
         runs = {}
@@ -208,7 +209,7 @@ def run_peers(
                     _save_png(out / f"{name}_{m}.png", img)
             entry["methods"][m] = r
         if out:
-            _save_png(out / f"{name}_reference.png", ref)
+            _save_png(out / f"{name}_fine_reference.png", ref)
         result["datasets"][name] = entry
     result["machine"] = _machine()  # the load average after the runs
     result["goal"] = goal_check(result)
@@ -288,7 +289,7 @@ def format_table(result: dict) -> str:
             )
         lines.append(
             f"{'':<8} threshold {e['threshold']:g}, dims {'x'.join(map(str, e['dims']))}"
-            f", reference {e['reference']['seconds']:.1f} s"
+            f", fine reference {e['fine_reference']['seconds']:.1f} s"
         )
     g = result["goal"]
     lines.append("")

@@ -31,7 +31,7 @@ from sim.cache import (
 Set = OrderedDict[int, int]
 
 
-class ReferenceCache:
+class OracleCache:
     """Same interface and results as ``CacheSystem`` (access, counts, flush, contents, ...)."""
 
     def __init__(self, n_cpus: int, l1: CacheLevel, l2: CacheLevel) -> None:
