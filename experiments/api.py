@@ -48,7 +48,7 @@ SCENES = _scenes.SCENE_KEYS
 
 
 def load_scene(name: str = "brain", **changes) -> Scene:
-    """A scene by name: one of the paper's (``SCENES``) or a data set's main scene.
+    """A scene by name: one of the paper's (``SCENES``) or a data set's, as ``render NAME`` has it.
 
     Parameters
     ----------
@@ -84,10 +84,10 @@ def load_scene(name: str = "brain", **changes) -> Scene:
                                 f"change one of {', '.join(known)}")
     if isinstance(changes.get("rotate"), list):
         changes["rotate"] = tuple(changes["rotate"])  # a scene is a key of the trace cache
-    scene = (_scenes.paper_scene(name, **changes) if name in SCENES
-             else _scenes.scene_for(name, **changes))
+    key = name if name in SCENES else _scenes.DEFAULT_SCENE.get(name)
+    scene = _scenes.paper_scene(key, **changes) if key else _scenes.scene_for(name, **changes)
     _v.check_scene(scene)
-    return scene
+    return _scenes.labelled(scene)
 
 
 def _scene(scene: Scene | str) -> Scene:

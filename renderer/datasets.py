@@ -272,10 +272,16 @@ def transfer_function(volume: Volume, threshold: float | None = None):
 
     thr = default_threshold(volume) if threshold is None else float(threshold)
     vmax = float(volume.data.max())
-    info = _info_of(volume)
-    if info is not None and info.phantom == "f15":
+    if default_classification(volume) == "binary":
         return TransferFunction.binary(thr, vmax)
     return TransferFunction.ramp(thr, vmax)
+
+
+def default_classification(volume: Volume | str) -> str:
+    """``"binary"`` for the voxelized aircraft (the paper's Table 6 classifies it so), else
+    ``"ramp"``."""
+    info = _info_of(volume)
+    return "binary" if info is not None and info.phantom == "f15" else "ramp"
 
 
 def list_datasets() -> list[dict]:

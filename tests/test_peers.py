@@ -114,7 +114,6 @@ def test_goal_check_and_table():
     res = {
         "image": 8,
         "repeat": 1,
-        "view": [0, 0, 0],
         "datasets": {
             "a": {
                 "threshold": 1.0,

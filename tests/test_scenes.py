@@ -9,6 +9,7 @@ from experiments.cli import build_parser
 from experiments.cli.args import scene_of_args
 from experiments.paper.scenes import (
     SCENE_KEYS,
+    paper_key,
     paper_scene,
     scene_for,
     threshold_for_fraction,
@@ -44,10 +45,26 @@ def test_simulate_brain_with_no_options_is_table1s_scene():
     a = p.parse_args(["simulate", "brain"])
     assert scene_of_args(a) == paper_scene("brain")
     a = p.parse_args(["simulate", "brain", "--threshold", "50", "--image", "64"])
-    assert scene_of_args(a) == dataclasses.replace(paper_scene("brain"), threshold=50.0,
-                                                   image=64)
-    assert scene_of_args(p.parse_args(["simulate", "brain", "--ert", "0.9"])) is None
+    changed = scene_of_args(a)
+    assert changed == dataclasses.replace(paper_scene("brain"), threshold=50.0, image=64,
+                                          label="")
+    assert paper_key(changed) is None and "table1" not in changed.title()
+    assert paper_key(scene_of_args(p.parse_args(["simulate", "brain", "--image", "64"]))) \
+        == "brain"
+    # a setting no scene carries keeps the scene's threshold, transfer function and view
+    assert scene_of_args(p.parse_args(["simulate", "brain", "--ert", "0.9"])) \
+        == paper_scene("brain")
     assert scene_of_args(p.parse_args(["simulate", "x.raw"])) is None
+
+
+def test_scene_for_names_the_paper_variant_or_none():
+    assert paper_key(scene_for("hipip")) == "hipip-low"
+    assert paper_key(scene_for("hipip", threshold=120.0, encode_threshold=10.0)) \
+        == "hipip-interactive"
+    assert paper_key(scene_for("head", view="perspective", adaptive=True, image=32)) == "head"
+    assert paper_key(scene_for("head", rotate=(0.0, 0.0, 0.0))) is None
+    assert paper_key(scene_for("headsq")) is None
+    assert scene_for("f15-lod").classification == "binary"
 
 
 @pytest.mark.parametrize("rot", [(0.0, 0.0, 0.0), (-90.0, 180.0, 0.0), (30.0, 30.0, 0.0)])

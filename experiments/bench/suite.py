@@ -5,8 +5,10 @@ presence-accelerated and brute-force frames on one thread and on every core, and
 VolPack's and VTK's frames when they are installed (``experiments/peers``), in rounds
 that take turns so machine noise hits every method alike; it reports medians with
 their spread, the per-sample cost, PSNR against the fine reference, and the issue's
-targets as measured.  ``run_bench`` is the older one-data-set, one-core summary
-(``presence-sim reproduce`` uses it).  Nothing here is asserted: the numbers are printed.
+targets as measured.  ``run_bench`` is the one-data-set, one-core summary
+(``presence-sim reproduce`` uses it).  Every frame is the data set's scene at the peers'
+camera scale (``experiments.peers.compare.comparison_frame``).  Nothing here is asserted:
+the numbers are printed.
 """
 
 from __future__ import annotations
@@ -20,9 +22,8 @@ from experiments.bench.host_probe import compute_probe
 from renderer import datasets
 from renderer import datasets as datasets_mod
 from renderer.encoding import encode
-from renderer.render import RenderSettings, render
+from renderer.render import render
 
-BENCH_VIEW = (-90.0, 180.0, 0.0)  # the head upright, seen from the front (as in Figure 4)
 PROBE_REPEAT = 3  # pure-compute probes per round (about 0.1 s): the threads the box gives
 
 
@@ -37,10 +38,11 @@ def _median_time(fn, repeat: int) -> tuple[float, object]:
 
 def run_bench(dataset: str = "head", image: int = 256, repeat: int = 7,
               native: bool = False) -> dict:
-    vol = datasets.load_dataset(dataset, native=native)
-    thr = datasets.default_threshold(vol)
-    tf = datasets.transfer_function(vol, thr)
-    s = RenderSettings(image=image, view="parallel", rotate=BENCH_VIEW, threshold=thr)
+    from experiments.peers import compare
+
+    name = f"{dataset}-native" if native and f"{dataset}-native" in datasets.REGISTRY else dataset
+    vol, tf, s, scene = compare.comparison_frame(name, image)
+    thr = tf.threshold
     render(vol, s, tf=tf, threads=1)  # compile the kernels and fill the caches once
     render(vol, s, tf=tf, brute_force=True, threads=1)
     pre_s, enc = _median_time(lambda: encode(vol, thr, s.macrocell), max(3, repeat // 2))
@@ -54,7 +56,7 @@ def run_bench(dataset: str = "head", image: int = 256, repeat: int = 7,
     mem = enc.memory_bytes()
     return {
         "dataset": vol.name, "dims": list(vol.dims), "source": vol.source, "image": image,
-        "view": "parallel", "rotate": list(BENCH_VIEW), "threshold": thr,
+        "scene": scene.title(), "view": s.view, "rotate": list(s.rotate), "threshold": thr,
         "macrocell": s.macrocell, "template": s.template,
         "accelerated_frame_s": acc, "projection_s": proj, "traversal_s": trav,
         "brute_force_frame_s": brute, "speedup": brute / acc,
@@ -167,17 +169,14 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
     validate.check_names(",".join(datasets), "datasets", tuple(datasets_mod.REGISTRY))
     say = progress or (lambda _m: None)
     P = cores() if threads is None else int(threads)
-    rot = compare.view()
     status = compare.peer_status() if peers else {}
     per_round = max(1, -(-repeat // rounds))
     result = {"image": image, "repeat": per_round * rounds, "rounds": rounds, "threads": P,
-              "view": list(rot), "machine": {**compare._machine(), "cpu_model": _cpu_model()},
+              "machine": {**compare._machine(), "cpu_model": _cpu_model()},
               "peers": status, "datasets": {}}
     for name in datasets:
-        vol = datasets_mod.load_dataset(name)
-        thr = compare.dataset_threshold(name)
-        tf = datasets_mod.transfer_function(vol, thr)
-        s = RenderSettings(image=image, view="parallel", rotate=rot, threshold=thr)
+        vol, tf, s, scene = compare.comparison_frame(name, image)
+        rot = s.rotate
         methods = [("presence", 1), ("brute", 1)]
         if P > 1:
             methods += [("presence", P), ("brute", P)]
@@ -212,7 +211,8 @@ def run_suite(datasets=SUITE_DATASETS, image: int = 256, repeat: int = 9,
                     peer_times.setdefault(peer, []).extend(r["times_s"])
                     medians[peer] = statistics.median(r["times_s"])
             by_round.append(medians)
-        entry = {"dims": list(vol.dims), "threshold": thr, "source": vol.source,
+        entry = {"scene": scene.title(), "rotate": list(rot), "dims": list(vol.dims),
+                 "threshold": tf.threshold, "source": vol.source,
                  "fine_reference_by": ref_by, "methods": {}}
         for key in methods:
             m, th = key
@@ -305,10 +305,7 @@ def _cpu_model() -> str:
 def _small_frame(repeat: int, threads: int) -> dict:
     from experiments.peers import compare
 
-    vol = datasets_mod.load_dataset("hipip")
-    thr = compare.dataset_threshold("hipip")
-    tf = datasets_mod.transfer_function(vol, thr)
-    s = RenderSettings(image=64, view="parallel", rotate=compare.view(), threshold=thr)
+    vol, tf, s, _ = compare.comparison_frame("hipip", 64)
     out = {}
     counts = sorted({1, threads})
     for th in counts:
@@ -367,14 +364,16 @@ def _ms(sp: dict) -> str:
 
 def format_suite(r: dict) -> str:
     m = r["machine"]
-    lines = [f"bench: {r['image']}x{r['image']} parallel, view rotate={tuple(r['view'])}, "
+    lines = [f"bench: {r['image']}x{r['image']}, each data set's scene at the peers' camera "
+             "scale (bounding sphere), "
              f"{r['repeat']} frames per method in {r['rounds']} interleaved rounds; "
              f"{m.get('cpu_model', m['processor'])} x{m['cpus']}, load "
              f"{m['load_average_1_5_15']}",
              "  frame = wall time of one render() call (median [min-max, IQR]); PSNR against "
              "brute force in float64 at step 1/8 without early termination"]
     for name, e in r["datasets"].items():
-        lines.append(f"{name} {'x'.join(map(str, e['dims']))}, threshold {e['threshold']:g}")
+        lines.append(f"{name} {'x'.join(map(str, e['dims']))}: {e.get('scene', name)}, "
+                     f"rotate {tuple(e.get('rotate', ()))}")
         for key, row in e["methods"].items():
             if row.get("status", "ok") != "ok":
                 lines.append(f"  {key:12s} {row['status']}: {row.get('reason', '')}")

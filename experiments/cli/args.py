@@ -43,13 +43,13 @@ def add_volume_args(p: argparse.ArgumentParser) -> None:
 
 def add_render_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threshold", type=float, help="opacity threshold (default: the data "
-                   "set's)")
+                   "set's scene; Otsu's for a file)")
     p.add_argument("--encode-threshold", type=float,
                    help="build the encoding at this lower threshold t0 (interactive "
                    "classification: an encoding at t0 serves any threshold >= t0)")
     p.add_argument("--view", choices=VIEWS, default="parallel")
-    p.add_argument("--rotate", type=_triple, default=(0.0, 0.0, 0.0),
-                   help="rotation about X,Y,Z in degrees")
+    p.add_argument("--rotate", type=_triple, help="rotation about X,Y,Z in degrees "
+                   "(default: the data set's scene; 0,0,0 for a file)")
     p.add_argument("--image", type=int, default=256, help="image size N (N x N pixels)")
     p.add_argument("--macrocell", type=int, default=2, help="macrocell size m (1 = cells)")
     p.add_argument("--template", choices=TEMPLATES, default="low")
@@ -105,52 +105,99 @@ def volume_from_args(a, which: str | None = None):
 
 
 def settings_from_args(a, volume):
+    """The settings of a volume file's frame: the options given, the threshold given or
+    Otsu's (``datasets.checked_threshold``)."""
     from renderer import datasets
     from renderer.render import RenderSettings
 
     thr = datasets.checked_threshold(volume, a.threshold)
     return RenderSettings(
-        image=a.image, view=a.view, rotate=tuple(a.rotate), threshold=float(thr),
-        encode_threshold=a.encode_threshold, macrocell=a.macrocell, template=a.template,
-        adaptive=a.adaptive, tile=a.tile, color_diff=a.color_diff, ert=a.ert, step=a.step,
-        shading=not a.no_shading, fov_deg=a.fov, eye_distance=a.eye_distance,
-        eye=None if a.eye is None else tuple(a.eye), fit=a.fit, pixel_voxels=a.pixel_voxels,
-        refine_rule=a.refine_rule)
+        image=a.image, view=a.view, rotate=tuple(a.rotate or (0.0, 0.0, 0.0)),
+        threshold=float(thr), encode_threshold=a.encode_threshold, macrocell=a.macrocell,
+        template=a.template, adaptive=a.adaptive, tile=a.tile, color_diff=a.color_diff,
+        ert=a.ert, step=a.step, shading=not a.no_shading, fov_deg=a.fov,
+        eye_distance=a.eye_distance, eye=None if a.eye is None else tuple(a.eye), fit=a.fit,
+        pixel_voxels=a.pixel_voxels, refine_rule=a.refine_rule)
 
 
-def transfer_function_for(volume, settings):
-    from renderer import datasets
-
-    return datasets.transfer_function(volume, settings.threshold)
-
-
-#: Render options a paper scene takes from the command line (others leave the scene).
+#: Render options a scene carries, and its field each sets.
 _SCENE_OPTIONS = {"threshold": "threshold", "view": "view", "rotate": "rotate", "image": "image",
                   "adaptive": "adaptive", "encode_threshold": "encode_threshold",
                   "macrocell": "macrocell", "refine_rule": "refine_rule", "fit": "fit",
                   "pixel_voxels": "pixel_voxels"}
+#: Render options no scene carries, and the ``RenderSettings`` field each sets.
+_SETTING_OPTIONS = {"template": "template", "tile": "tile", "color_diff": "color_diff",
+                    "ert": "ert", "step": "step", "no_shading": "shading", "fov": "fov_deg",
+                    "eye_distance": "eye_distance", "eye": "eye"}
 
 
-def _given(a, parser_defaults: dict) -> set[str]:
+def _given(a) -> set[str]:
     """Render options the user set to something other than their defaults."""
-    return {k for k, v in parser_defaults.items() if hasattr(a, k) and getattr(a, k) != v}
+    probe = argparse.ArgumentParser()
+    add_render_args(probe)
+    defaults = vars(probe.parse_args([]))
+    return {k for k, v in defaults.items() if hasattr(a, k) and getattr(a, k) != v}
+
+
+def _value(a, option: str):
+    v = getattr(a, option)
+    if option == "no_shading":
+        return not v
+    return tuple(v) if option in ("rotate", "eye") and v is not None else v
 
 
 def scene_of_args(a):
-    """The paper scene a bare data set name stands for, with the options given applied; None
-    for files, other names, or options no scene carries."""
+    """The scene a data set name stands for (``scenes.scene_for``: the paper's where one
+    exists, else the registry's threshold), with the scene options given applied; None for
+    a file."""
+    from experiments.paper.scenes import scene_for
+    from experiments.support.validate import is_dataset_name
+    from renderer import datasets
+
+    if a.volume is None or not is_dataset_name(a.volume):
+        return None
+    name = a.volume
+    if a.native and f"{name}-native" in datasets.REGISTRY:
+        name = f"{name}-native"
+    changes = {_SCENE_OPTIONS[k]: _value(a, k) for k in _given(a) & set(_SCENE_OPTIONS)}
+    return scene_for(name, **changes)
+
+
+def frame_of_args(a):
+    """What ``render`` and ``simulate`` draw: (volume, low-LOD volume or None, settings,
+    transfer function, scene or None, words naming the scene).
+
+    A data set name takes its scene's threshold, transfer function and view with the options
+    given applied, and the words say whether the frame is still the paper's scene; a file
+    takes the options given.
+    """
     from dataclasses import replace
 
-    from experiments.paper.scenes import DEFAULT_SCENE, scene_for
+    from experiments.paper.scenes import DEFAULT_SCENE, PAPER_VARIANTS, paper_key
+    from renderer import datasets
 
-    if a.volume not in DEFAULT_SCENE or a.native or a.lod:
-        return None
-    probe = argparse.ArgumentParser()
-    add_render_args(probe)
-    given = _given(a, vars(probe.parse_args([])))
-    if given - set(_SCENE_OPTIONS):
-        return None
-    sc = scene_for(a.volume)
-    changes = {_SCENE_OPTIONS[k]: (tuple(getattr(a, k)) if k == "rotate" else getattr(a, k))
-               for k in given}
-    return replace(sc, **changes)
+    vol = volume_from_args(a)
+    lod = volume_from_args(a, a.lod) if a.lod else None
+    scene = scene_of_args(a)
+    if scene is None:
+        s = settings_from_args(a, vol)
+        what = f"volume {vol.name}, {s.view}, threshold {s.threshold:g} (not a paper scene)"
+        return vol, lod, s, datasets.transfer_function(vol, s.threshold), None, what
+    datasets.checked_threshold(vol, scene.threshold)
+    if lod is None and scene.lod:
+        lod = datasets.load_dataset(scene.lod)
+    given = _given(a)
+    extra = sorted(given & set(_SETTING_OPTIONS))
+    s = replace(scene.settings(), **{_SETTING_OPTIONS[k]: _value(a, k) for k in extra})
+    if scene.dataset not in DEFAULT_SCENE:
+        why = [f"{scene.dataset} has none, so the registry's threshold"]
+    else:
+        why = [] if paper_key(scene) else [_flag(k) for k in sorted(given & set(_SCENE_OPTIONS))
+                                           if _SCENE_OPTIONS[k] not in PAPER_VARIANTS]
+    why += [_flag(k) for k in extra] + [f"--{k}" for k in ("native", "lod") if getattr(a, k)]
+    what = f"scene {scene.title()}" + (f" (not a paper scene: {', '.join(why)})" if why else "")
+    return vol, lod, s, scene.transfer_function(vol), scene, what
+
+
+def _flag(option: str) -> str:
+    return "--" + option.replace("_", "-")

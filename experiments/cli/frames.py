@@ -7,16 +7,13 @@ from __future__ import annotations
 import json
 import statistics
 
-from experiments.cli.args import (
-    add_render_args,
-    add_volume_args,
-    scene_of_args,
-    settings_from_args,
-    transfer_function_for,
-    volume_from_args,
-)
+from experiments.cli.args import add_render_args, add_volume_args, frame_of_args
 from experiments.support.output import writing
 from machine_models import machine_help
+
+LIST_NOTE = ("thr: the registry's threshold, used by data sets with no paper scene; brain, head, "
+             "hipip, lobster and f15 render their paper scene (experiments.paper.scenes), "
+             "which the output names")
 
 
 def cmd_render(a) -> int:
@@ -25,17 +22,14 @@ def cmd_render(a) -> int:
     from renderer.render import render
 
     if a.list:
-        print(datasets.dataset_table())
+        print(datasets.dataset_table() + "\n" + LIST_NOTE)
         return 0
-    vol = volume_from_args(a)
-    lod = volume_from_args(a, a.lod) if a.lod else None
-    s = settings_from_args(a, vol)
-    tf = transfer_function_for(vol, s)
+    vol, lod, s, tf, scene, what = frame_of_args(a)
     # an untimed warm frame first: compile/load, gradient and caches, and the memory the
     # frame touches, so that even one timed frame is a steady-state frame
     warm = render(vol, s, tf=tf, brute_force=a.brute_force, low_lod=lod, threads=a.threads)
-    frames = [render(vol, s, tf=tf, brute_force=a.brute_force, trace=bool(a.trace),
-                     low_lod=lod, threads=a.threads)
+    frames = [render(vol, s, tf=tf, brute_force=a.brute_force, trace=bool(a.trace), low_lod=lod,
+                     threads=a.threads)
               for _ in range(max(1, a.repeat))]
     last = frames[-1]
     med = {k: statistics.median(f.timings[k] for f in frames)
@@ -46,8 +40,9 @@ def cmd_render(a) -> int:
     if a.trace:
         with writing(a.trace, "--trace"):
             last.trace.save(a.trace)
-    report = {"volume": vol.name, "dims": list(vol.dims), "source": vol.source,
-              "brute_force": bool(a.brute_force), **med,
+    report = {"what": what, "scene": None if scene is None else scene.describe(),
+              "volume": vol.name, "dims": list(vol.dims), "source": vol.source,
+              "threshold": tf.threshold, "brute_force": bool(a.brute_force), **med,
               "preprocess_s": frames[0].timings["preprocess_s"], "repeat": len(frames),
               "threads": last.timings["threads"],
               "compile_s": warm.timings["compile_s"],
@@ -59,8 +54,8 @@ def cmd_render(a) -> int:
         print(json.dumps(report))
     else:
         kind = "brute force" if a.brute_force else "presence-accelerated"
-        print(f"{vol.name} {vol.dims[0]}x{vol.dims[1]}x{vol.dims[2]} ({kind}, {s.view}, "
-              f"threshold {s.threshold:g}): frame {med['total_s'] * 1e3:.1f} ms "
+        print(f"{what}; {vol.dims[0]}x{vol.dims[1]}x{vol.dims[2]}, {kind}: "
+              f"frame {med['total_s'] * 1e3:.1f} ms "
               f"(projection {med['projection_s'] * 1e3:.1f}, traversal "
               f"{med['traversal_s'] * 1e3:.1f}; median of {len(frames)}), "
               f"{report['rays']} rays, {report['samples']} samples"
@@ -78,7 +73,6 @@ def cmd_render(a) -> int:
     return 0
 
 
-
 def cmd_simulate(a) -> int:
     from experiments.paper.scenes import trace_of
     from experiments.support.plugins import resolve_policies
@@ -91,7 +85,7 @@ def cmd_simulate(a) -> int:
     from sim.simulate import simulate
 
     if a.list:
-        print(datasets.dataset_table())
+        print(datasets.dataset_table() + "\n" + LIST_NOTE)
         return 0
     machine = resolve_machine(a.machine)
     scene = None
@@ -99,17 +93,11 @@ def cmd_simulate(a) -> int:
         trace = Trace.load(a.load_trace)
         what = f"trace {a.load_trace}"
     else:
-        scene = scene_of_args(a)
-        if scene is not None:
-            trace = trace_of(scene)[0]
-            what = f"scene {scene.title()}"
+        vol, lod, s, tf, scene, what = frame_of_args(a)
+        if scene is not None and s == scene.settings() and not a.lod and not a.native:
+            trace = trace_of(scene)[0]  # the scene's own frame, cached in this process
         else:
-            vol = volume_from_args(a)
-            lod = volume_from_args(a, a.lod) if a.lod else None
-            s = settings_from_args(a, vol)
-            trace = render(vol, s, tf=transfer_function_for(vol, s), trace=True,
-                           low_lod=lod).trace
-            what = f"volume {vol.name}, {s.view}, threshold {s.threshold:g} (not a paper scene)"
+            trace = render(vol, s, tf=tf, trace=True, low_lod=lod).trace
     cpus = parse_cpus(a.cpus)
     policies = resolve_policies(a.policy)
     result = simulate(trace, machine, cpus, policies, a.fidelity, a.balance)
@@ -140,11 +128,11 @@ def cmd_simulate(a) -> int:
     return 0
 
 
-
 def add_parser(sub) -> None:
     r = sub.add_parser("render", help="render a volume to an image",
                        description="Render one frame with presence-accelerated ray casting "
-                       "(or brute force with --brute-force).")
+                       "(or brute force with --brute-force).  A data set name renders its "
+                       "scene (the paper's where one exists); the output names it.")
     add_volume_args(r)
     add_render_args(r)
     r.add_argument("--out", help="output image, .png or .npy (float RGB, shape (N, N, 3))")

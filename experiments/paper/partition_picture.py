@@ -1,12 +1,13 @@
 """The paper's Figure 2 drawn on a real frame: the static tile-row partition of section 3.2.
 
-The frame is rendered with adaptive sampling at the data set's threshold rule (see
-:func:`rule_threshold`); the image is cut into blocks of contiguous tile rows of about equal
-work, exactly as the simulator does it (``renderer.partition.tile_partition`` over
-``FrameModel.tiles``' per-tile work), and each block's tile rows are classified
-(``renderer.partition.classify_tiles``). Each CPU's block is tinted; its **top tiles** (which cast
-the pixels it shares with the block above) are shaded dark, its **bottom tiles** (which read
-the shared pixels the block below computes) light, regular tiles are left unshaded.
+The frame is the data set's scene (``experiments.paper.scenes.scene_for``: its threshold,
+transfer function and view) with adaptive sampling; the image is cut into blocks of
+contiguous tile rows of about equal work, exactly as the simulator does it
+(``renderer.partition.tile_partition`` over ``FrameModel.tiles``' per-tile work), and each
+block's tile rows are classified (``renderer.partition.classify_tiles``).  Each CPU's block
+is tinted; its **top tiles** (which cast the pixels it shares with the block above) are
+shaded dark, its **bottom tiles** (which read the shared pixels the block below computes)
+light, regular tiles are left unshaded.
 """
 
 from __future__ import annotations
@@ -157,7 +158,7 @@ def partition_picture(
     scene = scene_for(dataset, image, adaptive=True)
     vol = datasets.load_dataset(dataset)
     s = dataclasses.replace(scene.settings(), tile=tile)
-    frame = render(vol, s, tf=datasets.transfer_function(vol, scene.threshold), trace=True)
+    frame = render(vol, s, tf=scene.transfer_function(vol), trace=True)
     m = machine if machine is not None else get_machine("power_challenge")
     fm = FrameModel(frame.trace, m, int(cpus), policy)
     lx, ly, nty, ntx, rows = fm.tiles()

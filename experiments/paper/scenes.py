@@ -226,22 +226,43 @@ DEFAULT_SCENE = {"brain": "brain", "head": "head", "hipip": "hipip-low",
                  "lobster": "lobster-low", "f15": "f15"}
 
 
-def rule_threshold(dataset: str) -> float:
-    """The threshold of a data set's main scene (see the module docstring); a data set with
-    no paper scene takes its registry default."""
-    key = DEFAULT_SCENE.get(dataset)
-    if key is None:
-        return float(datasets.default_threshold(dataset))
-    return paper_scene(key).threshold
+#: The fields a paper scene may vary and stay the paper's: the image size, and the view and
+#: sampling its tables time.
+PAPER_VARIANTS = ("view", "adaptive", "image")
+
+
+def paper_key(scene: Scene) -> str | None:
+    """The paper scene ``scene`` is (at any image size, view and sampling), or None."""
+    for key in SCENE_KEYS:
+        if key.split("-")[0] != scene.dataset:
+            continue
+        ref = paper_scene(key, **{f: getattr(scene, f) for f in PAPER_VARIANTS})
+        if replace(ref, label="") == replace(scene, label=""):
+            return key
+    return None
 
 
 def scene_for(dataset: str, **changes) -> Scene:
-    """The main paper scene of a data set name (``DEFAULT_SCENE``) with changes, or, for any
-    other named data set, its default threshold with the paper's settings."""
+    """The scene of a data set name: its main paper scene (``DEFAULT_SCENE``) with changes,
+    or, for a data set with none, the registry's threshold and classification with the
+    paper's settings.  Every command that takes a data set name takes its scene from here.
+
+    A change that leaves the paper's scene (other than ``PAPER_VARIANTS``) drops the table's
+    label, so the title no longer names a table.
+    """
     key = DEFAULT_SCENE.get(dataset)
-    if key is not None:
-        return paper_scene(key, **changes)
-    return replace(Scene(dataset, float(datasets.default_threshold(dataset))), **changes)
+    if key is None:
+        binary = datasets.default_classification(dataset) == "binary"
+        base = Scene(dataset, float(datasets.default_threshold(dataset)),
+                     classification="binary" if binary else "ramp")
+        return replace(base, **changes)
+    return labelled(paper_scene(key, **changes))
+
+
+def labelled(scene: Scene) -> Scene:
+    """``scene`` with its table's label while it is a paper scene (:func:`paper_key`), and
+    none once a change has left it."""
+    return scene if not scene.label or paper_key(scene) else replace(scene, label="")
 
 
 _TRACES: dict = {}

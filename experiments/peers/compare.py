@@ -1,6 +1,7 @@
 """Our renderer beside its peers: time per frame and image error against a fine reference.
 
-``run_peers`` renders, for each data set, the same view, image size and classification with
+``run_peers`` renders, for each data set, the same view, image size and classification (the
+data set's scene, :func:`comparison_frame`) with
 
 * ``presence``: our presence-accelerated ray caster (``renderer.render.render``),
 * ``brute``: our brute-force ray caster (``brute_force=True``, the same sampling),
@@ -49,22 +50,21 @@ GOAL = (
 )
 
 
-def view() -> tuple[float, float, float]:
-    from experiments.paper.scenes import FRONT
+#: The camera scale every method here shares: VolPack's and VTK's parallel cameras fit the
+#: volume's bounding sphere to the image.
+PEER_FIT = "sphere"
 
-    return FRONT
 
+def comparison_frame(name: str, image: int):
+    """(volume, transfer function, settings, scene) of a data set's frame as every method
+    here draws it: its scene's threshold, transfer function and rotation
+    (``experiments.paper.scenes.scene_for``), at the peers' camera scale (``PEER_FIT``)."""
+    from experiments.paper.scenes import scene_for
 
-def dataset_threshold(name: str) -> float:
-    """The comparison's opacity threshold: head at a 3.2% boundary-cell fraction (Table 2),
-    HiPIP at the paper's 10, any other data set at its registry default."""
-    if name == "head":
-        from experiments.paper.scenes import rule_threshold
-
-        return float(rule_threshold("head"))
-    if name == "hipip":
-        return 10.0
-    return float(datasets.default_threshold(name))
+    sc = scene_for(name, image=image, fit=PEER_FIT)
+    vol = datasets.load_dataset(name)
+    datasets.checked_threshold(vol, sc.threshold)
+    return vol, sc.transfer_function(vol), sc.settings(), sc
 
 
 def fine_reference(vol, tf, s: RenderSettings) -> tuple[np.ndarray, str]:
@@ -150,10 +150,8 @@ def run_peers(
     Returns a JSON-ready dict (images are written to ``out_dir`` when given, never returned):
     ``{"datasets": {name: {"methods": {method: {...}}, ...}}, "peers": ..., "goal": ...}``.
     """
-    from renderer import datasets as ds
 
     say = progress or (lambda msg: None)
-    rot = view()
     status = peer_status()
     out = Path(out_dir) if out_dir else None
     if out:
@@ -161,22 +159,21 @@ def run_peers(
     result = {
         "image": image,
         "repeat": repeat,
-        "view": list(rot),
         "fine_step": FINE_STEP,
         "peers": status,
         "datasets": {},
         "machine": _machine(),
     }
     for name in datasets:
-        vol = ds.load_dataset(name)
-        thr = dataset_threshold(name)
-        tf = ds.transfer_function(vol, thr)
-        s = RenderSettings(image=image, rotate=rot, threshold=thr)
+        vol, tf, s, scene = comparison_frame(name, image)
+        rot = s.rotate
         say(f"{name}: fine reference (float64, step 1/8, no early termination)")
         t0 = time.perf_counter()
         ref, ref_src = fine_reference(vol, tf, s)
         entry = {
-            "threshold": thr,
+            "scene": scene.title(),
+            "rotate": list(rot),
+            "threshold": tf.threshold,
             "dims": list(vol.dims),
             "spacing": list(vol.spacing),
             "source": vol.source,
@@ -254,9 +251,9 @@ def goal_check(result: dict) -> dict:
 def format_table(result: dict) -> str:
     """The measured table, one row per data set and method, and the goal check."""
     lines = [
-        f"image {result['image']}x{result['image']}, view rotate={tuple(result['view'])}, "
-        f"median of {result['repeat']} frames, one core; error against brute force in "
-        f"float64 at step 1/8 without early termination"
+        f"image {result['image']}x{result['image']}, each data set's scene at the peers' "
+        f"camera scale (bounding sphere), median of {result['repeat']} frames, one core; "
+        f"error against brute force in float64 at step 1/8 without early termination"
     ]
     load = result.get("machine", {}).get("load_average_1_5_15")
     if load:
@@ -288,8 +285,9 @@ def format_table(result: dict) -> str:
                 f"{r['psnr_db']:8.2f} {r['max_error']:8.3f}  {note}".rstrip()
             )
         lines.append(
-            f"{'':<8} threshold {e['threshold']:g}, dims {'x'.join(map(str, e['dims']))}"
-            f", fine reference {e['fine_reference']['seconds']:.1f} s"
+            f"{'':<8} {e.get('scene', name)}, rotate {tuple(e.get('rotate', ()))}, dims "
+            f"{'x'.join(map(str, e['dims']))}, fine reference "
+            f"{e['fine_reference']['seconds']:.1f} s"
         )
     g = result["goal"]
     lines.append("")
