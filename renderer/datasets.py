@@ -42,7 +42,7 @@ class DatasetInfo:
     native_dtype: str  # little-endian in the file
     native_spacing: tuple[float, float, float]
     rule: str  # how the native grid becomes ``size``
-    threshold: float  # default opacity threshold: the object's outer surface
+    threshold: float  # fallback opacity threshold (outer surface); a paper scene sets its own
     stands_in_for: str
     phantom: str  # phantom kind used when no file can be found
     bundled: bool  # whether data/ may carry a copy (its terms allow redistribution)
@@ -229,7 +229,8 @@ def _info_of(volume: Volume | str) -> DatasetInfo | None:
 
 
 def default_threshold(volume: Volume | str) -> float:
-    """The opacity threshold to render with: the registry's for a named data set, else Otsu's.
+    """The fallback opacity threshold: the registry's for a named data set, else Otsu's.
+    A data set with a paper scene renders at the scene's (``experiments.paper.scenes``).
 
     Otsu's split of a 256-bin histogram separates background from object, which is where the
     outer surface sits for every volume we have tried (CT air/skin, MRI air/scalp).  A
