@@ -13,7 +13,7 @@ The fine reference is brute-force ray casting (every lattice sample inside the v
 step 1/8 voxel, no early termination (ert = 1), no adaptive sampling, through the same kernel
 fed float64 copies of the volume and of its gradient.  The kernel corrects opacity for the step
 (exponent = step length), so images at different steps converge to the same integral; the
-study reports each reference's PSNR against one at half its step (its own error).
+study reports each fine reference's PSNR against one at half its step (its own error).
 
 Error: PSNR with peak 1.0 over all pixels and channels (background included), the maximum
 absolute difference, and SSIM in a cheap variant: per colour channel over every 8x8 window
@@ -130,7 +130,7 @@ def _frame_parallel(vol, tf, s, lod, a64, threads):
 def measure_dataset(
     name: str, image: int, repeat: int, threads: int, progress=None, budget_s: float = BUDGET_S
 ) -> dict:
-    """Reference and every setting of one data set: {'info': ..., 'rows': [...]}."""
+    """The fine reference and every setting of one data set: {'info': ..., 'rows': [...]}."""
     say = progress or (lambda _m: None)
     from experiments.paper.scenes import scene_for
 
@@ -185,8 +185,8 @@ def measure_dataset(
         )
         say(f"{name}: {r['setting']:20s} {r['time_s'] * 1e3:7.2f} ms  {_q(r):6.2f} dB")
     info = dict(dims=list(vol.dims), source=vol.source, threshold=thr, view="parallel")
-    info.update(rotate=list(scene.rotate), reference_s=ref_s, reference_step=FINE_STEP)
-    info.update(reference_vs_half_step_db=check, repeats=rounds)
+    info.update(rotate=list(scene.rotate), fine_reference_s=ref_s, fine_reference_step=FINE_STEP)
+    info.update(fine_reference_vs_half_step_db=check, repeats=rounds)
     return {"info": info, "rows": rows}
 
 
@@ -349,7 +349,7 @@ def study_md(result: dict) -> str:
         f"{result['repeat']} frames (repeats in the headings): one core as CPU time of the "
         f"rendering thread (wall time beside it), all {n} cores as wall time (non-adaptive "
         f"settings only); load average at the start {result['loadavg'][0]:.2f}. Error "
-        "against a brute-force float64 reference at step "
+        "against the fine reference (brute force in float64) at step "
         f"1/{round(1 / result['fine_step'])} voxel, no early termination. SSIM: 8x8 box "
         "windows per channel. One factor changed at a time from the paper's settings "
         "(m=2, low template, step 1, ert 0.95, non-adaptive, float32).",
@@ -358,9 +358,9 @@ def study_md(result: dict) -> str:
     for ds, info in result["datasets"].items():
         out += [
             f"### {ds} ({'x'.join(map(str, info['dims']))}, threshold "
-            f"{info['threshold']:g}; {info['repeats']} repeats; reference "
-            f"{info['reference_s']:.1f} s, "
-            f"{info['reference_vs_half_step_db']:.1f} dB from one at half its step)",
+            f"{info['threshold']:g}; {info['repeats']} repeats; fine reference "
+            f"{info['fine_reference_s']:.1f} s, "
+            f"{info['fine_reference_vs_half_step_db']:.1f} dB from one at half its step)",
             "",
             f"| setting | 1 core (ms) | / paper | wall | {n} cores | PSNR (dB) | max err | SSIM ||",
             "|---|---:|---:|---:|---:|---:|---:|---:|---|",
