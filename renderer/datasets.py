@@ -44,7 +44,7 @@ class DatasetInfo:
     native_dtype: str  # little-endian in the file
     native_spacing: tuple[float, float, float]
     rule: str  # how the native grid becomes ``size``
-    threshold: float  # default opacity threshold: the object's outer surface
+    threshold: float  # fallback opacity threshold (outer surface); a paper scene sets its own
     stands_in_for: str
     phantom: str  # phantom kind used when no file can be found
     bundled: bool  # whether data/ may carry a copy (its terms allow redistribution)
@@ -243,7 +243,8 @@ def _info_of(volume: Volume | str) -> DatasetInfo | None:
 
 
 def default_threshold(volume: Volume | str) -> float:
-    """The opacity threshold to render with: the registry's for a named data set, else Otsu's.
+    """The fallback opacity threshold: the registry's for a named data set, else Otsu's.
+    A data set with a paper scene renders at the scene's (``experiments.paper.scenes``).
 
     Otsu's split of a 256-bin histogram separates background from object, which is where the
     outer surface sits for every volume we have tried (CT air/skin, MRI air/scalp).  A
@@ -286,10 +287,16 @@ def transfer_function(volume: Volume, threshold: float | None = None):
 
     thr = default_threshold(volume) if threshold is None else float(threshold)
     vmax = float(volume.data.max())
-    info = _info_of(volume)
-    if info is not None and info.phantom == "f15":
+    if default_classification(volume) == "binary":
         return TransferFunction.binary(thr, vmax)
     return TransferFunction.ramp(thr, vmax)
+
+
+def default_classification(volume: Volume | str) -> str:
+    """``"binary"`` for the voxelized aircraft (the paper's Table 6 classifies it so), else
+    ``"ramp"``."""
+    info = _info_of(volume)
+    return "binary" if info is not None and info.phantom == "f15" else "ramp"
 
 
 def list_datasets() -> list[dict]:
