@@ -1,6 +1,5 @@
 """The run-time-against-error study: error measures, the fine reference, the front, the pick."""
 
-import argparse
 import json
 import math
 
@@ -145,9 +144,3 @@ def test_study_end_to_end_on_a_small_data_set(tmp_path):
     paths = st.plot_pareto(res, tmp_path)
     assert [p.name for p in paths] == ["pareto_headsq.png"] and paths[0].stat().st_size > 1000
 
-
-def test_study_subcommand_registers():
-    p = argparse.ArgumentParser()
-    st.add_parser(p.add_subparsers(dest="cmd"))
-    a = p.parse_args(["study", "--quick", "--json"])
-    assert a.func is st.cmd_study and a.out == "out/study" and a.quick and a.json

@@ -28,7 +28,6 @@ per-round ratios); the paper's settings stay unless that wins by more than 5% (t
 from __future__ import annotations
 
 import io
-import json
 import math
 import os
 import statistics
@@ -376,29 +375,3 @@ def study_md(result: dict) -> str:
         out += ["", rec["per_dataset"][ds]["text"], ""]
     out += ["### Recommendation", "", rec["text"], ""]
     return "\n".join(out)
-
-
-def add_parser(subparsers) -> None:
-    desc = "Time speed/error settings against a fine reference: fronts, plots, a default."
-    p = subparsers.add_parser("study", help="run time against image error", description=desc)
-    p.add_argument("--out", default="out/study", help="output folder")
-    p.add_argument("--quick", action="store_true", help="128x128, head and hipip only")
-    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    p.set_defaults(func=cmd_study)
-
-
-def cmd_study(a) -> int:
-    say = None if a.json else print
-    res = run_study(quick=a.quick, progress=say)
-    out = Path(a.out)
-    atomic_write_bytes(out / "study.json", json.dumps(res, indent=1).encode())
-    atomic_write_bytes(out / "study.md", study_md(res).encode())
-    pngs = plot_pareto(res, out)
-    if a.json:
-        print(json.dumps(res))
-        return 0
-    for p in res["recommendation"]["per_dataset"].values():
-        print(p["text"].replace("**", ""))
-    print(res["recommendation"]["text"].replace("**", ""))
-    print(f"wrote {out}/study.json, study.md, {len(pngs)} plots ({res['elapsed_s']:.0f} s)")
-    return 0
