@@ -11,6 +11,8 @@ through it a row or a plane at a time, which the hardware prefetcher does not fo
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
@@ -21,9 +23,32 @@ from .simd import lut4, prefetch, tri1, tri3
 PREFETCH_AHEAD = 2  # samples; 1-4 measured, 2 and 3 best on the head
 
 
+class RayView(NamedTuple):
+    """What every ray of one view shares, built once per view and passed to the kernels as
+    one argument: the image size N, the ray frame (``Camera.ray_frame``), the voxels and
+    their gradient, the table (``TransferFunction.lut``: ``v0``, ``lscale``) and threshold
+    on the voxels' scale, the sample step ``dz``, the near plane, the early-termination
+    opacity, and the light, Phong constants and voxel spacing (world space)."""
+
+    n_image: int
+    frame: np.ndarray
+    vol: np.ndarray
+    grad: np.ndarray
+    shading: bool
+    lut: np.ndarray
+    v0: float
+    lscale: float
+    thr: float
+    dz: float
+    z_near: float
+    ert: float
+    light: np.ndarray
+    phong: np.ndarray
+    spacing: np.ndarray
+
+
 @nb.njit(cache=True, nogil=True)
-def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0, lscale, thr,
-              dz, z_near, ert, light, phong, spacing, rgb, stats, out=None):
+def cast_rays(pixels, zn, zf, bounded, view, rgb, stats, out=None):
     """Cast the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
     ``stats[p]`` (N*N, 4) in place.  ``bounded``: sample [Zn, Zf], else the whole volume.
     A pixel with no boundary cell behind it (Zf < Zn) casts no ray.
@@ -34,12 +59,18 @@ def cast_rays(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, 
     pixels.  Returns the block's counts as ``frame_work.finish_block`` sums them: (pixels
     with a ray, samples, shaded samples, early terminations, viable pixels).
 
-    Every arithmetic operation of the oracle is kept, in the same order and precision, so
-    the two give the same image and counts bit for bit on the same arrays (``vol`` and
-    ``grad`` C-contiguous, of any numeric type; ``lut`` (L, 4)).  Only the order of the
+    ``view`` is the view's :class:`RayView`.  Every arithmetic operation of the oracle is
+    kept, in the same order and precision, so the two give the same image and counts bit for
+    bit on the same arrays (``view.vol`` and ``view.grad`` C-contiguous, of any numeric type;
+    ``view.lut`` (L, 4)).  Only the order of the
     loads differs: the corner maximum is taken for every sample, not only for those at or
     above the threshold, which changes nothing since both tests must pass.
     """
+    n_image, frame, vol, grad, shading, lut = (view.n_image, view.frame, view.vol, view.grad,
+                                               view.shading, view.lut)
+    v0, lscale, thr, dz, z_near, ert = (view.v0, view.lscale, view.thr, view.dz, view.z_near,
+                                        view.ert)
+    light, phong, spacing = view.light, view.phong, view.spacing
     if lut.shape[1] != 4:
         raise ValueError("the transfer function table must have 4 columns (r, g, b, alpha)")
     nz, ny, nx = vol.shape

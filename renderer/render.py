@@ -33,7 +33,7 @@ from .parallel import (
 from .projection import project
 from .trace import Trace
 from .trace_check import FORMAT_VERSION, MAX_RAY_SAMPLES
-from .traversal import cast_rays
+from .traversal import RayView, cast_rays
 from .volume import Volume
 from .voxels import sampled_voxels, shading_gradients, voxel_bytes
 
@@ -184,6 +184,7 @@ class RayCaster:
         self.light = _light_world(camera, s.rotate) if light is None else light
         self.phong = np.asarray(PHONG, np.float64)
         self.spacing = np.asarray(volume.spacing, np.float64)
+        self._view = None
 
     def cast(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None,
              rgb: np.ndarray, stats: np.ndarray) -> None:
@@ -196,17 +197,21 @@ class RayCaster:
         ``frame_work.finish_block`` would finish it; returns the same five counts."""
         return self._kernel(cast_rays, pixels, zn, zf, _NO_RGB, stats, out)
 
+    def view(self) -> RayView:
+        """The kernels' per-view argument, rebuilt only when an attribute it holds is replaced."""
+        held = tuple(getattr(self, "n" if f == "n_image" else f) for f in RayView._fields)
+        if self._view is None or any(a is not b for a, b in zip(held, self._view[0], strict=True)):
+            k = self._vscale if self.vol is self._compact else 1.0  # compact voxels: scaled table
+            self._view = held, RayView(*held)._replace(
+                vol=np.ascontiguousarray(self.vol), grad=np.ascontiguousarray(self.grad),
+                v0=self.v0 * k, lscale=self.lscale / k, thr=self.thr * k)
+        return self._view[1]
+
     def _kernel(self, kernel, pixels, zn, zf, rgb, stats, out=None):
         pixels = np.ascontiguousarray(pixels, np.int64)
         bounded = zn is not None
-        # on the compact voxels (scaled by a power of two) the threshold and table scale too
-        k = self._vscale if self.vol is self._compact else 1.0
-        return kernel(pixels, self.n, self.frame, zn.ravel() if bounded else _DUMMY,
-                      zf.ravel() if bounded else _DUMMY, bounded,
-                      np.ascontiguousarray(self.vol), np.ascontiguousarray(self.grad),
-                      self.shading, self.lut, self.v0 * k, self.lscale / k, self.thr * k,
-                      self.dz, self.z_near, self.ert, self.light, self.phong, self.spacing,
-                      rgb, stats, *(() if out is None else (out,)))
+        return kernel(pixels, zn.ravel() if bounded else _DUMMY, zf.ravel() if bounded else _DUMMY,
+                      bounded, self.view(), rgb, stats, *(() if out is None else (out,)))
 
 
 _DUMMY = np.zeros(1)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .kernel import cast_rays  # noqa: F401  (the throughput kernel; this module keeps its oracle)
+from .kernel import RayView, cast_rays  # noqa: F401  (the throughput kernel; this module keeps its oracle)
 from .raymath import _ipow, ray_setup, sample_cell  # noqa: F401
 
 
@@ -54,9 +54,13 @@ _ray_setup = ray_setup  # the reference kernel's name
 
 
 @nb.njit(cache=True, nogil=True)
-def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, z_near, ert,
-         light, phong, spacing, rgb_out, stats_out):
-    """Cast one ray; writes rgb_out[0:3] and stats_out = (n0, samples, shaded, early)."""
+def _ray(px, py, zlo, zhi, view, rgb_out, stats_out):
+    """Cast one ray of ``view`` (a :class:`RayView`); writes rgb_out[0:3] and
+    stats_out = (n0, samples, shaded, early)."""
+    frame, vol, grad, shading, lut = view.frame, view.vol, view.grad, view.shading, view.lut
+    v0, lscale, thr, dz, z_near, ert = (view.v0, view.lscale, view.thr, view.dz, view.z_near,
+                                        view.ert)
+    light, phong, spacing = view.light, view.phong, view.spacing
     nz, ny, nx = vol.shape
     ox, oy, oz, dx, dy, dzr, tin, tout = _ray_setup(frame, px, py, nx, ny, nz)
     tin = max(tin, z_near, zlo)
@@ -170,13 +174,13 @@ def _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, 
 
 
 @nb.njit(cache=True, nogil=True)
-def cast_rays_reference(pixels, n_image, frame, zn, zf, bounded, vol, grad, shading, lut, v0,
-                        lscale, thr, dz, z_near, ert, light, phong, spacing, rgb, stats):
+def cast_rays_reference(pixels, zn, zf, bounded, view, rgb, stats):
     """The reference kernel (the test oracle of :func:`cast_rays`): one call per ray.
 
     Casts the rays of flat pixel indices ``pixels``, writing ``rgb[p]`` (N*N, 3) and
     ``stats[p]`` (N*N, 4) in place.  ``bounded``: sample [Zn, Zf], else the whole volume.
     A pixel with no boundary cell behind it (Zf < Zn) casts no ray."""
+    n_image = view.n_image
     for m in range(pixels.shape[0]):
         p = pixels[m]
         py = p // n_image
@@ -195,5 +199,4 @@ def cast_rays_reference(pixels, n_image, frame, zn, zf, bounded, vol, grad, shad
         else:
             zlo = -1e300
             zhi = 1e300
-        _ray(px, py, frame, zlo, zhi, vol, grad, shading, lut, v0, lscale, thr, dz, z_near, ert,
-             light, phong, spacing, rgb[p], stats[p])
+        _ray(px, py, zlo, zhi, view, rgb[p], stats[p])
