@@ -217,10 +217,14 @@ class FrameModel:
         return _split(pt.image_partition(self.g(), self.n, self.P))
 
     def pixel_streams(self, uid, ucpu):
+        return st.build(st.traversal, uid.size, uid, self.ray_streams())
+
+    def ray_streams(self) -> st.RayStreams:
+        """The traversal streams' per-frame argument."""
         t, L = self.t, self.layout
-        return st.build(st.traversal, uid.size, uid, self.n, self.frame, t.pix_n0, t.pix_samples,
-                        t.pix_shaded, t.pix_cast, self.dz, self.dims, L.volume, L.voxel_bytes,
-                        L.zn, L.zf, L.image_base, self.line)
+        return st.RayStreams(self.n, self.frame, t.pix_n0, t.pix_samples, t.pix_shaded,
+                             t.pix_cast, self.dz, self.dims, L.volume, L.voxel_bytes, L.zn, L.zf,
+                             L.image_base, L.flags, self.line)
 
     # -- adaptive tiles -----------------------------------------------------------------
     def tiles(self):
@@ -281,8 +285,5 @@ class FrameModel:
         return frac
 
     def tile_streams(self, uid, ucpu, lx, ly, ntx, shared_read, shared_write):
-        t, L = self.t, self.layout
-        return st.build(st.adaptive_tiles, uid.size, uid, ntx, lx, ly, self.n, self.frame,
-                        t.pix_n0, t.pix_samples, t.pix_shaded, t.pix_cast, self.dz, self.dims,
-                        L.volume, L.voxel_bytes, L.zn, L.zf, L.image_base, L.flags,
-                        shared_read, shared_write, self.line)
+        tiles = st.TileLattice(ntx, lx, ly, shared_read, shared_write)
+        return st.build(st.adaptive_tiles, uid.size, uid, tiles, self.ray_streams())

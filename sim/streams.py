@@ -15,6 +15,8 @@ central differences at its 8 voxels need.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
@@ -158,9 +160,46 @@ def combine_touched(units, n, n_partial, zn_bases, zf_bases, zn, zf, span_base, 
     return pos
 
 
+class RayStreams(NamedTuple):
+    """What the traversal streams of one traced frame share, as one argument: the image
+    size N, the ray frame, the trace's per-pixel ``pix_n0, pix_samples, pix_shaded,
+    pix_cast``, the sample step, the volume's dims, and the layout: the volume's base address
+    and bytes per voxel, the Zn, Zf, image and alarm-flag bases, and the L1 line size."""
+
+    n: int
+    frame: np.ndarray
+    pix_n0: np.ndarray
+    pix_samples: np.ndarray
+    pix_shaded: np.ndarray
+    pix_cast: np.ndarray
+    dz: float
+    dims: np.ndarray
+    vol: int
+    bpv: int
+    zn: int
+    zf: int
+    img: int
+    flags: int
+    line: int
+
+
+class TileLattice(NamedTuple):
+    """The adaptive frame's tiles: tiles per lattice row, the lattice columns and rows, and
+    which tiles read (bottom) and set (top) the alarm flags of a shared row."""
+
+    ntx: int
+    lx: np.ndarray
+    ly: np.ndarray
+    shared_read: np.ndarray
+    shared_write: np.ndarray
+
+
 @nb.njit(cache=True, inline="always")
-def _ray_accesses(p, n, frame, n0, samples, shaded, dz, dims, vol, bpv, line, out_a, out_w,
-                  pos, fill):
+def _ray_accesses(p, rays, out_a, out_w, pos, fill):
+    """The voxel rows the ray of pixel ``p`` reads (``rays`` a :class:`RayStreams`)."""
+    n, frame, dz, dims, vol, bpv, line = (rays.n, rays.frame, rays.dz, rays.dims, rays.vol,
+                                          rays.bpv, rays.line)
+    n0, samples, shaded = rays.pix_n0[p], rays.pix_samples[p], rays.pix_shaded[p]
     nx, ny, nz = dims[0], dims[1], dims[2]
     py = p // n
     px = p - py * n
@@ -192,9 +231,10 @@ def _ray_accesses(p, n, frame, n0, samples, shaded, dz, dims, vol, bpv, line, ou
 
 
 @nb.njit(cache=True)
-def traversal(units, n, frame, pix_n0, pix_samples, pix_shaded, pix_cast, dz, dims, vol, bpv,
-              zn, zf, img, line, offsets, out_a, out_w, fill):
+def traversal(units, rays, offsets, out_a, out_w, fill):
     """Pixels: read Zn/Zf, the ray's voxels (if a ray was cast), write the pixel."""
+    pix_samples, pix_cast = rays.pix_samples, rays.pix_cast
+    zn, zf, img = rays.zn, rays.zf, rays.img
     pos = 0
     for u in range(units.shape[0]):
         p = units[u]
@@ -202,20 +242,21 @@ def traversal(units, n, frame, pix_n0, pix_samples, pix_shaded, pix_cast, dz, di
         pos = _emit(out_a, out_w, pos, fill, zn + 4 * p, False)
         pos = _emit(out_a, out_w, pos, fill, zf + 4 * p, False)
         if pix_cast[p] and pix_samples[p] > 0:
-            pos = _ray_accesses(p, n, frame, pix_n0[p], pix_samples[p], pix_shaded[p], dz, dims,
-                                vol, bpv, line, out_a, out_w, pos, fill)
+            pos = _ray_accesses(p, rays, out_a, out_w, pos, fill)
         pos = _emit(out_a, out_w, pos, fill, img + 4 * p, True)
     offsets[units.shape[0]] = pos
     return pos
 
 
 @nb.njit(cache=True)
-def adaptive_tiles(units, ntx, lx, ly, n, frame, pix_n0, pix_samples, pix_shaded, pix_cast, dz,
-                   dims, vol, bpv, zn, zf, img, flags, shared_read, shared_write, line, offsets,
-                   out_a, out_w, fill):
-    """Tiles: corner reads, the rays of the pixels the tile owns, bilinear fills, and the
-    alarm flags of shared pixels: read by a bottom tile (``shared_read[tile]``), set by a top
-    tile (``shared_write[tile]``)."""
+def adaptive_tiles(units, tiles, rays, offsets, out_a, out_w, fill):
+    """Tiles (``tiles`` a :class:`TileLattice`): corner reads, the rays of the pixels the tile
+    owns, bilinear fills, and the alarm flags of shared pixels: read by a bottom tile
+    (``shared_read[tile]``), set by a top tile (``shared_write[tile]``)."""
+    ntx, lx, ly = tiles.ntx, tiles.lx, tiles.ly
+    shared_read, shared_write = tiles.shared_read, tiles.shared_write
+    n, pix_samples, pix_cast = rays.n, rays.pix_samples, rays.pix_cast
+    zn, zf, img, flags = rays.zn, rays.zf, rays.img, rays.flags
     pos = 0
     nty = ly.shape[0] - 1
     for u in range(units.shape[0]):
@@ -240,9 +281,7 @@ def adaptive_tiles(units, ntx, lx, ly, n, frame, pix_n0, pix_samples, pix_shaded
                     pos = _emit(out_a, out_w, pos, fill, zn + 4 * p, False)
                     pos = _emit(out_a, out_w, pos, fill, zf + 4 * p, False)
                     if pix_samples[p] > 0:
-                        pos = _ray_accesses(p, n, frame, pix_n0[p], pix_samples[p],
-                                            pix_shaded[p], dz, dims, vol, bpv, line, out_a,
-                                            out_w, pos, fill)
+                        pos = _ray_accesses(p, rays, out_a, out_w, pos, fill)
                 pos = _emit(out_a, out_w, pos, fill, img + 4 * p, True)
         if shared_write[t]:  # a top tile flags its shared row as computed
             for x in range(xa, x_end + 1):
