@@ -63,11 +63,9 @@ def _record(spans, rows, c, u, x0, x1, y0, y1):
 
 
 @nb.njit(cache=True)
-def spans_parallel(units, cpu_of_unit, runs, cells, spans, rows):
-    """Union per (CPU, row) of the parallel template boxes (``runs`` a ``sim.work.Runs``,
-    ``cells`` a ``sim.work.ParallelCells``); covered rows per run."""
-    run_x, run_len, run_j, run_k = runs
-    vecs, hx, hy, n = cells
+def spans_parallel(units, cpu_of_unit, run_x, run_len, run_j, run_k, vecs, hx, hy, n, spans,
+                   rows):
+    """Union per (CPU, row) of the parallel template boxes; covered rows per run."""
     for u in range(units.shape[0]):
         r = units[u]
         for i in range(run_x[r], run_x[r] + run_len[r]):
@@ -76,15 +74,14 @@ def spans_parallel(units, cpu_of_unit, runs, cells, spans, rows):
 
 
 @nb.njit(cache=True)
-def spans_perspective(units, cpu_of_unit, runs, cells, spans, rows):
-    """Union per (CPU, row) of the perspective bounding boxes (``cells`` a
-    ``sim.work.PerspectiveCells``); covered rows per run."""
-    run_x, run_len, run_j = runs.run_x, runs.run_len, runs.run_j
-    run_k = runs.run_k
+def spans_perspective(units, cpu_of_unit, run_x, run_len, run_j, run_k, lin, off, cs, pix,
+                      z_near, n, spans, rows):
+    """Union per (CPU, row) of the perspective bounding boxes; covered rows per run."""
     for u in range(units.shape[0]):
         r = units[u]
         for i in range(run_x[r], run_x[r] + run_len[r]):
-            x0, x1, y0, y1 = perspective_box(cells, i, run_j[r], run_k[r])
+            x0, x1, y0, y1 = perspective_box(lin, off, cs, pix, z_near, n, i, run_j[r],
+                                             run_k[r])
             _record(spans, rows, cpu_of_unit[u], u, x0, x1, y0, y1)
 
 

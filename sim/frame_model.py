@@ -24,13 +24,7 @@ from sim import combine as cb
 from sim import streams as st
 from sim.layout import make_layout
 from sim.plugin import BUILT_IN, PartitionPolicy, as_policy, policy_name
-from sim.work import (
-    ParallelCells,
-    PerspectiveCells,
-    Runs,
-    template_elements,
-    template_reads,
-)
+from sim.work import template_elements, template_reads
 
 POLICIES = BUILT_IN  # and plug-in partitions (sim.plugin)
 #: Work estimates g for the image partition.  ``fitted`` (the paper's): eq. 7's g(d) of the
@@ -142,23 +136,15 @@ class FrameModel:
         else:
             zn = np.full(self.P, L.zn, np.int64)
             zf = np.full(self.P, L.zf, np.int64)
-        lay = st.ProjectionLayout(L.run_list, L.table_t, self.grid[1], zn, zf)
-        gen = st.projection_parallel if t.meta["view"] == "parallel" else \
-            st.projection_perspective
-        return st.build(gen, uid.size, uid, ucpu, self.runs(), self.cells(), lay)
-
-    def runs(self) -> Runs:
-        t = self.t
-        return Runs(t.run_x, t.run_len, t.run_j, t.run_k)
-
-    def cells(self) -> ParallelCells | PerspectiveCells:
-        """The view's cell boxes, as the projection streams and the touched spans take them."""
+        common = (t.run_x, t.run_len, t.run_j, t.run_k)
+        if t.meta["view"] == "parallel":
+            tmpl, vecs = parallel_setup(self.camera, self.enc)
+            return st.build(st.projection_parallel, uid.size, uid, ucpu, *common, vecs, tmpl.hx,
+                            tmpl.hy, self.n, L.run_list, L.table_t, self.grid[1], zn, zf)
         c = self.camera
-        if self.t.meta["view"] == "parallel":
-            tmpl, vecs = parallel_setup(c, self.enc)
-            return ParallelCells(vecs, tmpl.hx, tmpl.hy, self.n)
-        return PerspectiveCells(c.lin, c.off, np.asarray(self.enc.cell_size, np.float64),
-                                c.pixel_size, c.z_near, self.n)
+        return st.build(st.projection_perspective, uid.size, uid, ucpu, *common, c.lin, c.off,
+                        np.asarray(self.enc.cell_size, np.float64), c.pixel_size, c.z_near,
+                        self.n, L.run_list, L.table_t, self.grid[1], zn, zf)
 
     # -- combine ------------------------------------------------------------------------
     @property
@@ -175,9 +161,15 @@ class FrameModel:
             uid = np.concatenate(units).astype(np.int64)
             ucpu = np.concatenate([np.full(u.size, c, np.int64) for c, u in enumerate(units)])
             spans, rows = cb.empty_spans(self.P, n), np.zeros(uid.size, np.int64)
-            spans_of = cb.spans_parallel if t.meta["view"] == "parallel" else \
-                cb.spans_perspective
-            spans_of(uid, ucpu, self.runs(), self.cells(), spans, rows)
+            common = (uid, ucpu, t.run_x, t.run_len, t.run_j, t.run_k)
+            if t.meta["view"] == "parallel":
+                tmpl, vecs = parallel_setup(self.camera, self.enc)
+                cb.spans_parallel(*common, vecs, tmpl.hx, tmpl.hy, n, spans, rows)
+            else:
+                c = self.camera
+                cb.spans_perspective(*common, c.lin, c.off,
+                                     np.asarray(self.enc.cell_size, np.float64), c.pixel_size,
+                                     c.z_near, n, spans, rows)
             per_run = np.zeros(t.run_x.size, np.int64)
             per_run[uid] = rows
             self._touched = (spans, per_run)

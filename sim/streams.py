@@ -75,17 +75,6 @@ def _footprint(out_a, out_w, pos, fill, zn, zf, n, x0, x1, y0, y1):
     return pos
 
 
-class ProjectionLayout(NamedTuple):
-    """Where the projection streams read and write: the run list's and table T's bases, the
-    scanlines per slice of T, and each CPU's Zn and Zf bases (int64 arrays)."""
-
-    l_base: int
-    t_base: int
-    gy: int
-    zn_bases: np.ndarray
-    zf_bases: np.ndarray
-
-
 class CombineLayout(NamedTuple):
     """Where the combine streams read and write: the image size N, the partial buffers'
     count and Zn/Zf bases (int64 arrays), the complete Zn and Zf, the span table's base and
@@ -102,12 +91,9 @@ class CombineLayout(NamedTuple):
 
 
 @nb.njit(cache=True)
-def projection_parallel(units, cpu_of_unit, runs, cells, lay, offsets, out_a, out_w, fill):
-    """Runs (a ``sim.work.Runs``) projected with the parallel template (bounding box, from a
-    ``sim.work.ParallelCells``) into per-CPU buffers (a :class:`ProjectionLayout`)."""
-    run_x, run_len, run_j, run_k = runs
-    vecs, hx, hy, n = cells
-    l_base, t_base, gy, zn_bases, zf_bases = lay
+def projection_parallel(units, cpu_of_unit, run_x, run_len, run_j, run_k, vecs, hx, hy, n,
+                        l_base, t_base, gy, zn_bases, zf_bases, offsets, out_a, out_w, fill):
+    """Runs projected with the parallel template (bounding box) into per-CPU buffers."""
     pos = 0
     for u in range(units.shape[0]):
         r = units[u]
@@ -123,12 +109,10 @@ def projection_parallel(units, cpu_of_unit, runs, cells, lay, offsets, out_a, ou
 
 
 @nb.njit(cache=True)
-def projection_perspective(units, cpu_of_unit, runs, cells, lay, offsets, out_a, out_w, fill):
-    """Runs projected by the bounding box of each cell's 8 projected vertices (``cells`` a
-    ``sim.work.PerspectiveCells``)."""
-    run_x, run_len, run_j, run_k = runs
-    n = cells.n
-    l_base, t_base, gy, zn_bases, zf_bases = lay
+def projection_perspective(units, cpu_of_unit, run_x, run_len, run_j, run_k, lin, off, cs,
+                           pix, z_near, n, l_base, t_base, gy, zn_bases, zf_bases, offsets,
+                           out_a, out_w, fill):
+    """Runs projected by the bounding box of each cell's 8 projected vertices."""
     pos = 0
     for u in range(units.shape[0]):
         r = units[u]
@@ -136,7 +120,8 @@ def projection_perspective(units, cpu_of_unit, runs, cells, lay, offsets, out_a,
         offsets[u] = pos
         pos = _run_head(out_a, out_w, pos, fill, l_base, t_base, gy, r, run_j[r], run_k[r])
         for i in range(run_x[r], run_x[r] + run_len[r]):
-            x0, x1, y0, y1 = perspective_box(cells, i, run_j[r], run_k[r])
+            x0, x1, y0, y1 = perspective_box(lin, off, cs, pix, z_near, n, i, run_j[r],
+                                             run_k[r])
             pos = _footprint(out_a, out_w, pos, fill, zn_bases[c], zf_bases[c], n, x0, x1, y0,
                              y1)
     offsets[units.shape[0]] = pos

@@ -12,41 +12,8 @@ M_1 the program makes for each cell from M (section 2.2.1).
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numba as nb
 import numpy as np
-
-
-class Runs(NamedTuple):
-    """The run list L of a traced frame: each run's first cell, length, scanline and slice."""
-
-    run_x: np.ndarray
-    run_len: np.ndarray
-    run_j: np.ndarray
-    run_k: np.ndarray
-
-
-class ParallelCells(NamedTuple):
-    """A parallel view's cell boxes: the incremental vectors (``positions.step_vectors``),
-    the template's half-extents and the image size N (:func:`cell_box`)."""
-
-    vecs: np.ndarray
-    hx: float
-    hy: float
-    n: int
-
-
-class PerspectiveCells(NamedTuple):
-    """A perspective view's cell boxes: the camera's ``lin`` and ``off``, the cell size, the
-    pixel size, the near plane and the image size N (:func:`perspective_box`)."""
-
-    lin: np.ndarray
-    off: np.ndarray
-    cs: np.ndarray
-    pix: float
-    z_near: float
-    n: int
 
 
 @nb.njit(cache=True, inline="always")
@@ -63,11 +30,10 @@ def cell_box(vecs, i, j, k, hx, hy, n):
 
 
 @nb.njit(cache=True, inline="always")
-def perspective_box(cells, i, j, k):
-    """Image pixels of the bounding box of perspective cell (i, j, k)'s 8 projected vertices
-    (``cells`` a :class:`PerspectiveCells`), clipped to the image: (x0, x1, y0, y1); the whole
-    image if a vertex is behind the near plane (the cell may then cover any pixel)."""
-    lin, off, cs, pix, z_near, n = cells
+def perspective_box(lin, off, cs, pix, z_near, n, i, j, k):
+    """Image pixels of the bounding box of perspective cell (i, j, k)'s 8 projected vertices,
+    clipped to the image: (x0, x1, y0, y1); the whole image if a vertex is behind the near
+    plane (the cell may then cover any pixel)."""
     half = n / 2.0 - 0.5
     xmin = 1e300
     xmax = -1e300

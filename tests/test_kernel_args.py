@@ -27,6 +27,12 @@ LONG = {
     "written (out_a, out_w, pos, fill)",
     "sim.streams._footprint": "a cell's pixel box (x0, x1, y0, y1) beside the stream being "
     "written and the buffers' bases",
+    "sim.streams.projection_parallel": "measured slower with the run list, cell boxes and "
+    "layout as NamedTuples (5-11% on the head and brain streams, same run), so kept positional",
+    "sim.streams.projection_perspective": "the twin of projection_parallel, kept alike",
+    "sim.combine.spans_parallel": "the same loop over runs and cell boxes as "
+    "streams.projection_parallel, kept alike",
+    "sim.combine.spans_perspective": "the twin of spans_parallel, kept alike",
     "sim.cache_kernel._run": "the cache state's arrays and the resume point; the geometry is "
     "already one tuple ``g``",
 }

@@ -5,9 +5,10 @@ as they were at git revision ``REV`` (a copy in a temporary folder, imported as 
 of another name) beside this tree's, and times the same call both ways in one process:
 the traversal kernel (``cast_rays``) on a frame's presence-bounded pixels and the
 projection (``project``) of the frame's boundary cells, on one core, in interleaved
-rounds (the order alternates each round, so drift hits both alike), the median of
-``--repeat`` rounds.  It also checks that both give the same buffers, image and counts
-bit for bit.  Nothing is asserted on time: the numbers are printed.
+rounds (the order alternates each round, so drift hits both alike): the ratio of the
+medians of ``--repeat`` rounds, and of the fastest rounds.  It also checks that both give
+the same buffers, image and counts bit for bit.  Nothing is asserted on time: the numbers
+are printed.
 """
 
 from __future__ import annotations
@@ -74,8 +75,9 @@ def _interleaved(a, b, repeat: int) -> tuple[list[float], list[float]]:
 def _row(what: str, t_old: list[float], t_new: list[float], same: bool) -> dict:
     mo, mn = statistics.median(t_old), statistics.median(t_new)
     spread = (max(t_old) - min(t_old)) / mo
+    # on a shared machine the fastest round is the one least disturbed: its ratio beside
     return {"kernel": what, "old_ms": mo * 1e3, "new_ms": mn * 1e3, "ratio": mn / mo,
-            "old_spread": spread, "identical": same}
+            "ratio_fastest": min(t_new) / min(t_old), "old_spread": spread, "identical": same}
 
 
 def measure(scene_key: str, view: str, base, repeat: int = 9) -> list[dict]:
@@ -131,10 +133,11 @@ def measure(scene_key: str, view: str, base, repeat: int = 9) -> list[dict]:
 
 def format_rows(rows: list[dict]) -> str:
     lines = [f"{'scene':<7}{'view':<13}{'kernel':<11}{'old ms':>9}{'new ms':>9}{'new/old':>9}"
-             f"{'spread':>8}  identical"]
+             f"{'fastest':>9}{'spread':>8}  identical"]
     for r in rows:
         lines.append(f"{r['scene']:<7}{r['view']:<13}{r['kernel']:<11}{r['old_ms']:>9.2f}"
-                     f"{r['new_ms']:>9.2f}{r['ratio']:>9.3f}{r['old_spread']:>8.1%}  "
+                     f"{r['new_ms']:>9.2f}{r['ratio']:>9.3f}{r['ratio_fastest']:>9.3f}"
+                     f"{r['old_spread']:>8.1%}  "
                      f"{r['identical']}")
     return "\n".join(lines)
 
