@@ -70,27 +70,6 @@ def parallel_setup(camera: Camera, enc: Encoding) -> tuple[Template, np.ndarray]
     return tmpl, step_vectors(camera, enc)
 
 
-class ParallelView(NamedTuple):
-    """What the parallel projection kernels share for one view, as one argument: the
-    template M (:class:`Template`'s ``hx, hy, d`` and cell box ``a, b, w, h``), the accuracy
-    ``level`` (``LEVELS``), the drift ``margin`` (index units) and ``zmargin`` (depths), the
-    direction component ``tiny`` below which a ray counts as parallel to a face, and the
-    one-pass culling reach ``cull``."""
-
-    hx: float
-    hy: float
-    d: float
-    level: int
-    a: np.ndarray
-    b: np.ndarray
-    w: np.ndarray
-    h: np.ndarray
-    margin: float
-    zmargin: float
-    tiny: float
-    cull: float
-
-
 class PerspectiveView(NamedTuple):
     """What the perspective projection kernel shares for one view: the camera's ``lin`` and
     ``off`` (object to eye), the cell size, the margins (index units, depths), the pixel size
@@ -106,15 +85,12 @@ class PerspectiveView(NamedTuple):
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _splat_cell(fx, fy, z, hxm, hym, dm, view, zn, zf):
+def _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin, zmargin, tiny, zn, zf):
     """Write one cell's template, centred at pixel (fx, fy) and depth z, into Zn/Zf; the
     number of buffer pixels it updated.  ``hxm, hym, dm``: the template's half-extents with
-    the drift margin.  ``view.level`` > 0 tests each pixel's exact coverage (and, for high,
-    its exact depth) of the cell box; ``margin`` widens the box (index units), ``zmargin``
-    the depths, and a ray direction component below ``tiny`` counts as parallel to the face
-    (the fields of the :class:`ParallelView`)."""
-    level, ta, tb, tw, th = view.level, view.a, view.b, view.w, view.h
-    margin, zmargin, tiny = view.margin, view.zmargin, view.tiny
+    the drift margin.  ``level`` > 0 tests each pixel's exact coverage (and, for high, its
+    exact depth) of the cell box; ``margin`` widens the box (index units), ``zmargin`` the
+    depths, and a ray direction component below ``tiny`` counts as parallel to the face."""
     n = zn.shape[0]
     written = 0
     x0 = max(int(np.ceil(fx - hxm)), 0)
@@ -157,9 +133,9 @@ def _splat_cell(fx, fy, z, hxm, hym, dm, view, zn, zf):
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _splat_box(fx, fy, z, ext, kx, ky, zn, zf):
+def _splat_box(fx, fy, z, hxm, hym, dm, kx, ky, zn, zf):
     """:func:`_splat_cell` at the low level, with no branch on the data: ``kx`` by ``ky``
-    candidate pixels, the most a footprint of half-extents ``ext = (hxm, hym, dm)`` can cover
+    candidate pixels, the most a footprint of half-extents ``hxm, hym`` can cover
     (:func:`box_candidates`), are always visited.
 
     The generic loop's trip counts (1 or 2 pixels per axis at one voxel per pixel, by
@@ -170,7 +146,6 @@ def _splat_box(fx, fy, z, ext, kx, ky, zn, zf):
     the same pixels as in :func:`_splat_cell`: the buffers and the written count are
     equal bit for bit.
     """
-    hxm, hym, dm = ext
     n = zn.shape[0]
     x0 = max(int(np.ceil(fx - hxm)), 0)
     x1 = min(int(np.floor(fx + hxm)), n - 1)
@@ -204,10 +179,11 @@ def box_candidates(h):
 
 
 @nb.njit(cache=True, nogil=True)
-def _project_parallel(pos, run_len, view, zn, zf, run_pixels):
-    hxm = view.hx + view.margin
-    hym = view.hy + view.margin
-    dm = view.d + view.zmargin
+def _project_parallel(pos, run_len, hx, hy, d, level, ta, tb, tw, th, margin, zmargin, tiny,
+                      zn, zf, run_pixels):
+    hxm = hx + margin
+    hym = hy + margin
+    dm = d + zmargin
     c = 0
     for r in range(run_len.shape[0]):
         written = 0
@@ -216,29 +192,29 @@ def _project_parallel(pos, run_len, view, zn, zf, run_pixels):
             fy = pos[c, 1]
             z = pos[c, 2]
             c += 1
-            written += _splat_cell(fx, fy, z, hxm, hym, dm, view, zn, zf)
+            written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin,
+                                   zmargin, tiny, zn, zf)
         run_pixels[r] = written
 
 
 @nb.njit(cache=True, nogil=True)
-def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, view, zn, zf, run_pixels):
+def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level, ta, tb, tw, th,
+                           margin, zmargin, tiny, cull, zn, zf, run_pixels):
     """:func:`positions.positions_by_addition` and :func:`_project_parallel` in one pass, with no
     position array, and runs skipped whose cells can reach no pixel centre.
 
     The positions are the same additions in the same precision (``vecs``' dtype), kept
     in scalars so that they stay in registers.  A run is skipped when the box around its
-    end cells, widened by the footprint, the margin and ``view.cull`` (a bound on the drift
+    end cells, widened by the footprint, the margin and ``cull`` (a bound on the drift
     between the two ends), holds no pixel centre of the image: outside the image, or,
     when cells are smaller than pixels, between two pixel rows or columns.  A skipped
     run would have written nothing, so Zn, Zf and the per-run pixel counts equal the
     two-pass projection's bit for bit, and the cost follows the cells that reach a pixel.
     """
     n = zn.shape[0]
-    level, cull = view.level, view.cull
-    hxm = view.hx + view.margin
-    hym = view.hy + view.margin
-    dm = view.d + view.zmargin
-    ext = (hxm, hym, dm)
+    hxm = hx + margin
+    hym = hy + margin
+    dm = d + zmargin
     p0, dxv, dyv, dzv = vecs[0], vecs[1], vecs[2], vecs[3]
     line_pos = p0.copy()
     start = p0.copy()  # stores round to vecs' dtype, as the position array does
@@ -279,11 +255,12 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, view, zn, zf, run
         written = 0
         for _ in range(run_len[r]):
             if two:
-                written += _splat_box(fx, fy, z, ext, 2, 2, zn, zf)
+                written += _splat_box(fx, fy, z, hxm, hym, dm, 2, 2, zn, zf)
             elif small:
-                written += _splat_box(fx, fy, z, ext, kx, ky, zn, zf)
+                written += _splat_box(fx, fy, z, hxm, hym, dm, kx, ky, zn, zf)
             else:
-                written += _splat_cell(fx, fy, z, hxm, hym, dm, view, zn, zf)
+                written += _splat_cell(fx, fy, z, hxm, hym, dm, level, ta, tb, tw, th, margin,
+                                       zmargin, tiny, zn, zf)
             fx = fx + dx0
             fy = fy + dx1
             z = z + dx2
@@ -412,17 +389,19 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
     culled = 0
     if camera.kind == "parallel":
         tmpl, vecs, margin, zmargin, tiny = _parallel_setup_cached(camera, enc, np.dtype(dtype))
-        # the drift between a run's end cells by multiplication and by additions is
-        # below the drift margin itself; the second term covers rounding at the box's sides
-        cull = 4.0 * margin + 1e-15 * (tmpl.hx + tmpl.hy)
-        view = ParallelView(tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b, tmpl.w,
-                            tmpl.h, margin, zmargin, tiny, cull)
         if two_pass:  # the reference: all positions first (eq. 3-6), then every cell
             pos = np.empty((int(rl.sum()), 3), dtype)
             positions_by_addition(rx, rl, rj, rk, vecs, pos)
-            _project_parallel(pos, rl, view, zn, zf, run_pixels)
+            _project_parallel(pos, rl, tmpl.hx, tmpl.hy, tmpl.d, LEVELS[template], tmpl.a,
+                              tmpl.b, tmpl.w, tmpl.h, margin, zmargin, tiny, zn, zf, run_pixels)
         else:
-            culled = _project_parallel_runs(rx, rl, rj, rk, vecs, view, zn, zf, run_pixels)
+            # the drift between a run's end cells by multiplication and by additions is
+            # below the drift margin itself; the second term covers rounding at the box's sides
+            cull = 4.0 * margin + 1e-15 * (tmpl.hx + tmpl.hy)
+            culled = _project_parallel_runs(rx, rl, rj, rk, vecs, tmpl.hx,
+                                            tmpl.hy, tmpl.d, LEVELS[template], tmpl.a, tmpl.b,
+                                            tmpl.w, tmpl.h, margin, zmargin, tiny, cull, zn, zf,
+                                            run_pixels)
     else:
         unit = camera_unit(camera)
         margin = enc.margin + 1e-9 * (1.0 + float(np.abs(camera.off).max()) / unit

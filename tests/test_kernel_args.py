@@ -21,6 +21,15 @@ LONG = {
     "and the dims, inlined into the sample loop where they live in registers",
     "renderer.traversal._sample_cell": "the oracle's twin of raymath.sample_cell, kept "
     "argument for argument so the two are compared call for call",
+    "renderer.projection._project_parallel_runs": "measured slower with the template and "
+    "margins as one NamedTuple (head 1.03, brain 1.01-1.03 of the positional call's time, "
+    "same run): the parallel frame's projection is ~2 ms, where the structure's dispatch shows",
+    "renderer.projection._project_parallel": "the two-pass twin of _project_parallel_runs, "
+    "kept alike",
+    "renderer.projection._splat_cell": "inlined per cell into the parallel projection, kept "
+    "with it",
+    "renderer.projection._splat_box": "inlined per cell into the parallel projection, kept "
+    "with it",
     "renderer.parallel.combine_priced": "buffers (5 arrays), the thread's row range and eq. 7's "
     "three line constants: one call per thread per frame",
     "sim.streams._run_head": "per-run values (the run and its scanline) beside the stream being "
