@@ -206,3 +206,17 @@ def make_camera(
         eye_world_rel = np.asarray(eye, np.float64) * sp - centre
     off = -rot @ (centre + eye_world_rel)
     return Camera("perspective", image, lin, off, pix, tuple(dims), float(z_near))
+
+
+def eye_in_object(volume, camera: Camera, threshold: float, reach: float) -> bool:
+    """Whether some voxel near the eye reaches the threshold (rays may start inside the object)."""
+    e = camera.eye_index()
+    lo = np.floor(e - reach - 1).astype(int)
+    hi = np.ceil(e + reach + 1).astype(int)
+    dims = np.asarray(volume.dims)
+    lo = np.clip(lo, 0, dims - 1)
+    hi = np.clip(hi, 0, dims - 1)
+    if np.any(e + reach + 1 < 0) or np.any(e - reach - 1 > dims - 1):
+        return False
+    block = volume.data[lo[2] : hi[2] + 1, lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
+    return bool(block.size and block.max() >= threshold)

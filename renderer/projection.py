@@ -27,6 +27,7 @@ so the depth margin is the pixel margin times the volume's ``camera.length_unit`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -67,6 +68,20 @@ def parallel_setup(camera: Camera, enc: Encoding) -> tuple[Template, np.ndarray]
     inv = camera.inv
     tmpl = Template(hx, hy, d, inv[:, 0] * s, inv[:, 1] * s, inv[:, 2].copy(), h)
     return tmpl, step_vectors(camera, enc)
+
+
+class PerspectiveView(NamedTuple):
+    """What the perspective projection kernel shares for one view: the camera's ``lin`` and
+    ``off`` (object to eye), the cell size, the margins (index units, depths), the pixel size
+    and the near plane."""
+
+    lin: np.ndarray
+    off: np.ndarray
+    cs: np.ndarray
+    margin: float
+    zmargin: float
+    pix: float
+    z_near: float
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -254,10 +269,11 @@ def _project_parallel_runs(run_x, run_len, run_j, run_k, vecs, hx, hy, d, level,
 
 
 @nb.njit(cache=True, nogil=True)
-def _project_perspective(run_x, run_len, run_j, run_k, lin, off, cs, margin, zmargin, pix,
-                         z_near, zn, zf, run_pixels):
-    """Each cell's box of projected vertices; ``margin`` widens the cell (index units) and
-    the pixel box, ``zmargin`` the depths."""
+def _project_perspective(run_x, run_len, run_j, run_k, view, zn, zf, run_pixels):
+    """Each cell's box of projected vertices (``view`` a :class:`PerspectiveView`);
+    ``margin`` widens the cell (index units) and the pixel box, ``zmargin`` the depths."""
+    lin, off, cs, margin, zmargin = view.lin, view.off, view.cs, view.margin, view.zmargin
+    pix, z_near = view.pix, view.z_near
     n = zn.shape[0]
     half = n / 2.0 - 0.5
     face = np.empty((2, 4, 3))  # eye coords of the x-faces [previous, next] of a cell
@@ -390,9 +406,9 @@ def project(camera: Camera, enc: Encoding, template: str = "low", dtype=np.float
         unit = camera_unit(camera)
         margin = enc.margin + 1e-9 * (1.0 + float(np.abs(camera.off).max()) / unit
                                       + max(enc.grid_shape))
-        _project_perspective(rx, rl, rj, rk, camera.lin, camera.off,
-                             np.asarray(enc.cell_size, np.float64), margin, margin * unit,
-                             camera.pixel_size, camera.z_near, zn, zf, run_pixels)
+        view = PerspectiveView(camera.lin, camera.off, np.asarray(enc.cell_size, np.float64),
+                               margin, margin * unit, camera.pixel_size, camera.z_near)
+        _project_perspective(rx, rl, rj, rk, view, zn, zf, run_pixels)
     if counts is not None:
         counts["runs_projected"] = int(rx.size) - int(culled)
         counts["runs_culled"] = int(culled)

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from . import adaptive as ad
-from .camera import MAX_IMAGE, Camera, length_unit, make_camera
+from .camera import MAX_IMAGE, Camera, eye_in_object, length_unit, make_camera
 from .classify import TransferFunction
 from .encoding import ENCODINGS, Encoding
 from .finite import real, reals, show
@@ -34,7 +34,7 @@ from .projection import project
 from .shading import GRADIENTS, PHONG, light_world
 from .trace import Trace
 from .trace_check import FORMAT_VERSION, MAX_RAY_SAMPLES
-from .traversal import cast_rays
+from .traversal import RayView, cast_rays
 from .volume import Volume
 from .voxels import sampled_voxels, shading_gradients, voxel_bytes
 
@@ -129,20 +129,6 @@ def camera_for(volume: Volume, s: RenderSettings) -> Camera:
                        fit=s.fit)
 
 
-def eye_in_object(volume: Volume, camera: Camera, threshold: float, reach: float) -> bool:
-    """Whether some voxel near the eye reaches the threshold (rays may start inside the object)."""
-    e = camera.eye_index()
-    lo = np.floor(e - reach - 1).astype(int)
-    hi = np.ceil(e + reach + 1).astype(int)
-    dims = np.asarray(volume.dims)
-    lo = np.clip(lo, 0, dims - 1)
-    hi = np.clip(hi, 0, dims - 1)
-    if np.any(e + reach + 1 < 0) or np.any(e - reach - 1 > dims - 1):
-        return False
-    block = volume.data[lo[2] : hi[2] + 1, lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
-    return bool(block.size and block.max() >= threshold)
-
-
 _EYES: dict = {}
 
 
@@ -184,6 +170,7 @@ class RayCaster:
         self.light = light_world(s.rotate, s.light) if light is None else light
         self.phong = np.asarray(PHONG, np.float64)
         self.spacing = np.asarray(volume.spacing, np.float64)
+        self._view = None
 
     def cast(self, pixels: np.ndarray, zn: np.ndarray | None, zf: np.ndarray | None,
              rgb: np.ndarray, stats: np.ndarray) -> None:
@@ -196,17 +183,21 @@ class RayCaster:
         ``frame_work.finish_block`` would finish it; returns the same five counts."""
         return self._kernel(cast_rays, pixels, zn, zf, _NO_RGB, stats, out)
 
+    def view(self) -> RayView:
+        """The kernels' per-view argument, rebuilt only when an attribute it holds is replaced."""
+        held = tuple(getattr(self, "n" if f == "n_image" else f) for f in RayView._fields)
+        if self._view is None or any(a is not b for a, b in zip(held, self._view[0], strict=True)):
+            k = self._vscale if self.vol is self._compact else 1.0  # compact voxels: scaled table
+            self._view = held, RayView(*held)._replace(
+                vol=np.ascontiguousarray(self.vol), grad=np.ascontiguousarray(self.grad),
+                v0=self.v0 * k, lscale=self.lscale / k, thr=self.thr * k)
+        return self._view[1]
+
     def _kernel(self, kernel, pixels, zn, zf, rgb, stats, out=None):
         pixels = np.ascontiguousarray(pixels, np.int64)
         bounded = zn is not None
-        # on the compact voxels (scaled by a power of two) the threshold and table scale too
-        k = self._vscale if self.vol is self._compact else 1.0
-        return kernel(pixels, self.n, self.frame, zn.ravel() if bounded else _DUMMY,
-                      zf.ravel() if bounded else _DUMMY, bounded,
-                      np.ascontiguousarray(self.vol), np.ascontiguousarray(self.grad),
-                      self.shading, self.lut, self.v0 * k, self.lscale / k, self.thr * k,
-                      self.dz, self.z_near, self.ert, self.light, self.phong, self.spacing,
-                      rgb, stats, *(() if out is None else (out,)))
+        return kernel(pixels, zn.ravel() if bounded else _DUMMY, zf.ravel() if bounded else _DUMMY,
+                      bounded, self.view(), rgb, stats, *(() if out is None else (out,)))
 
 
 _DUMMY = np.zeros(1)
