@@ -19,7 +19,6 @@ match the paper: every choice is listed, the tables keep theirs.
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 from experiments.paper.scenes import paper_scene, targets, trace_of
@@ -64,12 +63,10 @@ def adaptive_gap_rows(machine, image: int = 256) -> list[dict]:
     tp, sp = _traversal(vol, plain, {}, BASE_COLORS, machine)
     rows = []
     for factor, choice, changes, colors in CHOICES:
-        t0 = time.perf_counter()
         ta, sa = _traversal(vol, ada, changes, colors, machine)
         rows.append({"factor": factor, "choice": choice, "changes": changes,
                      "colors": [list(c) for c in colors], "saving": 1 - ta / tp,
-                     "samples_saved": 1 - sa / sp, "paper_saving": paper, "image": image,
-                     "seconds": time.perf_counter() - t0})
+                     "samples_saved": 1 - sa / sp, "paper_saving": paper, "image": image})
     return rows
 
 
