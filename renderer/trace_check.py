@@ -139,7 +139,7 @@ def read_checked(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     """``(meta, arrays)`` of a trace file, every shape checked before its array is read."""
     try:
         zf = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError) as exc:
         raise TraceError(f"{path} is not a trace: a trace is a numpy .npz (zip) file, this one "
                          f"is not ({exc}); re-record it with `presence-sim render ... --trace "
                          "FILE.npz`") from exc
@@ -171,7 +171,8 @@ def read_checked(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
         except TraceError:
             raise
         except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, TypeError,
-                RecursionError, MemoryError, zipfile.LargeZipFile, zlib.error) as exc:
+                RecursionError, MemoryError, zipfile.LargeZipFile, zlib.error,
+                NotImplementedError) as exc:  # zipfile: an unsupported version or method
             raise _fail(path, f"the file is damaged ({type(exc).__name__}: {exc})") from exc
     check_values(arrays, facts, path)
     return meta, {k: v.astype(DTYPES.get(k, np.int32), copy=False) for k, v in arrays.items()}

@@ -63,6 +63,23 @@ def test_not_a_trace_file(tmp_path, capsys, content):
     assert rc == 2 and err.count("\n") == 1 and "allow_pickle" not in err
 
 
+def test_unsupported_zip_version_is_a_trace_error(good, tmp_path, capsys):
+    """zipfile raises NotImplementedError for a member that needs a newer zip version (seen
+    in the long fuzz run): it is a damaged trace like any other."""
+    blob = bytearray(good.read_bytes())
+    at = blob.find(b"PK\x01\x02")
+    assert at >= 0
+    while at >= 0:  # every central-directory entry: "version needed to extract" = 16.5
+        blob[at + 6:at + 8] = (165).to_bytes(2, "little")
+        at = blob.find(b"PK\x01\x02", at + 4)
+    path = tmp_path / "v165.npz"
+    path.write_bytes(bytes(blob))
+    with pytest.raises(TraceError, match="zip file version 16.5"):
+        Trace.load(path)
+    rc, err = simulate_exit(path, capsys)
+    assert rc == 2 and err.startswith("presence-sim: error:") and err.count("\n") == 1
+
+
 def test_truncated_trace(good, tmp_path, capsys):
     blob = good.read_bytes()
     for cut in (len(blob) // 3, len(blob) - 30):
