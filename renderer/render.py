@@ -89,12 +89,8 @@ class RenderSettings:
         if self.eye is not None:
             reals(self.eye, "eye", 3)
         real(self.pixel_voxels, "pixel_voxels", positive=True, allow_none=True)
-        if self.macrocell < 1:
-            raise ValueError(f"--macrocell must be >= 1, got {self.macrocell}")
         if not 0.0 < self.ert <= 1.0:
             raise ValueError(f"early-termination opacity must lie in (0, 1], got {self.ert}")
-        if not self.step > 0:
-            raise ValueError(f"sample step must be positive, got {self.step}")
         if self.proj_dtype not in ("float32", "float64"):
             raise ValueError("proj_dtype must be 'float32' or 'float64'")
         if self.gradient not in GRADIENTS:

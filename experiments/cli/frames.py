@@ -146,7 +146,6 @@ def add_parser(sub) -> None:
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=cmd_render)
 
-
     sm = sub.add_parser("simulate", help="a frame on the simulated multiprocessor",
                         description="Replay a frame's trace on a machine model with P CPUs: "
                         "per-phase times, load balance (Table 3), frame speedups (combine "
