@@ -96,18 +96,10 @@ def thinner_report(full: np.ndarray, coarse: np.ndarray, threshold: float) -> di
     empty = np.pad((~nonempty_c).astype(np.int64), ((1, 0), (1, 0), (1, 0)))
     csum = empty.cumsum(0).cumsum(1).cumsum(2)
 
-    def any_empty(az, bz, ay, by, ax, bx):
-        s = (csum[bz + 1, by + 1, bx + 1] - csum[az, by + 1, bx + 1] - csum[bz + 1, ay, bx + 1]
-             - csum[bz + 1, by + 1, ax] + csum[az, ay, bx + 1] + csum[az, by + 1, ax]
-             + csum[bz + 1, ay, ax] - csum[az, ay, ax])
-        return s > 0
-
-    def all_empty(az, bz, ay, by, ax, bx):
-        n = (bz - az + 1) * (by - ay + 1) * (bx - ax + 1)
-        s = (csum[bz + 1, by + 1, bx + 1] - csum[az, by + 1, bx + 1] - csum[bz + 1, ay, bx + 1]
-             - csum[bz + 1, by + 1, ax] + csum[az, ay, bx + 1] + csum[az, by + 1, ax]
-             + csum[bz + 1, ay, ax] - csum[az, ay, ax])
-        return s == n
+    def empty_in(az, bz, ay, by, ax, bx):  # empty coarse cells in each box [a, b]^3
+        return (csum[bz + 1, by + 1, bx + 1] - csum[az, by + 1, bx + 1]
+                - csum[bz + 1, ay, bx + 1] - csum[bz + 1, by + 1, ax] + csum[az, ay, bx + 1]
+                + csum[az, by + 1, ax] + csum[bz + 1, ay, ax] - csum[az, ay, ax])
 
     def spans(idx, size):
         out = []
@@ -120,9 +112,9 @@ def thinner_report(full: np.ndarray, coarse: np.ndarray, threshold: float) -> di
     vox = np.nonzero(full >= np.float32(threshold))
     vz, wz, vy, wy, vx, wx = spans(vox, 0.0)
     # a voxel on a coarse cell's face lies in every cell sharing that face: covered by any
-    v_bad = all_empty(vz, wz, vy, wy, vx, wx)
+    v_bad = empty_in(vz, wz, vy, wy, vx, wx) == (wz - vz + 1) * (wy - vy + 1) * (wx - vx + 1)
     cells = np.nonzero(nonempty_f)
     cz, dz, cy, dy, cx, dx = spans(cells, 1.0)
-    c_bad = any_empty(cz, dz, cy, dy, cx, dx)
+    c_bad = empty_in(cz, dz, cy, dy, cx, dx) > 0
     return {"voxels_checked": int(vox[0].size), "voxels_uncovered": int(v_bad.sum()),
             "cells_checked": int(cells[0].size), "cells_uncovered": int(c_bad.sum())}

@@ -16,7 +16,7 @@ import numpy as np
 from experiments.paper.scenes import paper_scene, targets, work_of
 from renderer import datasets
 from renderer.boundary import cell_classes, drop_enclosed, merge_macrocells
-from renderer.lod import RULE, max_filter_lod, thinner_report
+from renderer.lod import RULE, coarse_step, max_filter_lod, thinner_report
 from renderer.volume import Volume
 
 ESTIMATES = (("shrunken volume (m=2)", "f15", None),
@@ -51,8 +51,8 @@ def lod_rows(image: int = 256) -> list[dict]:
             vol = datasets.load_dataset(lod)
             nonempty = cell_classes(vol.data, t)[0]
             grid = nonempty.shape
-            cell_vol = float(np.prod([(n - 1) / (m - 1) for n, m in
-                                      zip(full.dims, vol.dims, strict=True)]))
+            cell_vol = float(np.prod([coarse_step(n, m)
+                                      for n, m in zip(full.dims, vol.dims, strict=True)]))
             thin = thinner_report(full.data, vol.data, t)
         rows.append({"estimate": label, "lod": lod, "grid_cells": list(grid[::-1]),
                      "boundary_cells": wp["boundary_cells"],
@@ -60,7 +60,8 @@ def lod_rows(image: int = 256) -> list[dict]:
                      "thinner": thin, "samples_parallel": wp["samples"],
                      "samples_perspective": wq["samples"], "rays_parallel": wp["rays"]})
     rows.append({"estimate": "max filter on a grid aligned with the macrocells (not timed)",
-                 "boundary_cells": _aligned_max_filter(full.data, 128.0)})
+                 "boundary_cells": _aligned_max_filter(
+                     full.data, paper_scene("f15", image=image).threshold)})
     return rows
 
 
