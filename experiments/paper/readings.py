@@ -23,6 +23,7 @@ import numpy as np
 
 from experiments.paper.scenes import (
     boundary_fraction_curve,
+    first_crossing,
     paper_scene,
     targets,
     trace_of,
@@ -51,11 +52,10 @@ def two_thirds_threshold(name: str) -> float:
     data = datasets.load_dataset(name).data
     t = np.arange(low, float(np.ceil(data.max())), 1.0)
     ratio = boundary_fraction_curve(data, t) / boundary_fraction_curve(data, t[:1])[0]
-    k = int(np.argmax(ratio <= TWO_THIRDS))
-    if ratio[k] > TWO_THIRDS:
+    hit = first_crossing(t, ratio - TWO_THIRDS)
+    if hit is None:
         raise ValueError(f"{name}: no threshold keeps two thirds of the boundary cells")
-    return float(t[k] if abs(ratio[k] - TWO_THIRDS) <= abs(ratio[k - 1] - TWO_THIRDS)
-                 else t[k - 1])
+    return hit
 
 
 def readings(machine, image: int = 256) -> list[dict]:

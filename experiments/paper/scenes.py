@@ -91,9 +91,16 @@ def threshold_for_fraction(name: str, fraction: float) -> float:
     vol = datasets.load_dataset(name)
     cand = np.arange(np.floor(vol.data.min()) + 1, np.ceil(vol.data.max()), 1.0)
     err = boundary_fraction_curve(vol.data, cand) - fraction
+    hit = first_crossing(cand, err)
+    return float(cand[int(np.argmin(np.abs(err)))]) if hit is None else hit
+
+
+def first_crossing(cand: np.ndarray, err: np.ndarray) -> float | None:
+    """The candidate at the first sign change of ``err`` (of the two around it, the one with
+    the smaller |err|), or None if ``err`` never changes sign."""
     cross = np.flatnonzero(err[:-1] * err[1:] <= 0)
     if not cross.size:
-        return float(cand[int(np.argmin(np.abs(err)))])
+        return None
     k = int(cross[0])
     return float(cand[k] if abs(err[k]) <= abs(err[k + 1]) else cand[k + 1])
 
