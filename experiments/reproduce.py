@@ -191,7 +191,7 @@ def _notes(records: list[dict], calib: dict, scene_rows: list[dict],
 
     def med(t):
         v = summ.get(t, {}).get("absolute", {})
-        return pr._spct(v.get("median_signed"))
+        return pr.spct(v.get("median_signed"))
 
     if "table1" in summ:
         b = by["brain"]
@@ -389,12 +389,12 @@ def _reproduce(run, quick, names, figs, full, image, calib, prog, pool, machine)
     lines = [
         f"{summ['cells']} cells ({summ['predicted_cells']} predicted) on {machine.name} "
         f"(calibrated on {calib['calibration_set']})",
-        f"absolute error: median |e| {pr._pct(a['median_abs'])} (signed "
-        f"{pr._spct(a['median_signed'])}) over {a['cells']} cells; cells >= 0.03 s: "
-        f"{pr._pct(big['median_abs'])} over {big['cells']}; cells <= 0.02 s within half a "
+        f"absolute error: median |e| {pr.pct(a['median_abs'])} (signed "
+        f"{pr.spct(a['median_signed'])}) over {a['cells']} cells; cells >= 0.03 s: "
+        f"{pr.pct(big['median_abs'])} over {big['cells']}; cells <= 0.02 s within half a "
         f"tick: {sm['within_half_tick']} of {sm['cells']}",
-        f"scaling error: median |e| {pr._pct(sc['median_abs'])} (signed "
-        f"{pr._spct(sc['median_signed'])}) over {sc['cells']} cells"]
+        f"scaling error: median |e| {pr.pct(sc['median_abs'])} (signed "
+        f"{pr.spct(sc['median_signed'])}) over {sc['cells']} cells"]
     if summ["figure5"]:
         lines.append("Figure 5 speedup error: " + json.dumps(
             {k: round(v, 3) for k, v in summ["figure5"].items()}))

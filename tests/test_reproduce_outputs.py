@@ -67,7 +67,7 @@ class _Report:
     summary = staticmethod(lambda records: SUMMARY)
     report_md = staticmethod(lambda *a, **k: "# fake report\n")
     figure5_png = staticmethod(lambda path, records: _write(path))
-    _pct = _spct = staticmethod(lambda v: "0%")
+    pct = spct = staticmethod(lambda v: "0%")
 
 
 def _install(set_) -> None:

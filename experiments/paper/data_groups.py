@@ -9,7 +9,7 @@ tests how far our data are from the paper's, so one median over both hides which
 
 from __future__ import annotations
 
-from experiments.paper.report import LARGE_CELL_S, summary
+from experiments.paper.report import LARGE_CELL_S, pct, spct, summary
 
 OWN, STAND_IN = "paper's own data", "stand-in"
 
@@ -38,20 +38,12 @@ def grouped_summary(records: list[dict]) -> dict:
     return out
 
 
-def _pct(v) -> str:
-    return "n/a" if v is None else f"{100 * abs(v):.0f}%"
-
-
-def _spct(v) -> str:
-    return "n/a" if v is None else f"{100 * v:+.0f}%"
-
-
 def _cols(s: dict) -> list[str]:
     a, big, sc = s["absolute"], s["absolute_cells_ge_0.03s"], s["scaling"]
     sm = s["small_cells_le_0.02s"]
-    return [f"{_pct(a['median_abs'])} ({_spct(a['median_signed'])}) / {a['cells']}",
-            f"{_pct(big['median_abs'])} ({_spct(big['median_signed'])}) / {big['cells']}",
-            f"{_pct(sc['median_abs'])} ({_spct(sc['median_signed'])}) / {sc['cells']}",
+    return [f"{pct(a['median_abs'])} ({spct(a['median_signed'])}) / {a['cells']}",
+            f"{pct(big['median_abs'])} ({spct(big['median_signed'])}) / {big['cells']}",
+            f"{pct(sc['median_abs'])} ({spct(sc['median_signed'])}) / {sc['cells']}",
             f"{sm['within_half_tick']} of {sm['cells']}"]
 
 
@@ -81,7 +73,7 @@ def groups_lines(groups: dict) -> list[str]:
             out.append(f"{g['source']} ({', '.join(g['datasets'])}): no cells in this run")
             continue
         out.append(f"{g['source']} ({', '.join(g['datasets'])}): cells >= 0.03 s median |e| "
-                   f"{_pct(big['median_abs'])} over {big['cells']}; all cells "
-                   f"{_pct(a['median_abs'])} over {a['cells']}; scaling "
-                   f"{_pct(sc['median_abs'])} over {sc['cells']}")
+                   f"{pct(big['median_abs'])} over {big['cells']}; all cells "
+                   f"{pct(a['median_abs'])} over {a['cells']}; scaling "
+                   f"{pct(sc['median_abs'])} over {sc['cells']}")
     return out

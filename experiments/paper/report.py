@@ -203,8 +203,8 @@ TITLES = {"table1": "Table 1: MRI brain (256x256x124)", "table2": "Table 2: CT h
 def _line(name: str, st: dict) -> str:
     if not st["cells"]:
         return f"{name}: no cells"
-    return (f"{name}: median |error| {_pct(st['median_abs'])} (signed {_spct(st['median_signed'])}"
-            f"), worst {_pct(st['worst_abs'])}, over {st['cells']} cells")
+    return (f"{name}: median |error| {pct(st['median_abs'])} (signed {spct(st['median_signed'])}"
+            f"), worst {pct(st['worst_abs'])}, over {st['cells']} cells")
 
 
 def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str],
@@ -229,14 +229,14 @@ def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str],
              f"{sm['cells']} within half a tick",
              "- " + _line("Scaling error", summ["scaling"]),
              "- Figure 5 speedup error: " + ", ".join(
-                 f"{k} {_spct(v)}" for k, v in summ["figure5"].items()), "",
+                 f"{k} {spct(v)}" for k, v in summ["figure5"].items()), "",
              "| table | absolute: median (signed) / cells | >= 0.03 s: median / cells | "
              "scaling: median (signed) / cells | within half a tick |", "|---|---|---|---|---|"]
     for t, v in summ["per_table"].items():
         a, big, sc = v["absolute"], v["absolute_cells_ge_0.03s"], v["scaling"]
-        parts.append(f"| {t} | {_pct(a['median_abs'])} ({_spct(a['median_signed'])}) / "
-                     f"{a['cells']} | {_pct(big['median_abs'])} / {big['cells']} | "
-                     f"{_pct(sc['median_abs'])} ({_spct(sc['median_signed'])}) / {sc['cells']} "
+        parts.append(f"| {t} | {pct(a['median_abs'])} ({spct(a['median_signed'])}) / "
+                     f"{a['cells']} | {pct(big['median_abs'])} / {big['cells']} | "
+                     f"{pct(sc['median_abs'])} ({spct(sc['median_signed'])}) / {sc['cells']} "
                      f"| {v['within_half_tick']} |")
     if after_scores:
         parts += ["", after_scores]
@@ -254,7 +254,7 @@ def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str],
                   "| cell | paper s | simulated s | error |", "|---|---|---|---|"]
         for k, v in cc["predictions"].items():
             parts.append(f"| {k} | {v['paper_s']:g} | {v['simulated_s']:.3f} | "
-                         f"{_spct(v['rel_error'])} |")
+                         f"{spct(v['rel_error'])} |")
     if calib.get("scene_parameters"):
         parts += ["", "**Stand-in scene parameters** (one per stand-in, fitted on the cell "
                   "named): " + ", ".join(
@@ -272,9 +272,11 @@ def report_md(records: list[dict], summ: dict, calib: dict, notes: list[str],
     return "\n".join(parts) + "\n"
 
 
-def _pct(v) -> str:
+def pct(v) -> str:
+    """A relative error as an unsigned percentage for the tables."""
     return "n/a" if v is None else ("inf" if not np.isfinite(v) else f"{100 * abs(v):.0f}%")
 
 
-def _spct(v) -> str:
+def spct(v) -> str:
+    """A relative error as a signed percentage for the tables."""
     return "n/a" if v is None else ("inf" if not np.isfinite(v) else f"{100 * v:+.0f}%")
